@@ -1,0 +1,254 @@
+"""Experimental designs of the calibration: Plackett-Burman, steepest ascent, Box-Behnken.
+
+- Plackett & Burman (1946), "The design of optimum multifactorial experiments",
+  Biometrika 33, 305-325: two-level screening designs in N = 4m runs; here built by
+  ``pyDOE3.pbdesign`` (Hadamard construction), never from hand-written generator rows.
+- Steepest ascent: Montgomery, *Design and Analysis of Experiments*, section 11.2.
+- Box & Behnken (1960), "Some new three level designs for the study of quantitative
+  variables", Technometrics 2, 455-475; built by ``pyDOE3.bbdesign``.
+
+Designs are held in coded units (-1/0/+1) with their real values; a run is one row, and
+replicates are separate runs with their own seeds.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import pyDOE3
+
+from .factors import FactorSpace
+
+STEEPEST_MODES = ("equal-steps", "gradient")
+
+
+@dataclass
+class Design:
+    """A design matrix over a factor space.
+
+    ``coded`` is (n_runs, k) in coded units, ``real`` the same runs in real units.
+    ``dummy_coded`` holds the unassigned (dummy) columns of a Plackett-Burman design,
+    (n_runs, n_dummy), used only to pool their sum of squares into the error.
+    """
+
+    kind: str
+    space: FactorSpace
+    coded: np.ndarray
+    dummy_coded: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    def __post_init__(self) -> None:
+        self.coded = np.atleast_2d(np.asarray(self.coded, dtype=float))
+        if self.coded.shape[1] != len(self.space):
+            raise ValueError("design columns do not match the factor space")
+        self.dummy_coded = np.asarray(self.dummy_coded, dtype=float)
+        if self.dummy_coded.size == 0:
+            self.dummy_coded = np.zeros((self.coded.shape[0], 0))
+
+    @property
+    def names(self) -> list[str]:
+        return self.space.names
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.coded.shape[0])
+
+    @property
+    def real(self) -> np.ndarray:
+        return self.space.decode(self.coded)
+
+    @property
+    def dummy_names(self) -> list[str]:
+        return [f"dummy{i + 1}" for i in range(self.dummy_coded.shape[1])]
+
+    def run_factors(self) -> list[dict[str, float]]:
+        """One ``{factor: real value}`` dict per run."""
+        return self.space.rows_to_dicts(self.real)
+
+
+def derive_seed(base_seed: int, *keys: int) -> int:
+    """A reproducible 31-bit seed for (base_seed, keys...) via numpy's SeedSequence."""
+    entropy = [int(base_seed) & 0xFFFFFFFF] + [int(k) & 0xFFFFFFFF for k in keys]
+    return int(np.random.SeedSequence(entropy).generate_state(1, dtype=np.uint32)[0] >> 1)
+
+
+def replicate_runs(design: Design, replicates: int, base_seed: int = 0,
+                   stage_key: int = 0) -> list[dict]:
+    """Expand a design into run rows: ``run``, ``replicate``, ``seed``, ``factors``.
+
+    Each replicate of a run is simulated with a different seed (seeds derived from
+    ``base_seed``, ``stage_key``, run and replicate index, so they are reproducible).
+    """
+    if int(replicates) < 1:
+        raise ValueError(f"replicates must be >= 1, got {replicates}")
+    rows = []
+    for run, factors in enumerate(design.run_factors()):
+        for rep in range(int(replicates)):
+            rows.append({"run": run, "replicate": rep,
+                         "seed": derive_seed(base_seed, stage_key, run, rep),
+                         "factors": dict(factors)})
+    return rows
+
+
+# --------------------------------------------------------------------------- PB
+
+def plackett_burman(space: FactorSpace, n_runs: int | None = None) -> Design:
+    """Plackett-Burman screening design (Plackett & Burman 1946) via ``pyDOE3.pbdesign``.
+
+    With ``n_runs`` unset, the smallest design with at least one unassigned column is
+    used, so 7 factors give the 12-run design whose 4 dummy columns estimate the error.
+    The first k columns are the factors, the remaining ones are dummies.
+    """
+    k = len(space)
+    if n_runs is None:
+        n_runs = 4 * (k // 4 + 1)
+        if n_runs - 1 - k < 1:
+            n_runs += 4
+    n_runs = int(n_runs)
+    if n_runs % 4 or n_runs < k + 1:
+        raise ValueError(
+            f"n_runs must be a multiple of 4 and at least k + 1 = {k + 1}, got {n_runs}")
+    matrix = np.asarray(pyDOE3.pbdesign(n_runs - 1), dtype=float)
+    if matrix.shape[0] != n_runs:
+        raise ValueError(
+            f"pyDOE3 has no {n_runs}-run Plackett-Burman design (it gives {matrix.shape[0]} "
+            f"runs for {n_runs - 1} columns)")
+    return Design("pb", space, matrix[:, :k], matrix[:, k:])
+
+
+# --------------------------------------------------------------------------- steepest ascent
+
+@dataclass
+class SteepestPath:
+    """Levels along a steepest-ascent path: ``coded``/``real`` are (n_levels, k)."""
+
+    space: FactorSpace
+    mode: str
+    coded: np.ndarray
+    directions: dict[str, int]
+    steps_real: dict[str, float]
+
+    @property
+    def real(self) -> np.ndarray:
+        return self.space.decode(self.coded)
+
+    @property
+    def names(self) -> list[str]:
+        return self.space.names
+
+    def as_design(self) -> Design:
+        return Design(f"steepest-{self.mode}", self.space, self.coded)
+
+
+def steepest_ascent(space: FactorSpace, n_levels: int = 6, mode: str = "equal-steps",
+                    directions: Mapping[str, int] | None = None,
+                    coefficients: Mapping[str, float] | None = None,
+                    start: float = -1.0, key_step: float | None = None) -> SteepestPath:
+    """Levels of a steepest-ascent (or descent) path over ``space``.
+
+    ``equal-steps`` (as in Xia et al. 2025): every factor's range [low, high] is divided
+    into ``n_levels - 1`` equal steps; a factor with direction +1 runs low -> high, one
+    with -1 runs high -> low. ``directions`` (+1/-1 per factor) default to the signs of
+    ``coefficients``.
+
+    ``gradient`` (Montgomery, section 11.2): the path moves along the coded coefficient
+    vector; the key factor (largest |coefficient|) takes coded steps of ``key_step``
+    (default 2 / (n_levels - 1)) starting at coded ``start`` (default -1, so the key
+    factor spans its whole range), the others move ``coefficient_i / |coefficient_key|``
+    times as far. ``start=0, key_step=1`` is Montgomery's classic path from the centre.
+    Levels outside a factor's physical bounds raise ValueError.
+    """
+    if mode not in STEEPEST_MODES:
+        raise ValueError(f"mode must be one of {', '.join(STEEPEST_MODES)}, got {mode!r}")
+    n_levels = int(n_levels)
+    if n_levels < 3:
+        raise ValueError(f"levels must be >= 3 (the best level and its two neighbours), got {n_levels}")
+    names = space.names
+    if mode == "equal-steps":
+        dirs: dict[str, int] = {}
+        for name in names:
+            if directions is not None and name in directions:
+                d = int(np.sign(directions[name]))
+            elif coefficients is not None and name in coefficients:
+                d = int(np.sign(coefficients[name]))
+            else:
+                raise ValueError(f"factor {name}: equal-steps mode needs a direction (+ or -)")
+            if d == 0:
+                raise ValueError(f"factor {name}: direction must be + or -, got 0")
+            dirs[name] = d
+        t = np.linspace(-1.0, 1.0, n_levels)
+        coded = np.column_stack([dirs[n] * t for n in names])
+    else:
+        if coefficients is None or any(n not in coefficients for n in names):
+            missing = [n for n in names if coefficients is None or n not in coefficients]
+            raise ValueError(f"gradient mode needs a coefficient for every factor, missing: "
+                             f"{', '.join(missing)}")
+        beta = np.array([float(coefficients[n]) for n in names])
+        if not np.all(np.isfinite(beta)) or np.max(np.abs(beta)) == 0:
+            raise ValueError("gradient mode needs finite coefficients, not all zero")
+        unit = beta / np.max(np.abs(beta))
+        step = 2.0 / (n_levels - 1) if key_step is None else float(key_step)
+        if step <= 0:
+            raise ValueError(f"key_step must be > 0, got {key_step}")
+        t = float(start) + step * np.arange(n_levels)
+        coded = np.outer(t, unit)
+        dirs = {n: int(np.sign(b)) for n, b in zip(names, beta)}
+    real = space.decode(coded)
+    for j, factor in enumerate(space):
+        factor.check_within_bounds(real[:, j])
+    steps = {n: float(real[1, j] - real[0, j]) for j, n in enumerate(names)}
+    return SteepestPath(space, mode, coded, dirs, steps)
+
+
+@dataclass
+class NextRange:
+    """The level nearest the target and the range spanned by it and its two neighbours."""
+
+    best_index: int
+    window: tuple[int, int, int]
+    ranges: dict[str, tuple[float, float]]
+    at_edge: bool
+    deviations: np.ndarray
+
+
+def select_next_range(path: SteepestPath, responses: Sequence[float], target: float) -> NextRange:
+    """Keep the level whose response is nearest ``target`` with its two neighbours.
+
+    The new (low, high) of each factor spans those three levels. When the nearest level is
+    the first or last of the path, the window is the three levels at that end and
+    ``at_edge`` is True: the target may lie beyond the path.
+    """
+    y = np.asarray(responses, dtype=float)
+    n = path.coded.shape[0]
+    if y.shape != (n,):
+        raise ValueError(f"need one response per level ({n}), got {y.size}")
+    if not np.all(np.isfinite(y)):
+        raise ValueError("responses must be finite numbers")
+    deviations = np.abs(y - float(target))
+    best = int(np.argmin(deviations))
+    centre = min(max(best, 1), n - 2)
+    window = (centre - 1, centre, centre + 1)
+    real = path.real
+    ranges = {}
+    for j, name in enumerate(path.names):
+        values = real[list(window), j]
+        ranges[name] = (float(values.min()), float(values.max()))
+    return NextRange(best, window, ranges, best in (0, n - 1), deviations)
+
+
+# --------------------------------------------------------------------------- BBD
+
+def box_behnken(space: FactorSpace, center: int = 5) -> Design:
+    """Box-Behnken design (Box & Behnken 1960) via ``pyDOE3.bbdesign``.
+
+    k factors at three levels; 4 factors give 24 edge-midpoint runs plus ``center``
+    centre points (29 runs with the default 5).
+    """
+    k = len(space)
+    if k < 3:
+        raise ValueError(f"a Box-Behnken design needs at least 3 factors, got {k}")
+    center = int(center)
+    if center < 0:
+        raise ValueError(f"center must be >= 0, got {center}")
+    matrix = np.asarray(pyDOE3.bbdesign(k, center=center), dtype=float)
+    return Design("bbd", space, matrix)
