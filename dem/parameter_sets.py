@@ -27,12 +27,12 @@ Parameter file (JSON), accepted wherever a set name is::
      "name": "my-set", "contact_model": "hertz_mindlin_jkr", "source": "...", "description": "...",
      "shear_modulus_Pa": 1e7, "poisson_ratio": 0.4, "density_kg_m3": 632,
      "wall_youngs_modulus_Pa": 1.93e11, "wall_poisson_ratio": 0.3, "wall_density_kg_m3": 7850,
-     "rolling_model": "cdt"}
+     "rolling_model": "cdt", "rolling_damping": 0.3}
 
 All keys except ``factors`` are optional; see ``EXTRA_KEYS`` for every extra key, its meaning,
 default and allowed range. ``rolling_model``: ``"cdt"`` (constant directional torque, the
 "standard" rolling friction of the reference code, default) or ``"epsd"`` (elastic–plastic spring
-dashpot). Values are SI.
+dashpot, with the optional ``rolling_damping`` ratio). Values are SI.
 """
 
 from __future__ import annotations
@@ -96,6 +96,8 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
     "wall_poisson_ratio": ("steel wall Poisson's ratio", 0.3, 0.0, 0.5, True, False),
     "wall_density_kg_m3": ("steel wall density", 7850.0, 0.0, 25000.0, False, True),
     "rolling_model": ("rolling resistance model ('cdt' or 'epsd')", "cdt", 0, 0, True, True),
+    "rolling_damping": ("EPSD rolling viscous damping ratio (ignored by cdt)", None, 0.0, 10.0,
+                        True, True),
     # hertz_mindlin_bonding (cui)
     "normal_stiffness_N_m3": ("bond normal stiffness per area", None, 0.0, math.inf, False, False),
     "shear_stiffness_N_m3": ("bond shear stiffness per area", None, 0.0, math.inf, False, False),

@@ -95,7 +95,7 @@ def test_unknown_name_lists_known():
 def test_json_file_missing_factors_take_xia(tmp_path):
     f = tmp_path / "mine.json"
     f.write_text(json.dumps({"factors": {"G": 1.2, "B": 0.05}, "poisson_ratio": 0.3,
-                             "rolling_model": "epsd"}))
+                             "rolling_model": "epsd", "rolling_damping": 0.25}))
     p = load_parameters(f)
     assert p.name == "mine"
     assert p.factors["G"] == 1.2 and p.factors["B"] == 0.05
@@ -103,6 +103,8 @@ def test_json_file_missing_factors_take_xia(tmp_path):
     assert p.defaulted_factors == ("A", "C", "D", "E", "F")
     assert p.extras["poisson_ratio"] == 0.3
     assert p.extras["rolling_model"] == "epsd"
+    assert p.extras["rolling_damping"] == 0.25
+    assert "rolling_damping" not in load_parameters("xia2025").extras
     assert p.extras["density_kg_m3"] == 632.0
     assert load_parameters(str(f)).factors == p.factors
 
@@ -152,6 +154,7 @@ def test_boundary_values_accepted():
     ({"factors": {}, "density_kg_m3": -1}, "density_kg_m3"),
     ({"factors": {}, "wall_youngs_modulus_Pa": -5}, "wall_youngs_modulus_Pa"),
     ({"factors": {}, "rolling_model": "viscous"}, "cdt, epsd"),
+    ({"factors": {}, "rolling_damping": -0.1}, "rolling_damping"),
     ({"factors": {}, "contact_model": "hooke"}, "hertz_mindlin_jkr"),
     ({"A": 0.5}, "not a parameter set"),
 ])

@@ -28,6 +28,10 @@ Steps (``measure_repose``):
    full horizontal extent.
 5. Cross-check: the same measurement from ``n_views`` azimuths evenly spaced over [0, 180) deg
    (a view and its opposite give mirror images); ``angle_mean_over_views_deg`` is their mean.
+
+Accuracy (tests/test_repose_measure.py): on random spheres (radii 0.15–1 mm) inscribed in cones of
+30 and 40 deg the angle comes back 0.2–0.4 deg low; the deficit shrinks as the surface gets denser
+(a silhouette point near the apex is set only by particles close to the view plane).
 """
 
 from __future__ import annotations
