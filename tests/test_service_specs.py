@@ -1,0 +1,103 @@
+"""Job specs: the contract shared by API, CLI and workers."""
+import pytest
+from pydantic import ValidationError
+
+from service import specs
+from service.cli import build_parser
+
+
+def errors_of(body):
+    with pytest.raises(ValidationError) as info:
+        specs.parse_spec(body)
+    return specs.describe_errors(info.value)
+
+
+@pytest.fixture(autouse=True)
+def known_sets(monkeypatch):
+    """Pin the known set names so the tests do not depend on dem's list."""
+    monkeypatch.setattr(specs, "known_parameter_set_names", lambda: {"xia2025", "wang"})
+
+
+def test_press_example_round_trips():
+    body = {"kind": "press", "depth_mm": 10, "speed_mm_s": 6, "params": "xia2025",
+            "fidelity": "quick", "seed": 0}
+    spec = specs.parse_spec(body)
+    assert isinstance(spec, specs.PressSpec)
+    assert spec.model_dump(mode="json") == {**body, "depth_mm": 10.0, "speed_mm_s": 6.0}
+
+
+@pytest.mark.parametrize("kind", ["aor", "press-grid", "calibration", "diagnosis", "settle"])
+def test_every_kind_has_usable_defaults(kind):
+    spec = specs.parse_spec({"kind": kind}).model_dump()
+    assert spec["kind"] == kind and spec["seed"] == 0
+
+
+@pytest.mark.parametrize("body, field, allowed", [
+    ({"kind": "press", "depth_mm": 0, "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
+    ({"kind": "press", "depth_mm": 40.5, "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
+    ({"kind": "press", "depth_mm": "deep", "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
+    ({"kind": "press", "depth_mm": float("nan"), "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
+    ({"kind": "press", "depth_mm": 5, "speed_mm_s": 0}, "speed_mm_s", "(0, 100] mm/s"),
+    ({"kind": "press", "depth_mm": 5, "speed_mm_s": 101}, "speed_mm_s", "(0, 100] mm/s"),
+    ({"kind": "press", "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
+    ({"kind": "aor", "fidelity": "fast"}, "fidelity", "quick, standard, paper"),
+    ({"kind": "aor", "seed": -1}, "seed", "[0, 4294967295]"),
+    ({"kind": "aor", "params": "nope"}, "params", "parameter-set"),
+    ({"kind": "aor", "params": 3}, "params", "parameter-set"),
+    ({"kind": "aor", "params": {"factors": {"C": 1.5}}}, "params", "parameter-set"),
+    ({"kind": "aor", "params": {"factors": {"Z": 1}}}, "params", "parameter-set"),
+    ({"kind": "settle", "n_particles": 5}, "n_particles", "[10, 200000]"),
+    ({"kind": "settle", "n_particles": 300_000}, "n_particles", "[10, 200000]"),
+    ({"kind": "settle", "sim_time_s": 0}, "sim_time_s", "(0, 2] s"),
+    ({"kind": "settle", "sim_time_s": 2.5}, "sim_time_s", "(0, 2] s"),
+    ({"kind": "press-grid", "depths_mm": [5, 50]}, "depths_mm.1", "(0, 40] mm"),
+    ({"kind": "calibration", "target": 95}, "target", "(0, 90) deg"),
+    ({"kind": "warp"}, "kind", "press-grid"),
+    ({"depth_mm": 5}, "kind", "aor"),
+    ({"kind": "aor", "colour": "red"}, "colour", None),
+])
+def test_invalid_field_is_named_with_its_range(body, field, allowed):
+    errors = errors_of(body)
+    hit = [e for e in errors if e["field"] == field]
+    assert hit, errors
+    assert hit[0]["msg"].startswith(field + ":")
+    if allowed is not None:
+        assert allowed in hit[0]["msg"]
+
+
+def test_unknown_set_names_the_known_ones():
+    (error,) = errors_of({"kind": "aor", "params": "nope"})
+    assert "unknown parameter set 'nope'" in error["msg"] and "xia2025" in error["msg"]
+
+
+def test_parameter_object_accepted_and_kept():
+    params = {"factors": {"A": 0.62, "G": 0.4279}, "name": "mine", "rolling_model": "cdt"}
+    spec = specs.parse_spec({"kind": "aor", "params": params})
+    assert spec.params == params
+
+
+@pytest.mark.parametrize("params", [
+    {"factors": {"A": float("inf")}},
+    {"factors": "all"},
+    {"factors": {}, "deep": {"a": {"b": {"c": {"d": {"e": 1}}}}}},
+    {"factors": {}, "bad key!": 1},
+])
+def test_parameter_object_must_be_plain_bounded_json(params):
+    (error,) = errors_of({"kind": "aor", "params": params})
+    assert error["field"] == "params"
+
+
+def test_non_object_body_is_rejected():
+    assert errors_of([1, 2])[0]["field"] == "body"
+
+
+def test_submit_options_are_generated_from_the_specs():
+    args = build_parser().parse_args(
+        ["submit", "press", "--depth-mm", "5", "--speed-mm-s", "4", "--fidelity", "quick"])
+    assert args.kind == "press"
+    assert (args.depth_mm, args.speed_mm_s, args.fidelity) == (5.0, 4.0, "quick")
+    assert not hasattr(args, "seed")  # omitted options keep the spec default
+    args = build_parser().parse_args(["submit", "calibrate", "--target", "33"])
+    assert args.kind == "calibration" and args.target == 33.0
+    args = build_parser().parse_args(["submit", "press-grid", "--depths-mm", "5", "10"])
+    assert args.depths_mm == [5.0, 10.0]
