@@ -1,0 +1,388 @@
+"""Service sub-commands of ``dibble``: serve, worker, submit, jobs, status, cancel, fetch.
+
+The ``submit`` options are generated from the job specs of :mod:`service.specs`
+(``depth_mm`` -> ``--depth-mm``), so the CLI and the API cannot drift apart.
+Client commands find the server from ``--url`` / ``DIBBLE_URL`` (default
+http://127.0.0.1:8000) and the token from ``DIBBLE_TOKEN``; read commands take
+``--json``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import ipaddress
+import json
+import os
+import signal
+import sys
+import threading
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+from service import specs
+
+#: CLI word -> job kind, where they differ.
+CLI_KINDS = {"calibrate": "calibration", "diagnose": "diagnosis"}
+DEFAULT_DATA = "runs/service"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the service commands to the ``dibble`` parser."""
+    serve = subparsers.add_parser("serve", help="run the HTTP service and its workers",
+                                  description="Run the Dibble HTTP API with its worker pool.")
+    serve.add_argument("--host", default="127.0.0.1",
+                       help="address to bind (default 127.0.0.1: this machine only)")
+    serve.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    serve.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="worker processes (default one per core; 0: none, run `dibble "
+                            "worker` separately)")
+    _data_option(serve)
+    _executor_option(serve)
+    serve.add_argument("--max-queued", type=int, default=100, metavar="N",
+                       help="queued jobs accepted before answering 429 (default 100)")
+    serve.add_argument("--insecure", action="store_true",
+                       help="allow a non-loopback --host without DIBBLE_TOKEN")
+    serve.add_argument("--log-level", default="info",
+                       choices=["critical", "error", "warning", "info", "debug"])
+    serve.set_defaults(func=cmd_serve)
+
+    worker = subparsers.add_parser("worker", help="run job workers without the HTTP service",
+                                   description="Claim and run jobs from a data directory "
+                                               "shared with `dibble serve --workers 0`.")
+    _data_option(worker)
+    _executor_option(worker)
+    worker.add_argument("--processes", type=int, default=1, metavar="N",
+                        help="worker processes (default 1)")
+    worker.set_defaults(func=cmd_worker)
+
+    submit = subparsers.add_parser("submit", help="submit a job to the service",
+                                   description="Submit a job; --wait follows it to the end.")
+    kinds = submit.add_subparsers(dest="submit_kind", metavar="KIND")
+    for kind, model in specs.SPEC_MODELS.items():
+        word = next((w for w, k in CLI_KINDS.items() if k == kind), kind)
+        doc = (model.__doc__ or kind).strip().splitlines()[0]
+        sub = kinds.add_parser(word, help=doc, description=doc)
+        _spec_options(sub, model)
+        sub.add_argument("--wait", action="store_true",
+                         help="follow the job with a progress bar and print its summary")
+        _client_options(sub, json_flag=True)
+        sub.set_defaults(func=cmd_submit, kind=kind, model=model)
+
+    jobs = subparsers.add_parser("jobs", help="list the service's jobs")
+    jobs.add_argument("--state", choices=["queued", "running", "done", "failed", "cancelled"])
+    jobs.add_argument("--kind")
+    jobs.add_argument("--limit", type=int, default=50)
+    _client_options(jobs, json_flag=True)
+    jobs.set_defaults(func=cmd_jobs)
+
+    status = subparsers.add_parser("status", help="show one job")
+    status.add_argument("id")
+    _client_options(status, json_flag=True)
+    status.set_defaults(func=cmd_status)
+
+    cancel = subparsers.add_parser("cancel", help="cancel a queued or running job")
+    cancel.add_argument("id")
+    _client_options(cancel, json_flag=True)
+    cancel.set_defaults(func=cmd_cancel)
+
+    fetch = subparsers.add_parser("fetch", help="download a job's files and summary")
+    fetch.add_argument("id")
+    fetch.add_argument("--out", required=True, metavar="DIR", help="destination folder")
+    _client_options(fetch, json_flag=True)
+    fetch.set_defaults(func=cmd_fetch)
+
+
+# -- option helpers -----------------------------------------------------------------
+def _data_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", default=os.environ.get("DIBBLE_DATA", DEFAULT_DATA),
+                        metavar="DIR", help="data directory: job database and result files "
+                                            f"(default $DIBBLE_DATA or {DEFAULT_DATA})")
+
+
+def _executor_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--executor", default="local", metavar="local|dask://HOST:PORT",
+                        help="where a job fans out its DEM runs (default local: a process pool)")
+
+
+def _client_options(parser: argparse.ArgumentParser, json_flag: bool) -> None:
+    parser.add_argument("--url", default=None,
+                        help="service URL (default $DIBBLE_URL or http://127.0.0.1:8000)")
+    if json_flag:
+        parser.add_argument("--json", action="store_true", help="print JSON")
+
+
+def _plain(annotation: Any) -> tuple[str, Any]:
+    """Classify a field annotation: ('bool'|'int'|'float'|'choice'|'list'|'str', detail)."""
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    origin = typing.get_origin(annotation)
+    if origin is typing.Annotated:
+        return _plain(args[0])
+    if origin in (typing.Union, types.UnionType):
+        if len(args) == 1:
+            return _plain(args[0])
+        return "str", None  # e.g. a set name or a parameter object: parsed by _cli_value
+    if origin is typing.Literal:
+        return "choice", list(typing.get_args(annotation))
+    if origin is list:
+        inner = _plain(args[0])[0] if args else "str"
+        return "list", {"int": int, "float": float}.get(inner, str)
+    if annotation is bool:
+        return "bool", None
+    if annotation in (int, float):
+        return annotation.__name__, annotation
+    return "str", None
+
+
+def _spec_options(parser: argparse.ArgumentParser, model: type) -> None:
+    """One option per spec field; omitted options keep the spec's default."""
+    for name, info in model.model_fields.items():
+        if name == "kind":
+            continue
+        flag = "--" + name.replace("_", "-")
+        kind, detail = _plain(info.annotation)
+        default = None if info.is_required() else info.get_default(call_default_factory=True)
+        text = info.description or ""
+        if name in ("params", "measured"):
+            text += "; or a .json/.csv file"
+        if default is not None and kind != "bool":
+            text += f" (default {default})"
+        elif info.is_required():
+            text += " (required)"
+        common = {"dest": name, "default": argparse.SUPPRESS, "help": text}
+        if kind == "bool":
+            parser.add_argument(flag, action="store_true", **common)
+        elif kind == "choice":
+            parser.add_argument(flag, choices=[str(c) for c in detail], **common)
+        elif kind == "list":
+            parser.add_argument(flag, nargs="+", type=detail, **common)
+        elif kind in ("int", "float"):
+            parser.add_argument(flag, type=detail, **common)
+        else:
+            parser.add_argument(flag, type=str, **common)
+
+
+def _cli_value(value: Any) -> Any:
+    """A string option naming a .json or .csv file becomes its content."""
+    if not isinstance(value, str) or not value.endswith((".json", ".csv")):
+        return value
+    path = Path(value)
+    if not path.is_file():
+        raise FileNotFoundError(f"no such file: {value}")
+    if path.suffix == ".json":
+        return json.loads(path.read_text())
+    with open(path, newline="") as fh:
+        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def _number(text: str) -> Any:
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return text
+
+
+def _client(args: argparse.Namespace):
+    from service.client import DibbleClient
+
+    return DibbleClient(url=args.url)
+
+
+def _print_json(data: Any) -> None:
+    print(json.dumps(data, indent=2))
+
+
+def _fail(exc: Exception, command: str) -> int:
+    print(f"dibble {command}: error: {exc}", file=sys.stderr)
+    return 1
+
+
+# -- client commands ----------------------------------------------------------------
+def cmd_submit(args: argparse.Namespace) -> int:
+    from service.client import ServiceError
+
+    job = None
+    spec = {"kind": args.kind}
+    for name in args.model.model_fields:
+        if name != "kind" and hasattr(args, name):
+            spec[name] = _cli_value(getattr(args, name))
+    try:
+        with _client(args) as client:
+            job = client.submit(spec)
+            if not args.wait:
+                if args.json:
+                    _print_json(job)
+                else:
+                    print(job["id"])
+                return 0
+            print(f"job {job['id']} queued", file=sys.stderr)
+            job = _follow(client, job["id"])
+            result = client.result(job["id"]) if job["state"] == "done" else None
+    except ServiceError as exc:
+        return _fail(exc, "submit")
+    except KeyboardInterrupt:
+        if job is not None:
+            print(f"\nstopped waiting; the job continues on the service "
+                  f"(`dibble cancel {job['id']}` stops it)", file=sys.stderr)
+        return 130
+    if args.json:
+        _print_json({"job": job, "result": result})
+    elif job["state"] == "done":
+        print(f"job {job['id']} done")
+        for key, value in (result or {}).items():
+            print(f"  {key}: {json.dumps(value) if isinstance(value, (dict, list)) else value}")
+    else:
+        print(f"job {job['id']} {job['state']}: {job['error'] or job['stage']}", file=sys.stderr)
+    return 0 if job["state"] == "done" else 1
+
+
+def _follow(client, job_id: str) -> dict:
+    """Poll a job with a live tqdm progress bar (on stderr) until it ends."""
+    from tqdm import tqdm
+
+    with tqdm(total=100, unit="%", file=sys.stderr, dynamic_ncols=True,
+              bar_format="{desc} {percentage:3.0f}%|{bar}| {elapsed}{postfix}") as bar:
+        def update(job: dict) -> None:
+            bar.n = round(100 * job["progress"], 1)
+            bar.set_description_str(f"{job['state']}: {job['stage'] or '...'}"[:50])
+            eta = job.get("eta_s")
+            bar.set_postfix_str(f"ETA {eta:.0f} s" if eta is not None else "")
+            bar.refresh()
+
+        return client.wait(job_id, poll_s=0.5, on_update=update)
+
+
+def _job_line(job: dict) -> str:
+    return (f"{job['id']:<12}  {job['kind']:<11}  {job['state']:<9}  "
+            f"{100 * job['progress']:5.1f}%  {job['timings']['created_at'][:19]}  "
+            f"{(job['error'] or job['stage'])[:60]}")
+
+
+def cmd_jobs(args: argparse.Namespace) -> int:
+    from service.client import ServiceError
+
+    try:
+        with _client(args) as client:
+            jobs = client.jobs(state=args.state, kind=args.kind, limit=args.limit)
+    except ServiceError as exc:
+        return _fail(exc, "jobs")
+    if args.json:
+        _print_json(jobs)
+    else:
+        print(f"{'ID':<12}  {'KIND':<11}  {'STATE':<9}  {'PROG':>6}  {'CREATED (UTC)':<19}  "
+              "STAGE / ERROR")
+        for job in jobs:
+            print(_job_line(job))
+    return 0
+
+
+def _show(job: dict) -> None:
+    t = job["timings"]
+    print(f"job {job['id']} ({job['kind']}): {job['state']}, {100 * job['progress']:.1f}%"
+          f"{', ETA %.0f s' % job['eta_s'] if job.get('eta_s') is not None else ''}")
+    print(f"  stage:    {job['stage']}")
+    if job["error"]:
+        print(f"  error:    {job['error']}")
+    print(f"  spec:     {json.dumps(job['spec'])}")
+    print(f"  created:  {t['created_at']}  started: {t['started_at']}  "
+          f"finished: {t['finished_at']}")
+    print(f"  attempts: {job['attempts']}  run time: {t['run_time_s']} s")
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from service.client import ServiceError
+
+    try:
+        with _client(args) as client:
+            job = client.job(args.id)
+    except ServiceError as exc:
+        return _fail(exc, "status")
+    _print_json(job) if args.json else _show(job)
+    return 0
+
+
+def cmd_cancel(args: argparse.Namespace) -> int:
+    from service.client import ServiceError
+
+    try:
+        with _client(args) as client:
+            job = client.cancel(args.id)
+    except ServiceError as exc:
+        return _fail(exc, "cancel")
+    if args.json:
+        _print_json(job)
+    else:
+        print(f"job {job['id']}: {job['state']}"
+              f"{' (stopping)' if job['state'] == 'running' else ''}")
+    return 0
+
+
+def cmd_fetch(args: argparse.Namespace) -> int:
+    from service.client import ServiceError
+
+    try:
+        with _client(args) as client:
+            paths = client.fetch(args.id, args.out)
+    except ServiceError as exc:
+        return _fail(exc, "fetch")
+    if args.json:
+        _print_json([str(p) for p in paths])
+    else:
+        for path in paths:
+            print(path)
+    return 0
+
+
+# -- server commands ----------------------------------------------------------------
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.app import ServiceConfig, create_app
+    from service.auth import token_from_env
+    from worker.executors import make_executor
+
+    make_executor(args.executor)  # raises ValueError on a malformed --executor
+    if not _is_loopback(args.host) and token_from_env() is None and not args.insecure:
+        raise ValueError(f"refusing to serve on {args.host} without DIBBLE_TOKEN: set it "
+                         "(clients then send it) or pass --insecure")
+    if args.workers is not None and args.workers < 0:
+        raise ValueError("--workers must be >= 0")
+    config = ServiceConfig(data_dir=args.data, workers=args.workers, executor=args.executor,
+                           max_queued=args.max_queued)
+    app = create_app(config)
+    print(f"dibble: serving on http://{args.host}:{args.port} (docs at /docs), data in "
+          f"{Path(args.data).resolve()}", file=sys.stderr)
+    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
+    return 0
+
+
+def cmd_worker(args: argparse.Namespace) -> int:
+    from worker.executors import make_executor
+    from worker.pool import WorkerConfig, WorkerPool
+
+    make_executor(args.executor)
+    if args.processes < 1:
+        raise ValueError("--processes must be >= 1")
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    pool = WorkerPool(WorkerConfig(data_dir=args.data, executor=args.executor),
+                      n=args.processes, mode="process").start()
+    print(f"dibble worker: {args.processes} process(es) on {Path(args.data).resolve()}; "
+          "Ctrl-C stops (running jobs go back to the queue)", file=sys.stderr)
+    try:
+        while not stop.wait(1.0):
+            pass
+    finally:
+        pool.stop()
+    return 0

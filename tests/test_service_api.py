@@ -1,0 +1,300 @@
+"""HTTP API with in-process (thread) workers."""
+import json
+import random
+import sys
+import types
+
+import pytest
+from fastapi.testclient import TestClient
+
+import dibble_testkit as kit
+from service.app import ServiceConfig, create_app
+from worker.tasks import BUILTIN_RUNNERS
+
+FINAL = ("done", "failed", "cancelled")
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+def make_client(tmp_path, **overrides):
+    config = dict(data_dir=tmp_path / "data", workers=1, worker_mode="thread", token=None,
+                  **kit.FAST)
+    config.update(overrides)
+    return TestClient(create_app(ServiceConfig(**config)))
+
+
+@pytest.fixture
+def client(tmp_path):
+    with make_client(tmp_path) as c:
+        yield c
+
+
+@pytest.fixture
+def idle(tmp_path):
+    """A service without workers: jobs stay queued."""
+    with make_client(tmp_path / "idle", workers=0) as c:
+        yield c
+
+
+def submit(client, **body):
+    r = client.post("/jobs", json=body)
+    assert r.status_code == 202, r.text
+    return r.json()["id"]
+
+
+def wait_state(client, job_id, states=FINAL, timeout=15):
+    return kit.wait_for(lambda: (j := client.get(f"/jobs/{job_id}").json())["state"] in states
+                        and j, timeout=timeout, what=f"job {job_id} to reach {states}")
+
+
+def test_submit_run_and_fetch(client):
+    r = client.post("/jobs", json={"kind": "count", "steps": 4})
+    assert r.status_code == 202 and r.headers["location"] == f"/jobs/{r.json()['id']}"
+    job_id = r.json()["id"]
+    job = wait_state(client, job_id)
+    assert job["state"] == "done" and job["progress"] == 1.0 and job["attempts"] == 1
+    assert job["timings"]["run_time_s"] >= 0 and job["timings"]["finished_at"]
+    result = client.get(f"/jobs/{job_id}/result").json()
+    assert result["count"] == 4 and result["resumed_from"] == 0
+    assert result["ratio"] is None  # NaN in the summary is served as null
+    names = [f["name"] for f in client.get(f"/jobs/{job_id}/files").json()["files"]]
+    assert names == ["count.json", "notes.txt"]  # no checkpoint folder, no temporaries
+    r = client.get(f"/jobs/{job_id}/files/count.json")
+    assert r.status_code == 200 and r.json() == {"count": 4}
+    assert [j["id"] for j in client.get("/jobs", params={"state": "done"}).json()["jobs"]] \
+        == [job_id]
+    assert client.get("/jobs", params={"kind": "aor"}).json()["jobs"] == []
+
+
+def test_progress_stage_and_eta_while_running(client):
+    job_id = submit(client, kind="count", steps=60, delay_s=0.05)
+    job = kit.wait_for(lambda: (j := client.get(f"/jobs/{job_id}").json())["progress"] > 0.1
+                       and j, what="progress")
+    assert job["state"] == "running" and job["stage"].startswith("step ")
+    assert job["eta_s"] is not None and 0 < job["eta_s"] < 10
+    assert job["worker"]
+    client.post(f"/jobs/{job_id}/cancel")
+
+
+def test_runner_exception_fails_the_job_with_its_message(client):
+    job = wait_state(client, submit(client, kind="count", steps=5, fail_at=3))
+    assert job["state"] == "failed"
+    assert job["error"] == "blow-up at step 3: particle speed exceeded 1e3 m/s"
+    r = client.get(f"/jobs/{job['id']}/result")
+    assert r.status_code == 409 and "blow-up" in r.json()["detail"]
+
+
+def test_missing_runner_module_fails_clearly(client):
+    job = wait_state(client, submit(client, kind="ghost"))
+    assert job["state"] == "failed"
+    assert job["error"].startswith("kind ghost is not available in this installation")
+
+
+def test_builtin_kinds_point_at_the_agreed_modules():
+    assert BUILTIN_RUNNERS == {
+        "aor": "dem.experiments.angle_of_repose:run_aor_job",
+        "press": "dem.experiments.pressing:run_press_job",
+        "press-grid": "dem.experiments.pressing:run_press_grid_job",
+        "calibration": "dem.calibration.campaign:run_calibration_job",
+        "diagnosis": "dem.diagnosis:run_diagnosis_job",
+        "settle": "dem.demo:run_settle_job",
+    }
+
+
+def test_runner_gets_the_executor(tmp_path):
+    with make_client(tmp_path, executor="inline") as c:
+        job = wait_state(c, submit(c, kind="fan", values=[1, 2, 3]))
+        assert c.get(f"/jobs/{job['id']}/result").json() == {
+            "squares": [1.0, 4.0, 9.0], "executor": "InlineExecutor"}
+
+
+def test_cancel_queued_running_and_finished(client, idle):
+    queued = submit(idle, kind="count")
+    r = idle.post(f"/jobs/{queued}/cancel")
+    assert r.status_code == 200 and r.json()["state"] == "cancelled"
+    assert idle.post(f"/jobs/{queued}/cancel").status_code == 409
+
+    job_id = submit(client, kind="count", steps=500, delay_s=0.02)
+    wait_state(client, job_id, states=("running",))
+    r = client.post(f"/jobs/{job_id}/cancel")
+    assert r.json()["cancel_requested"]
+    job = wait_state(client, job_id, timeout=3)
+    assert job["state"] == "cancelled" and job["progress"] < 1
+
+
+def test_not_found(client):
+    for method, path in [("get", "/jobs/nope"), ("post", "/jobs/nope/cancel"),
+                         ("get", "/jobs/nope/result"), ("get", "/jobs/nope/files"),
+                         ("get", "/jobs/nope/files/run.h5"), ("get", "/jobs/..%2F..%2Fetc")]:
+        r = getattr(client, method)(path)
+        assert r.status_code == 404, (path, r.text)
+
+
+def test_result_of_unfinished_job_is_409(idle):
+    job_id = submit(idle, kind="count")
+    r = idle.get(f"/jobs/{job_id}/result")
+    assert r.status_code == 409 and "queued" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"kind": "press", "depth_mm": 50, "speed_mm_s": 6}, "depth_mm"),
+    ({"kind": "press", "depth_mm": 5, "speed_mm_s": -1}, "speed_mm_s"),
+    ({"kind": "aor", "fidelity": "ultra"}, "fidelity"),
+    ({"kind": "teleport"}, "kind"),
+    ({"kind": "settle", "n_particles": 10**9}, "n_particles"),
+    ([], "body"),
+])
+def test_invalid_spec_is_422_naming_the_field(idle, body, field):
+    r = idle.post("/jobs", json=body)
+    assert r.status_code == 422
+    detail = r.json()["detail"]
+    assert field in [d["field"] for d in detail]
+    assert r.json()["message"].startswith(field)
+    assert idle.get("/jobs").json()["jobs"] == []
+
+
+def test_malformed_requests_are_4xx(idle):
+    r = idle.post("/jobs", content=b"{not json", headers={"content-type": "application/json"})
+    assert r.status_code == 422 and "not valid JSON" in r.json()["message"]
+    assert idle.post("/jobs", content=b"\xff\xfe").status_code == 422
+    assert idle.post("/jobs", content=b"x" * 70_000).status_code == 413
+    r = idle.get("/jobs", params={"state": "sleeping"})
+    assert r.status_code == 422 and "queued, running" in r.json()["message"]
+    assert idle.get("/jobs", params={"kind": "nope"}).status_code == 422
+    assert idle.get("/jobs", params={"limit": 0}).status_code == 422
+
+
+def test_service_limits(tmp_path):
+    with make_client(tmp_path, workers=0, max_particles=1000, max_sim_time_s=0.5,
+                     max_queued=2) as c:
+        r = c.post("/jobs", json={"kind": "settle", "n_particles": 2000})
+        assert r.status_code == 422 and "limit of 1000 particles" in r.json()["message"]
+        r = c.post("/jobs", json={"kind": "settle", "sim_time_s": 1.0})
+        assert r.status_code == 422 and r.json()["detail"][0]["field"] == "sim_time_s"
+        submit(c, kind="count")
+        submit(c, kind="count")
+        r = c.post("/jobs", json={"kind": "count"})
+        assert r.status_code == 429 and "queue is full" in r.json()["detail"]
+        assert r.headers["retry-after"]
+
+
+def test_file_names_cannot_leave_the_job_folder(client, tmp_path):
+    job_id = submit(client, kind="count", steps=1)
+    wait_state(client, job_id)
+    job_dir = tmp_path / "data" / "jobs" / job_id
+    (job_dir / ".hidden").write_text("secret")
+    (job_dir / "run.h5.partial").write_text("half")
+    (tmp_path / "outside.txt").write_text("secret")
+    (job_dir / "link.txt").symlink_to(tmp_path / "outside.txt")
+    # (a bare ".." is resolved by the HTTP client itself, to /jobs/{id})
+    for name in ["..%2F..%2Fdibble.sqlite3", "../../dibble.sqlite3", "%2e%2e",
+                 ".hidden", "run.h5.partial", "link.txt", "%2Fetc%2Fpasswd", "checkpoint",
+                 "..%5C..%5Cdibble.sqlite3", "count.json%00.png"]:
+        r = client.get(f"/jobs/{job_id}/files/{name}")
+        assert r.status_code == 404, (name, r.status_code)
+        assert b"secret" not in r.content and b"SQLite" not in r.content
+    names = [f["name"] for f in client.get(f"/jobs/{job_id}/files").json()["files"]]
+    assert names == ["count.json", "notes.txt"]
+
+
+def test_token_auth(tmp_path):
+    with make_client(tmp_path, workers=0, token="s3cret") as c:
+        assert c.get("/health").status_code == 200
+        assert c.get("/health").json()["auth_required"] is True
+        for path in ["/jobs", "/jobs/x", "/parameter-sets", "/reference-data"]:
+            r = c.get(path)
+            assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+        assert c.post("/jobs", json={"kind": "count"}).status_code == 401
+        wrong = {"Authorization": "Bearer guess"}
+        assert c.get("/jobs", headers=wrong).status_code == 401
+        assert c.get("/jobs", headers={"Authorization": "Basic czNjcmV0"}).status_code == 401
+        right = {"Authorization": "Bearer s3cret"}
+        assert c.get("/jobs", headers=right).status_code == 200
+        assert c.post("/jobs", json={"kind": "count"}, headers=right).status_code == 202
+
+
+def test_token_from_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("DIBBLE_TOKEN", "env-token")
+    config = ServiceConfig(data_dir=tmp_path, workers=0)
+    with TestClient(create_app(config)) as c:
+        assert c.get("/jobs").status_code == 401
+        assert c.get("/jobs", headers={"Authorization": "Bearer env-token"}).status_code == 200
+
+
+def test_parameter_sets(idle, monkeypatch):
+    monkeypatch.setitem(sys.modules, "dem.parameter_sets", None)  # import fails
+    r = idle.get("/parameter-sets")
+    assert r.status_code == 503 and "not available" in r.json()["detail"]
+    stub = types.ModuleType("dem.parameter_sets")
+    stub.list_parameter_sets = lambda: [{"name": "xia2025", "factors": {"G": 0.4279}}]
+    monkeypatch.setitem(sys.modules, "dem.parameter_sets", stub)
+    assert idle.get("/parameter-sets").json() == [{"name": "xia2025", "factors": {"G": 0.4279}}]
+
+
+def test_reference_data(tmp_path):
+    empty = tmp_path / "none"
+    with make_client(tmp_path, workers=0, reference_dir=empty) as c:
+        r = c.get("/reference-data")
+        assert r.status_code == 503 and "not installed" in r.json()["detail"]
+    ref = tmp_path / "ref"
+    ref.mkdir()
+    (ref / "pressing_measured.csv").write_text("depth_mm,speed_mm_s,ZE_mm\n5,4,2.412\n")
+    with make_client(tmp_path, workers=0, reference_dir=ref) as c:
+        data = c.get("/reference-data").json()["datasets"]
+        assert data["pressing_measured"]["rows"] == [
+            {"depth_mm": 5, "speed_mm_s": 4, "ZE_mm": 2.412}]
+        r = c.get("/reference-data/pressing_measured.csv")
+        assert r.status_code == 200 and r.text.startswith("depth_mm,")
+        assert c.get("/reference-data/..%2Fsecret").status_code == 404
+        assert c.get("/reference-data/other").status_code == 404
+
+
+def test_jobs_survive_a_restart(tmp_path):
+    with make_client(tmp_path, workers=0) as c:
+        keep = submit(c, kind="count", steps=3)
+        dropped = submit(c, kind="count")
+        c.post(f"/jobs/{dropped}/cancel")
+    with make_client(tmp_path) as c:
+        assert {j["id"] for j in c.get("/jobs").json()["jobs"]} == {keep, dropped}
+        assert wait_state(c, keep)["state"] == "done"
+        assert c.get(f"/jobs/{dropped}").json()["state"] == "cancelled"
+
+
+def test_stopping_the_service_requeues_a_running_job_which_then_resumes(tmp_path):
+    with make_client(tmp_path) as c:
+        job_id = submit(c, kind="count", steps=80, delay_s=0.03)
+        kit.wait_for(lambda: c.get(f"/jobs/{job_id}").json()["progress"] > 0.2,
+                     what="progress")
+    with make_client(tmp_path, workers=0) as c:
+        job = c.get(f"/jobs/{job_id}").json()
+        assert job["state"] == "queued" and job["stage"] == "re-queued: worker stopped"
+    with make_client(tmp_path) as c:
+        job = wait_state(c, job_id)
+        result = c.get(f"/jobs/{job_id}/result").json()
+        assert job["state"] == "done" and 0 < result["resumed_from"] < 80
+
+
+def test_health_and_docs(client):
+    health = client.get("/health").json()
+    assert health["status"] == "ok" and health["workers"]["alive"] == 1
+    assert client.get("/docs").status_code == 200
+    schema = client.get("/openapi.json").json()
+    body = schema["paths"]["/jobs"]["post"]["requestBody"]["content"]["application/json"]
+    assert body["schema"]["discriminator"]["propertyName"] == "kind"
+    assert "PressSpec" in schema["components"]["schemas"]
+
+
+def test_random_bodies_never_cause_a_server_error(idle):
+    rng = random.Random(7)
+    junk = [None, True, -1, 0, 1e308, -1e-9, "", "x" * 300, "../../etc", [], {}, [1, "a"],
+            {"factors": {"A": "high"}}, {"factors": {"G": 1e9}}, 2**70]
+    fields = ["kind", "depth_mm", "speed_mm_s", "params", "fidelity", "seed", "n_particles",
+              "sim_time_s", "depths_mm", "target", "measured", "effects", "steps"]
+    kinds = ["aor", "press", "press-grid", "calibration", "diagnosis", "settle", "count", "?"]
+    for _ in range(150):
+        body = {"kind": rng.choice(kinds)}
+        for name in rng.sample(fields, rng.randint(0, 4)):
+            body[name] = rng.choice(junk)
+        r = idle.post("/jobs", content=json.dumps(body))
+        assert r.status_code in (202, 422, 429), (body, r.text)
+        if r.status_code == 422:
+            assert all(d["field"] and d["msg"] for d in r.json()["detail"])
