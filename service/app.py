@@ -294,9 +294,15 @@ def _job_routes(api: APIRouter, config: ServiceConfig, store: JobStore) -> None:
 
         Answers 202 with the job (its ``id`` and links); a full queue answers 429.
         """
-        body = await request.body()
-        if len(body) > config.max_body_bytes:
-            raise HTTPException(413, detail=f"request body over {config.max_body_bytes} bytes")
+        too_large = HTTPException(413, detail=f"request body over {config.max_body_bytes} bytes")
+        declared = request.headers.get("content-length", "")
+        if declared.isdigit() and int(declared) > config.max_body_bytes:
+            raise too_large
+        body = b""
+        async for chunk in request.stream():
+            body += chunk
+            if len(body) > config.max_body_bytes:
+                raise too_large
         try:
             data = json.loads(body)
         except (ValueError, UnicodeDecodeError) as exc:

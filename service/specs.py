@@ -159,6 +159,16 @@ def validate_params(value: Any) -> str | dict:
     if not isinstance(value, dict):
         raise ValueError("must be a set name (string) or a parameter-set object")
     _check_json_value(value)
+    try:  # the library's own check, when installed, knows every key and range
+        from dem.parameter_sets import load_parameters
+    except ImportError:
+        load_parameters = None
+    if load_parameters is not None:
+        try:
+            load_parameters(value)
+        except Exception as exc:
+            raise ValueError(str(exc).removeprefix("params: ")) from None
+        return value
     factors = value.get("factors", {})
     if not isinstance(factors, dict):
         raise ValueError('"factors" must be an object {"A".."G": number}')

@@ -239,6 +239,10 @@ class JobStore:
     def claim(self, owner: str, lease_s: float, kinds: list[str] | None = None) -> dict | None:
         """Atomically take the oldest queued job (re-queuing expired leases first)."""
         now = time.time()
+        with self._connect() as db:  # cheap read first: idle workers take no write lock
+            if db.execute("SELECT 1 FROM jobs WHERE state='queued' OR (state='running' AND"
+                          " lease_expires < ?) LIMIT 1", (now,)).fetchone() is None:
+                return None
         with self._transaction() as db:
             self.requeue_expired(db)
             sql, args = "SELECT id FROM jobs WHERE state='queued'", []

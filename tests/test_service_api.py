@@ -157,6 +157,8 @@ def test_malformed_requests_are_4xx(idle):
     assert r.status_code == 422 and "not valid JSON" in r.json()["message"]
     assert idle.post("/jobs", content=b"\xff\xfe").status_code == 422
     assert idle.post("/jobs", content=b"x" * 70_000).status_code == 413
+    chunked = iter([b"x" * 40_000, b"x" * 40_000])  # no Content-Length
+    assert idle.post("/jobs", content=chunked).status_code == 413
     r = idle.get("/jobs", params={"state": "sleeping"})
     assert r.status_code == 422 and "queued, running" in r.json()["message"]
     assert idle.get("/jobs", params={"kind": "nope"}).status_code == 422

@@ -9,6 +9,10 @@ started with ``spawn``) or threads of the calling process (for tests). A worker
 process that dies is replaced and its lease ended, so its job is re-queued and
 resumes from its checkpoint folder. A runner that ignores a cancel for
 ``cancel_grace_s`` is stopped by ending its worker process.
+
+The heartbeat is a thread beside the runner, so a runner must not hold the GIL
+for longer than a lease (``lease_s``, 30 s by default) in one call; Numba
+kernels called step by step, or compiled with ``nogil=True``, are fine.
 """
 from __future__ import annotations
 
