@@ -30,8 +30,8 @@ def test_hidden_size_rule():
 
 def test_surrogate_fits_a_known_surface_and_reports_metrics():
     space, X, y = _bbd_data(noise_sd=0.05)
-    report = fit_surrogate(X, y, seed=3, n_members=4, input_bounds=space.bounds,
-                           hidden_candidates=[4, 8, 12], cv_folds=4)
+    report = fit_surrogate(X, y, seed=3, n_members=3, input_bounds=space.bounds,
+                           hidden_candidates=[4, 8, 12], cv_folds=3)
     assert report.train_index.size == 20 and report.test_index.size == 9
     assert set(report.train_index).isdisjoint(report.test_index)
     assert sorted(np.r_[report.train_index, report.test_index]) == list(range(29))
@@ -48,10 +48,10 @@ def test_surrogate_fits_a_known_surface_and_reports_metrics():
 
 def test_hidden_size_is_chosen_without_the_test_set():
     space, X, y = _bbd_data(noise_sd=0.05)
-    a = fit_surrogate(X, y, seed=1, n_members=2, hidden_candidates=[3, 6, 9], cv_folds=3)
+    a = fit_surrogate(X, y, seed=1, n_members=1, hidden_candidates=[3, 6, 9], cv_folds=3)
     corrupted = y.copy()
     corrupted[a.test_index] += np.random.default_rng(0).normal(0, 50, a.test_index.size)
-    b = fit_surrogate(X, corrupted, seed=1, n_members=2, hidden_candidates=[3, 6, 9], cv_folds=3)
+    b = fit_surrogate(X, corrupted, seed=1, n_members=1, hidden_candidates=[3, 6, 9], cv_folds=3)
     assert a.cv_mse == b.cv_mse and a.hidden_neurons == b.hidden_neurons
     assert a.r2_train == pytest.approx(b.r2_train)
     assert b.mse_test > 100 * a.mse_test

@@ -1,0 +1,828 @@
+"""The calibration campaign: PB -> steepest ascent -> BBD -> surrogate -> GA -> verification.
+
+One campaign is one HDF5 file holding the configuration, every stage's design, every
+run's spec, seed and result, every fitted model's metrics and the final answer.
+
+Resuming: re-running a campaign on its file reuses the stored designs and results, so a
+finished run is never recomputed; runs that failed are retried. Each finished run is
+written to the file as soon as it arrives, by copy-on-write: the file is copied to a
+temporary name, updated, flushed to disk and renamed over the original (an atomic
+replace), so a campaign killed at any moment leaves the last complete file behind and
+loses no finished run. Campaign files are small (tens of kB per hundred runs), so the copy
+is cheap next to a DEM run.
+
+Runs go through an executor (:class:`InProcessExecutor`, :class:`PoolExecutor`): it takes
+run specs, plain dicts ``{"run_id", "stage", "run", "replicate", "factors", "seed"}``,
+and yields one result dict ``{"run_id", "value", "error", "elapsed_s"}`` per run as runs
+complete. The response is any picklable callable ``response(factors: dict, seed: int) ->
+float`` (the angle-of-repose DEM experiment in production, :class:`SyntheticResponse` in
+tests).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, fields
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable, Iterable, Iterator, Mapping, Protocol
+
+import numpy as np
+
+from .designs import Design, box_behnken, derive_seed, plackett_burman, replicate_runs, \
+    select_next_range, steepest_ascent, STEEPEST_MODES
+from .factors import FactorSpace, reference_factors
+
+FORMAT_NAME = "dibble-calibration-campaign"
+FORMAT_VERSION = 1
+
+# Stage keys feed the seed derivation, so each stage's replicates get their own seeds.
+_STAGE_KEYS = {"pb": 1, "steepest": 2, "bbd": 3, "verify": 4}
+
+ProgressCallback = Callable[[str, int, int, "float | None"], None]
+Response = Callable[[dict, int], float]
+
+
+# --------------------------------------------------------------------------- responses
+
+@dataclass
+class SyntheticResponse:
+    """A smooth analytic stand-in for the angle of repose (degrees), for tests and demos.
+
+    In coded units u of the reference factors (Table 1 levels, missing factors at their
+    midpoint): y = 35 + 0.05 uA + 2.0 uB - 1.5 uC + 0.03 uD + 1.2 uE - 0.02 uF + 5.0 uG
+    - 1.5 uG^2 + 0.15 uB uG, plus Gaussian noise of ``noise_sd`` drawn from ``seed``.
+    B, C, E and G dominate, as in the reference's screening; the G^2 and B*G terms give
+    the surrogate something to learn. Not a physical model.
+    """
+
+    noise_sd: float = 0.3
+    intercept: float = 35.0
+    linear: dict = field(default_factory=lambda: {
+        "A": 0.05, "B": 2.0, "C": -1.5, "D": 0.03, "E": 1.2, "F": -0.02, "G": 5.0})
+    quadratic: dict = field(default_factory=lambda: {"G": -1.5})
+    interactions: dict = field(default_factory=lambda: {"B*G": 0.15})
+
+    def coded(self, factors: Mapping[str, float]) -> dict[str, float]:
+        space = reference_factors()
+        return {f.name: float(f.encode(factors.get(f.name, f.midpoint))) for f in space}
+
+    def mean(self, factors: Mapping[str, float]) -> float:
+        """The noise-free response."""
+        u = self.coded(factors)
+        y = self.intercept + sum(c * u[n] for n, c in self.linear.items())
+        y += sum(c * u[n] ** 2 for n, c in self.quadratic.items())
+        for term, c in self.interactions.items():
+            a, b = term.split("*")
+            y += c * u[a] * u[b]
+        return float(y)
+
+    def __call__(self, factors: Mapping[str, float], seed: int) -> float:
+        noise = np.random.default_rng(int(seed)).normal(0.0, self.noise_sd) if self.noise_sd else 0.0
+        return self.mean(factors) + float(noise)
+
+
+# --------------------------------------------------------------------------- executors
+
+def execute_run(response: Response, spec: Mapping) -> dict:
+    """Run one spec, never raising: a failure comes back as ``error`` text."""
+    start = time.perf_counter()
+    try:
+        value = float(response(dict(spec["factors"]), int(spec["seed"])))
+        if not math.isfinite(value):
+            raise ValueError(f"response returned a non-finite value {value!r}")
+        return {"run_id": spec["run_id"], "value": value, "error": None,
+                "elapsed_s": time.perf_counter() - start}
+    except Exception as exc:  # a crashed run is recorded and retried on resume
+        return {"run_id": spec["run_id"], "value": None,
+                "error": f"{type(exc).__name__}: {exc}", "elapsed_s": time.perf_counter() - start}
+
+
+class Executor(Protocol):
+    """Runs specs and yields one result dict per spec, in completion order."""
+
+    max_workers: int
+
+    def run(self, specs: list[dict], response: Response) -> Iterator[dict]: ...
+
+
+class InProcessExecutor:
+    """Runs every spec in this process, one after the other (tests, debugging)."""
+
+    max_workers = 1
+
+    def run(self, specs: list[dict], response: Response) -> Iterator[dict]:
+        for spec in specs:
+            yield execute_run(response, spec)
+
+
+class PoolExecutor:
+    """Runs specs on a ``concurrent.futures.ProcessPoolExecutor`` (the default).
+
+    ``response`` must be picklable (a module-level function or an instance of a
+    module-level class). Worker processes are started with ``spawn`` so they do not
+    inherit threads or open HDF5 handles. A worker that dies (e.g. killed by the OS)
+    turns its runs into errors, which a resumed campaign retries.
+    """
+
+    def __init__(self, max_workers: int | None = None, start_method: str = "spawn"):
+        self.max_workers = int(max_workers or max(1, (os.cpu_count() or 2) - 1))
+        if self.max_workers < 1:
+            raise ValueError(f"max_workers must be >= 1, got {max_workers}")
+        self.start_method = start_method
+
+    def run(self, specs: list[dict], response: Response) -> Iterator[dict]:
+        import multiprocessing
+
+        if not specs:
+            return
+        context = multiprocessing.get_context(self.start_method)
+        pool = ProcessPoolExecutor(max_workers=min(self.max_workers, len(specs)), mp_context=context)
+        try:
+            futures = {pool.submit(execute_run, response, spec): spec for spec in specs}
+            for future in as_completed(futures):
+                spec = futures[future]
+                try:
+                    yield future.result()
+                except BrokenProcessPool as exc:
+                    yield {"run_id": spec["run_id"], "value": None,
+                           "error": f"worker process died: {exc}", "elapsed_s": float("nan")}
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+# --------------------------------------------------------------------------- configuration
+
+@dataclass
+class CampaignConfig:
+    """Every setting of a campaign; defaults follow the reference (Xia et al. 2025)."""
+
+    target: float = 32.86
+    factors: list = field(default_factory=lambda: reference_factors().to_list())
+    seed: int = 0
+    pb_replicates: int = 3
+    p_threshold: float = 0.1
+    top_k: int | None = None
+    min_factors: int = 3
+    steepest_mode: str = "equal-steps"
+    steepest_levels: int = 6
+    steepest_replicates: int = 3
+    bbd_center: int = 5
+    bbd_replicates: int = 1
+    test_fraction: float = 0.3
+    ensemble_members: int = 8
+    cv_folds: int = 5
+    hidden_candidates: list | None = None
+    ga_population: int = 20
+    ga_generations: int = 100
+    ga_selection: float = 0.8
+    ga_crossover: float = 0.4
+    ga_mutation: float = 0.2
+    ga_tolerance: float = 0.1
+    ga_restarts: int = 5
+    verify_replicates: int = 3
+    verify_tolerance: float = 0.5
+    max_refinements: int = 0
+    max_runs: int | None = None
+    fidelity: str = "standard"
+    response_name: str = ""
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def space(self) -> FactorSpace:
+        return FactorSpace.from_list(self.factors)
+
+    def validate(self) -> None:
+        def check(name, ok, allowed):
+            if not ok:
+                raise ValueError(f"{name} must be {allowed}, got {getattr(self, name)!r}")
+        if isinstance(self.factors, FactorSpace):
+            self.factors = self.factors.to_list()
+        check("target", isinstance(self.target, (int, float)) and math.isfinite(self.target),
+              "a finite number")
+        space = self.space
+        for name in ("pb_replicates", "steepest_replicates", "bbd_replicates", "verify_replicates"):
+            check(name, int(getattr(self, name)) >= 1, ">= 1")
+        check("p_threshold", 0 < float(self.p_threshold) < 1, "in (0, 1)")
+        if self.top_k is not None:
+            check("top_k", 1 <= int(self.top_k) <= len(space), f"between 1 and {len(space)}")
+        check("min_factors", 3 <= int(self.min_factors) <= len(space),
+              f"between 3 and {len(space)} (Box-Behnken needs 3 factors)")
+        check("steepest_mode", self.steepest_mode in STEEPEST_MODES, " or ".join(STEEPEST_MODES))
+        check("steepest_levels", int(self.steepest_levels) >= 3, ">= 3")
+        check("bbd_center", int(self.bbd_center) >= 0, ">= 0")
+        check("test_fraction", 0 < float(self.test_fraction) < 1, "in (0, 1)")
+        check("ensemble_members", int(self.ensemble_members) >= 1, ">= 1")
+        check("cv_folds", int(self.cv_folds) >= 2, ">= 2")
+        check("ga_population", int(self.ga_population) >= 4, ">= 4")
+        check("ga_generations", int(self.ga_generations) >= 1, ">= 1")
+        for name in ("ga_selection", "ga_crossover", "ga_mutation"):
+            check(name, 0 <= float(getattr(self, name)) <= 1, "in [0, 1]")
+        check("ga_tolerance", float(self.ga_tolerance) > 0, "> 0")
+        check("ga_restarts", int(self.ga_restarts) >= 1, ">= 1")
+        check("verify_tolerance", float(self.verify_tolerance) > 0, "> 0")
+        check("max_refinements", int(self.max_refinements) >= 0, ">= 0")
+        if self.max_runs is not None:
+            check("max_runs", int(self.max_runs) >= 1, ">= 1")
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), sort_keys=True)
+
+    @classmethod
+    def from_json(cls, text: str) -> "CampaignConfig":
+        data = json.loads(text)
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+
+# Budget presets per fidelity. `quick` is for smoke tests; `standard` is the reference.
+FIDELITY_PRESETS: dict[str, dict] = {
+    "quick": dict(pb_replicates=1, steepest_replicates=1, bbd_center=3, ensemble_members=4,
+                  cv_folds=3, hidden_candidates=[3, 6, 9], ga_generations=40,
+                  verify_replicates=1),
+    "standard": {},
+}
+
+
+def config_for_fidelity(fidelity: str, **overrides) -> CampaignConfig:
+    """A :class:`CampaignConfig` with the preset of ``fidelity`` and ``overrides``."""
+    if fidelity not in FIDELITY_PRESETS:
+        raise ValueError(f"fidelity must be one of {', '.join(FIDELITY_PRESETS)}, got {fidelity!r}")
+    settings = dict(FIDELITY_PRESETS[fidelity])
+    settings.update({k: v for k, v in overrides.items() if v is not None})
+    return CampaignConfig(fidelity=fidelity, **settings)
+
+
+# --------------------------------------------------------------------------- storage
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def _jsonable(value):
+    """Convert numpy scalars/arrays and NaN/inf into plain JSON-friendly values."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    return value
+
+
+def dumps(value) -> str:
+    return json.dumps(_jsonable(value), sort_keys=True)
+
+
+class CampaignStore:
+    """The campaign HDF5 file, updated by atomic copy-on-write transactions."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+
+    def exists(self) -> bool:
+        return self.path.exists()
+
+    @contextmanager
+    def read(self):
+        import h5py
+
+        with h5py.File(self.path, "r") as handle:
+            yield handle
+
+    @contextmanager
+    def write(self):
+        """Open a copy for writing; on success it atomically replaces the file."""
+        import h5py
+
+        if self.tmp_path.exists():
+            self.tmp_path.unlink()
+        if self.path.exists():
+            shutil.copyfile(self.path, self.tmp_path)
+        try:
+            with h5py.File(self.tmp_path, "a") as handle:
+                yield handle
+                handle.flush()
+            with open(self.tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(self.tmp_path, self.path)
+            try:
+                dir_fd = os.open(self.path.parent, os.O_RDONLY)
+                try:
+                    os.fsync(dir_fd)
+                finally:
+                    os.close(dir_fd)
+            except OSError:  # pragma: no cover - platforms without directory fsync
+                pass
+        except BaseException:
+            if self.tmp_path.exists():
+                self.tmp_path.unlink()
+            raise
+
+    @contextmanager
+    def lock(self):
+        """Hold an exclusive lock so two processes never drive the same campaign."""
+        import fcntl
+
+        lock_path = self.path.with_name(self.path.name + ".lock")
+        with open(lock_path, "a+") as fh:
+            try:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise RuntimeError(f"campaign {self.path} is being run by another process") from None
+            try:
+                yield
+            finally:
+                fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
+def _json_attr(group, name, default=None):
+    if name not in group.attrs:
+        return default
+    value = group.attrs[name]
+    if isinstance(value, bytes):
+        value = value.decode()
+    return json.loads(value)
+
+
+class CampaignRunError(RuntimeError):
+    """Some runs of a stage failed; the finished ones are saved and a resume retries."""
+
+
+class BudgetExceeded(RuntimeError):
+    """The run budget (``max_runs``) does not allow a required stage."""
+
+
+# --------------------------------------------------------------------------- the campaign
+
+@dataclass
+class _Stage:
+    name: str
+    kind: str
+    space: FactorSpace
+    coded: np.ndarray
+    fixed: dict
+    replicates: int
+    seed_key: int
+    dummy_coded: np.ndarray | None = None
+
+    def specs(self, base_seed: int) -> list[dict]:
+        design = Design(self.kind, self.space, self.coded)
+        rows = replicate_runs(design, self.replicates, base_seed, self.seed_key)
+        specs = []
+        for row in rows:
+            factors = dict(self.fixed)
+            factors.update(row["factors"])
+            specs.append({"run_id": f"{self.name}:{row['run']:03d}-r{row['replicate']}",
+                          "stage": self.name, "run": row["run"], "replicate": row["replicate"],
+                          "seed": row["seed"], "factors": factors})
+        return specs
+
+
+class Campaign:
+    """Drives a calibration campaign stored in one HDF5 file.
+
+    ``Campaign(path, config, response).run()`` starts a new campaign (the file must not
+    exist) or, with ``resume=True``, continues the stored one (its stored configuration
+    wins; a different ``config`` is an error). Returns the final answer as a dict.
+    """
+
+    def __init__(self, path, config: CampaignConfig | None = None,
+                 response: Response | None = None, executor: Executor | None = None,
+                 progress: ProgressCallback | None = None, resume: bool = False):
+        if response is None:
+            raise ValueError("a campaign needs a response(factors, seed) callable")
+        self.store = CampaignStore(path)
+        self.response = response
+        self.executor = executor if executor is not None else PoolExecutor()
+        self.progress = progress or (lambda stage, done, total, eta_s: None)
+        self.resume = resume
+        if self.store.exists():
+            if not resume:
+                raise FileExistsError(
+                    f"campaign file {self.store.path} exists; resume it or choose another --out")
+            with self.store.read() as h5:
+                if h5.attrs.get("format") != FORMAT_NAME:
+                    raise ValueError(f"{self.store.path} is not a Dibble calibration campaign file")
+                stored = CampaignConfig.from_json(h5.attrs["config"])
+            if config is not None and config.to_json() != stored.to_json():
+                raise ValueError(
+                    f"campaign {self.store.path} was started with a different configuration; "
+                    "resume it without changing settings")
+            self.config = stored
+        else:
+            if config is None:
+                raise ValueError("a new campaign needs a configuration")
+            config.validate()
+            self.config = config
+        self.space = self.config.space
+        self._runs_in_file = 0
+
+    # -- file helpers
+    def _init_file(self) -> None:
+        if self.store.exists():
+            return
+        with self.store.write() as h5:
+            h5.attrs["format"] = FORMAT_NAME
+            h5.attrs["format_version"] = FORMAT_VERSION
+            h5.attrs["config"] = self.config.to_json()
+            h5.attrs["created_utc"] = _now()
+            h5.attrs["status"] = "running"
+            h5.attrs["wall_time_s"] = 0.0
+            h5.create_group("stages")
+
+    def _stage_outputs(self, name: str):
+        with self.store.read() as h5:
+            group = h5.get(f"stages/{name}")
+            if group is None or not group.attrs.get("complete", False):
+                return None
+            return _json_attr(group, "outputs")
+
+    def _load_stage(self, name: str) -> _Stage | None:
+        with self.store.read() as h5:
+            group = h5.get(f"stages/{name}")
+            if group is None or "design_coded" not in group:
+                return None
+            space = FactorSpace.from_list(_json_attr(group, "factor_space"))
+            dummy = group["dummy_coded"][()] if "dummy_coded" in group else None
+            return _Stage(name, group.attrs["kind"], space, group["design_coded"][()],
+                          _json_attr(group, "fixed", {}), int(group.attrs["replicates"]),
+                          int(group.attrs["seed_key"]), dummy)
+
+    def _save_stage(self, stage: _Stage) -> None:
+        with self.store.write() as h5:
+            group = h5.require_group(f"stages/{stage.name}")
+            group.attrs["kind"] = stage.kind
+            group.attrs["factor_names"] = dumps(stage.space.names)
+            group.attrs["factor_space"] = dumps(stage.space.to_list())
+            group.attrs["fixed"] = dumps(stage.fixed)
+            group.attrs["replicates"] = stage.replicates
+            group.attrs["seed_key"] = stage.seed_key
+            group.attrs["complete"] = False
+            group.create_dataset("design_coded", data=stage.coded)
+            group.create_dataset("design_real", data=stage.space.decode(stage.coded))
+            if stage.dummy_coded is not None and stage.dummy_coded.size:
+                group.create_dataset("dummy_coded", data=stage.dummy_coded)
+            runs = group.create_group("runs")
+            for spec in stage.specs(self.config.seed):
+                run = runs.create_group(spec["run_id"].split(":", 1)[1])
+                run.attrs["spec"] = dumps(spec)
+                run.attrs["seed"] = spec["seed"]
+                run.attrs["status"] = "pending"
+                run.attrs["attempts"] = 0
+
+    def _save_outputs(self, name: str, outputs: dict, arrays: Mapping[str, np.ndarray] | None = None,
+                      kind: str | None = None) -> None:
+        with self.store.write() as h5:
+            group = h5.require_group(f"stages/{name}")
+            if kind is not None:
+                group.attrs["kind"] = kind
+            for key, value in (arrays or {}).items():
+                if key in group:
+                    del group[key]
+                group.create_dataset(key, data=np.asarray(value))
+            group.attrs["outputs"] = dumps(outputs)
+            group.attrs["complete"] = True
+            group.attrs["completed_utc"] = _now()
+
+    def _run_values(self, name: str) -> dict[str, dict]:
+        with self.store.read() as h5:
+            runs = h5[f"stages/{name}/runs"]
+            return {key: {"status": runs[key].attrs["status"],
+                          "value": float(runs[key].attrs.get("value", np.nan)),
+                          "spec": _json_attr(runs[key], "spec")} for key in runs}
+
+    def _count_runs(self) -> int:
+        if not self.store.exists():
+            return 0
+        with self.store.read() as h5:
+            return int(sum(len(h5[f"stages/{s}/runs"]) for s in h5["stages"]
+                           if "runs" in h5[f"stages/{s}"]))
+
+    # -- running
+    def _execute(self, stage: _Stage) -> np.ndarray:
+        """Run the stage's pending runs; return the (n_runs, replicates) result matrix."""
+        records = self._run_values(stage.name)
+        specs = [r["spec"] for r in sorted(records.values(), key=lambda r: r["spec"]["run_id"])]
+        total = len(specs)
+        pending = [s for s in specs if records[s["run_id"].split(":", 1)[1]]["status"] != "done"]
+        done = total - len(pending)
+        self.progress(stage.name, done, total, 0.0 if not pending else None)
+        errors = []
+        started = time.perf_counter()
+        finished_now = 0
+        for result in self.executor.run(pending, self.response):
+            key = result["run_id"].split(":", 1)[1]
+            with self.store.write() as h5:
+                run = h5[f"stages/{stage.name}/runs/{key}"]
+                run.attrs["attempts"] = int(run.attrs["attempts"]) + 1
+                run.attrs["elapsed_s"] = float(result["elapsed_s"])
+                run.attrs["finished_utc"] = _now()
+                if result["error"] is None:
+                    run.attrs["status"] = "done"
+                    run.attrs["value"] = float(result["value"])
+                    if "error" in run.attrs:
+                        del run.attrs["error"]
+                else:
+                    run.attrs["status"] = "error"
+                    run.attrs["error"] = str(result["error"])
+            if result["error"] is None:
+                done += 1
+            else:
+                errors.append(f"{result['run_id']}: {result['error']}")
+            finished_now += 1
+            elapsed = time.perf_counter() - started
+            remaining = total - done - (len(errors))
+            eta = elapsed / finished_now * max(remaining, 0) if finished_now else None
+            self.progress(stage.name, done, total, eta)
+        if errors:
+            raise CampaignRunError(
+                f"{len(errors)} run(s) of stage {stage.name} failed (first: {errors[0]}); "
+                "finished runs are saved, resume the campaign to retry the failed ones")
+        records = self._run_values(stage.name)
+        n_points = stage.coded.shape[0]
+        values = np.full((n_points, stage.replicates), np.nan)
+        for record in records.values():
+            spec = record["spec"]
+            values[spec["run"], spec["replicate"]] = record["value"]
+        return values
+
+    def _check_budget(self, extra_runs: int, what: str, required: bool) -> bool:
+        if self.config.max_runs is None:
+            return True
+        used = self._count_runs()
+        if used + extra_runs <= int(self.config.max_runs):
+            return True
+        if required:
+            raise BudgetExceeded(
+                f"max_runs={self.config.max_runs} leaves {int(self.config.max_runs) - used} run(s), "
+                f"but {what} needs {extra_runs}")
+        return False
+
+    def _stage(self, name: str, build: Callable[[], _Stage], required: bool = True) -> _Stage | None:
+        stage = self._load_stage(name)
+        if stage is None:
+            stage = build()
+            n = stage.coded.shape[0] * stage.replicates
+            if not self._check_budget(n, f"stage {name}", required):
+                return None
+            self._save_stage(stage)
+        return stage
+
+    # -- stages
+    def _pb(self) -> dict:
+        from .analysis import analyze_pb
+
+        def build():
+            design = plackett_burman(self.space)
+            return _Stage("pb", "pb", self.space, design.coded, {}, self.config.pb_replicates,
+                          _STAGE_KEYS["pb"], design.dummy_coded)
+
+        stage = self._stage("pb", build)
+        values = self._execute(stage)
+        outputs = self._stage_outputs("pb")
+        if outputs is None:
+            means = values.mean(axis=1)
+            result = analyze_pb(stage.coded, means, self.space.names,
+                                p_threshold=self.config.p_threshold, top_k=self.config.top_k,
+                                average=False)
+            selected = list(result.significant)
+            padded = [n for n in result.ranking if n not in selected][
+                :max(0, int(self.config.min_factors) - len(selected))]
+            selected_in_order = [n for n in self.space.names if n in set(selected + padded)]
+            outputs = result.to_dict()
+            outputs.update({
+                "selected": selected_in_order, "padded": padded,
+                "fixed": {n: self.space[n].midpoint for n in self.space.names
+                          if n not in selected_in_order},
+                "t_critical": result.t_critical(self.config.p_threshold),
+            })
+            self._save_outputs("pb", outputs, {"response_mean": means, "response": values})
+        return outputs
+
+    def _steepest(self, pb: dict) -> dict:
+        sub = self.space.subset(pb["selected"])
+
+        def build():
+            path = steepest_ascent(sub, n_levels=self.config.steepest_levels,
+                                   mode=self.config.steepest_mode,
+                                   coefficients={n: pb["coefficients"][n] for n in sub.names})
+            return _Stage("steepest", f"steepest-{self.config.steepest_mode}", sub, path.coded,
+                          pb["fixed"], self.config.steepest_replicates, _STAGE_KEYS["steepest"])
+
+        stage = self._stage("steepest", build)
+        values = self._execute(stage)
+        outputs = self._stage_outputs("steepest")
+        if outputs is None:
+            from .designs import SteepestPath
+
+            path = SteepestPath(stage.space, self.config.steepest_mode, stage.coded, {}, {})
+            means = values.mean(axis=1)
+            nxt = select_next_range(path, means, self.config.target)
+            outputs = {"best_index": nxt.best_index, "window": list(nxt.window),
+                       "ranges": {k: list(v) for k, v in nxt.ranges.items()},
+                       "at_edge": nxt.at_edge, "level_means": means.tolist(),
+                       "target": self.config.target, "factors": stage.space.names}
+            self._save_outputs("steepest", outputs, {"response_mean": means, "response": values})
+        return outputs
+
+    def _bbd(self, pb: dict, steep: dict) -> dict:
+        from .analysis import fit_quadratic
+
+        sub = self.space.subset(pb["selected"]).with_ranges(
+            {k: tuple(v) for k, v in steep["ranges"].items()})
+
+        def build():
+            design = box_behnken(sub, center=self.config.bbd_center)
+            return _Stage("bbd", "bbd", sub, design.coded, pb["fixed"],
+                          self.config.bbd_replicates, _STAGE_KEYS["bbd"])
+
+        stage = self._stage("bbd", build)
+        values = self._execute(stage)
+        outputs = self._stage_outputs("bbd")
+        if outputs is None:
+            coded = np.repeat(stage.coded, stage.replicates, axis=0)
+            quad = fit_quadratic(coded, values.ravel(), stage.space.names)
+            outputs = {"quadratic": quad.to_dict(), "box": stage.space.to_list()}
+            self._save_outputs("bbd", outputs, {"response_mean": values.mean(axis=1),
+                                                "response": values})
+        return outputs
+
+    def _optimise(self, round_index: int, fixed: dict, box: FactorSpace,
+                  X: np.ndarray, y: np.ndarray) -> dict:
+        """Fit the surrogate on (X, y), run the GA, and store both stages of this round."""
+        from .genetic import optimise_to_target
+        from .surrogate import fit_surrogate
+
+        suffix = "" if round_index == 0 else f"-{round_index}"
+        done = self._stage_outputs(f"ga{suffix}")
+        if done is not None:
+            return done
+        cfg = self.config
+        seed = derive_seed(cfg.seed, 5, round_index)
+        self.progress(f"surrogate{suffix}", 0, 1, None)
+        extra = {} if cfg.hidden_candidates is None else {"hidden_candidates": cfg.hidden_candidates}
+        report = fit_surrogate(X, y, test_fraction=cfg.test_fraction, seed=seed,
+                               n_members=cfg.ensemble_members, input_bounds=box.bounds,
+                               cv_folds=cfg.cv_folds, **extra)
+        metrics = report.metrics()
+        self._save_outputs(f"surrogate{suffix}", metrics, {
+            "X": X, "y": y, "train_index": report.train_index, "test_index": report.test_index,
+            "predicted_train": report.predicted_train, "predicted_test": report.predicted_test,
+        }, kind="surrogate")
+        self.progress(f"surrogate{suffix}", 1, 1, 0.0)
+        self.progress(f"ga{suffix}", 0, 1, None)
+        ensemble = report.ensemble
+        ga = optimise_to_target(
+            ensemble.predict, box.bounds, cfg.target, names=box.names,
+            spread=lambda Z: ensemble.predict(Z, return_std=True)[1],
+            population=cfg.ga_population, generations=cfg.ga_generations,
+            selection=cfg.ga_selection, crossover=cfg.ga_crossover, mutation=cfg.ga_mutation,
+            tolerance=cfg.ga_tolerance, restarts=cfg.ga_restarts, seed=seed + 1)
+        outputs = ga.to_dict()
+        outputs["fixed"] = fixed
+        self._save_outputs(f"ga{suffix}", outputs, {
+            "best_per_generation": ga.best_per_generation,
+            "mean_per_generation": ga.mean_per_generation,
+            "solutions": ga.solutions, "solution_predictions": ga.solution_predictions,
+        }, kind="ga")
+        self.progress(f"ga{suffix}", 1, 1, 0.0)
+        return outputs
+
+    def _verify(self, round_index: int, ga: dict, box: FactorSpace) -> dict | None:
+        name = "verify" if round_index == 0 else f"verify-{round_index}"
+        point = np.array([[ga["optimum"][n] for n in box.names]])
+
+        def build():
+            return _Stage(name, "verify", box, box.encode(point), ga["fixed"],
+                          self.config.verify_replicates,
+                          _STAGE_KEYS["verify"] * 100 + round_index)
+
+        stage = self._stage(name, build, required=(round_index == 0))
+        if stage is None:
+            return None
+        values = self._execute(stage).ravel()
+        outputs = self._stage_outputs(name)
+        if outputs is None:
+            measured = float(values.mean())
+            outputs = {
+                "round": round_index,
+                "factors": {**ga["fixed"], **ga["optimum"]},
+                "measured_mean": measured,
+                "measured_sd": float(values.std(ddof=1)) if values.size > 1 else None,
+                "measured": values.tolist(),
+                "predicted": ga["predicted"], "prediction_spread": ga["prediction_spread"],
+                "target": self.config.target,
+                "abs_error": abs(measured - self.config.target),
+                "within_tolerance": abs(measured - self.config.target) <= self.config.verify_tolerance,
+            }
+            self._save_outputs(name, outputs, {"response": values})
+        return outputs
+
+    def run(self) -> dict:
+        """Run (or resume) every stage; return the final answer."""
+        with self.store.lock():
+            started = time.perf_counter()
+            self._init_file()
+            try:
+                final = self._run_stages()
+            finally:
+                with self.store.write() as h5:
+                    h5.attrs["wall_time_s"] = float(h5.attrs.get("wall_time_s", 0.0)) + (
+                        time.perf_counter() - started)
+            return final
+
+    def _run_stages(self) -> dict:
+        with self.store.read() as h5:
+            if h5.attrs.get("status") == "complete" and "final" in h5.attrs:
+                return _json_attr(h5, "final")
+        pb = self._pb()
+        steep = self._steepest(pb)
+        bbd = self._bbd(pb, steep)
+        box = FactorSpace.from_list(bbd["box"])
+        bbd_stage = self._load_stage("bbd")
+        with self.store.read() as h5:
+            bbd_values = h5["stages/bbd/response_mean"][()]
+        X = bbd_stage.space.decode(bbd_stage.coded)
+        y = np.asarray(bbd_values, dtype=float)
+        verified = []
+        round_index = 0
+        while True:
+            ga = self._optimise(round_index, pb["fixed"], box, X, y)
+            check = self._verify(round_index, ga, box)
+            if check is None:  # budget spent
+                break
+            verified.append(check)
+            if check["within_tolerance"] or round_index >= int(self.config.max_refinements):
+                break
+            X = np.vstack([X, [[check["factors"][n] for n in box.names]]])
+            y = np.append(y, check["measured_mean"])
+            round_index += 1
+        best = min(verified, key=lambda v: v["abs_error"])
+        final = dict(best)
+        final.update({"n_rounds": len(verified), "n_runs": self._count_runs(),
+                      "selected_factors": pb["selected"], "fixed_factors": pb["fixed"]})
+        with self.store.write() as h5:
+            h5.attrs["final"] = dumps(final)
+            h5.attrs["status"] = "complete"
+            h5.attrs["completed_utc"] = _now()
+        return final
+
+
+# --------------------------------------------------------------------------- reading
+
+_STAGE_ORDER = ("pb", "steepest", "bbd", "surrogate", "ga", "verify")
+
+
+def stage_order(name: str) -> tuple[int, int]:
+    """Sort key: campaign order, refinement rounds (``ga-2``) after the first round."""
+    base, _, round_text = name.partition("-")
+    position = _STAGE_ORDER.index(base) if base in _STAGE_ORDER else len(_STAGE_ORDER)
+    return (int(round_text) if round_text.isdigit() else 0, position)
+
+
+def load_summary(path) -> dict:
+    """Everything :func:`dem.calibration.plots` and ``dibble report`` need, as plain data."""
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"campaign file {path} does not exist")
+    with h5py.File(path, "r") as h5:
+        if h5.attrs.get("format") != FORMAT_NAME:
+            raise ValueError(f"{path} is not a Dibble calibration campaign file")
+        summary = {"config": json.loads(h5.attrs["config"]),
+                   "status": str(h5.attrs.get("status", "")),
+                   "wall_time_s": float(h5.attrs.get("wall_time_s", 0.0)),
+                   "final": _json_attr(h5, "final"), "stages": {}}
+        n_done = n_total = 0
+        for name in sorted(h5["stages"], key=stage_order):
+            group = h5["stages"][name]
+            entry = {"kind": str(group.attrs.get("kind", "")),
+                     "complete": bool(group.attrs.get("complete", False)),
+                     "outputs": _json_attr(group, "outputs"),
+                     "arrays": {k: group[k][()] for k in group if isinstance(group[k], h5py.Dataset)}}
+            if "runs" in group:
+                statuses = [group["runs"][k].attrs["status"] for k in group["runs"]]
+                entry["runs_done"] = sum(s == "done" for s in statuses)
+                entry["runs_total"] = len(statuses)
+                entry["runs_failed"] = sum(s == "error" for s in statuses)
+                n_done += entry["runs_done"]
+                n_total += entry["runs_total"]
+            summary["stages"][name] = entry
+        summary["runs_done"], summary["runs_total"] = n_done, n_total
+    return summary

@@ -1,0 +1,500 @@
+"""`dibble design | analyze | fit | calibrate | report`: the calibration sub-commands.
+
+Designs are written as CSV in real units (one column per factor, one row per run); the
+analysis and fit commands read a CSV of results. Bad input raises ValueError with a
+one-line message naming the field and what is allowed (printed by ``service.cli``).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .campaign import FIDELITY_PRESETS, SyntheticResponse, _jsonable
+from .factors import FactorSpace, parse_factor_spec, reference_factors
+
+# Columns that describe a run rather than a factor; never treated as factors by default.
+BOOKKEEPING_COLUMNS = ("run", "replicate", "seed", "level")
+
+
+def _synthetic_response(fidelity: str):
+    """Analytic test response (not a DEM model): see ``SyntheticResponse``."""
+    return SyntheticResponse()
+
+
+# Responses `dibble calibrate --response NAME` can drive: name -> factory(fidelity) returning
+# a picklable ``response(factors: dict, seed: int) -> float``. The DEM angle-of-repose
+# experiment registers itself here as "aor" when it is available.
+RESPONSES: dict[str, Callable[[str], Callable[[dict, int], float]]] = {
+    "synthetic": _synthetic_response,
+}
+
+
+# --------------------------------------------------------------------------- helpers
+
+def _factor_space(specs: list[str] | None, default: FactorSpace | None = None):
+    """Parse repeated --factor options into (space, directions)."""
+    if not specs:
+        space = default or reference_factors()
+        return space, {}
+    factors, directions = [], {}
+    for text in specs:
+        factor, direction = parse_factor_spec(text)
+        factors.append(factor)
+        if direction is not None:
+            directions[factor.name] = direction
+    return FactorSpace(tuple(factors)), directions
+
+
+def _write_csv(path: str, header: list[str], rows: list[list]) -> None:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    for row in rows:
+        writer.writerow([f"{v:.10g}" if isinstance(v, float) else v for v in row])
+    if path in (None, "-"):
+        sys.stdout.write(buffer.getvalue())
+    else:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(buffer.getvalue())
+
+
+def read_table(path: str) -> dict[str, np.ndarray]:
+    """Read a numeric CSV into {column: values}; errors name the column and row."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"--csv {path}: no such file")
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    rows = [r for r in rows if any(cell.strip() for cell in r)]
+    if not rows:
+        raise ValueError(f"--csv {path}: the file is empty (expected a header row and data rows)")
+    header = [h.strip() for h in rows[0]]
+    if len(set(header)) != len(header) or any(not h for h in header):
+        raise ValueError(f"--csv {path}: column names must be unique and non-empty, got {header}")
+    data = rows[1:]
+    if not data:
+        raise ValueError(f"--csv {path}: no data rows after the header")
+    columns: dict[str, list[float]] = {h: [] for h in header}
+    for line, row in enumerate(data, start=2):
+        if len(row) != len(header):
+            raise ValueError(f"--csv {path}: line {line} has {len(row)} fields, expected {len(header)}")
+        for name, cell in zip(header, row):
+            try:
+                value = float(cell)
+            except ValueError:
+                raise ValueError(
+                    f"--csv {path}: column {name!r} line {line}: {cell.strip()!r} is not a number") from None
+            columns[name].append(value)
+    table = {k: np.asarray(v, dtype=float) for k, v in columns.items()}
+    for name, values in table.items():
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"--csv {path}: column {name!r} holds a non-finite value (nan/inf)")
+    return table
+
+
+def _columns(table: dict[str, np.ndarray], response: str, factors: str | None):
+    if response not in table:
+        raise ValueError(f"--response {response!r}: no such column; columns are {', '.join(table)}")
+    if factors:
+        names = [n.strip() for n in factors.split(",") if n.strip()]
+        missing = [n for n in names if n not in table]
+        if missing:
+            raise ValueError(f"--factors: column(s) {', '.join(missing)} not in the CSV; "
+                             f"columns are {', '.join(table)}")
+        if response in names:
+            raise ValueError(f"--factors: {response!r} is the response, not a factor")
+    else:
+        names = [n for n in table if n != response and n not in BOOKKEEPING_COLUMNS]
+    if not names:
+        raise ValueError("--factors: the CSV has no factor columns besides the response")
+    return names, np.column_stack([table[n] for n in names]), table[response]
+
+
+def _print_json(data) -> None:
+    print(json.dumps(_jsonable(data), indent=2, sort_keys=False))
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+# --------------------------------------------------------------------------- design
+
+def cmd_design(args) -> int:
+    from .designs import box_behnken, plackett_burman, replicate_runs, steepest_ascent
+
+    if args.kind == "steepest":
+        default = reference_factors().subset("BCEG")
+        space, directions = _factor_space(args.factor, default)
+        if not args.factor:
+            directions = {"B": 1, "C": -1, "E": 1, "G": 1}
+        coefficients = {}
+        if args.effects_json:
+            data = json.loads(Path(args.effects_json).read_text())
+            source = data.get("coefficients") or {k: v / 2 for k, v in data.get("effects", {}).items()}
+            coefficients.update({k: float(v) for k, v in source.items() if k in space})
+        for text in args.effect or []:
+            name, _, value = text.partition("=")
+            try:
+                coefficients[name.strip()] = float(value)
+            except ValueError:
+                raise ValueError(f"--effect {text!r}: expected NAME=VALUE with a number") from None
+        path = steepest_ascent(space, args.levels, args.mode, directions=directions,
+                               coefficients=coefficients or None, start=args.start,
+                               key_step=args.key_step)
+        values = path.coded if args.coded else path.real
+        rows = [[i + 1] + [float(v) for v in row] for i, row in enumerate(values)]
+        _write_csv(args.out, ["level"] + space.names, rows)
+        return 0
+    space, _ = _factor_space(args.factor)
+    design = plackett_burman(space) if args.kind == "pb" else box_behnken(space, args.center)
+    runs = replicate_runs(design, args.replicates, args.seed, 1 if args.kind == "pb" else 3)
+    rows = []
+    for run in runs:
+        values = (design.coded[run["run"]] if args.coded
+                  else [run["factors"][n] for n in space.names])
+        rows.append([run["run"] + 1, run["replicate"] + 1, run["seed"]] + [float(v) for v in values])
+    _write_csv(args.out, ["run", "replicate", "seed"] + space.names, rows)
+    return 0
+
+
+# --------------------------------------------------------------------------- analyze
+
+def cmd_analyze(args) -> int:
+    from .analysis import analyze_pb, code_three_level, code_two_level, fit_quadratic
+
+    table = read_table(args.csv)
+    names, X, y = _columns(table, args.response, args.factors)
+    if args.kind == "pb":
+        coded = np.column_stack([code_two_level(X[:, j], n) for j, n in enumerate(names)])
+        result = analyze_pb(coded, y, names, p_threshold=args.p_threshold, top_k=args.top_k,
+                            average=not args.no_average)
+        out = {"effects": result.effects, "p_values": result.p_values,
+               "t_values": result.t_values, "coefficients": result.coefficients,
+               "contributions_pct": result.contributions_pct,
+               "ranking": result.ranking, "significant": result.significant,
+               "df_resid": result.df_resid, "n_runs": result.n_runs,
+               "r_squared": result.r_squared}
+        if args.json:
+            _print_json(out)
+        else:
+            print(f"Plackett-Burman main effects ({result.n_runs} runs, "
+                  f"{result.df_resid} residual df, R2 = {result.r_squared:.4f})")
+            print(f"{'factor':>10} {'effect':>12} {'t':>9} {'p':>10}")
+            for n in result.ranking:
+                mark = " *" if n in result.significant else ""
+                print(f"{n:>10} {result.effects[n]:>12.5g} {result.t_values[n]:>9.3f} "
+                      f"{result.p_values[n]:>10.4g}{mark}")
+            print("significant: " + (", ".join(result.significant) or "none"))
+        return 0
+    coded, ranges = [], {}
+    for j, n in enumerate(names):
+        c, lo, hi = code_three_level(X[:, j], n)
+        coded.append(c)
+        ranges[n] = [lo, hi]
+    fit = fit_quadratic(np.column_stack(coded), y, names)
+    out = fit.to_dict()
+    out["ranges"] = ranges
+    if args.json:
+        _print_json(out)
+    else:
+        print(f"Quadratic response surface (coded units), R2 = {fit.r_squared:.4f}, "
+              f"adj R2 = {fit.adj_r_squared:.4f}, pred R2 = {fit.pred_r_squared:.4f}")
+        print(f"model F = {fit.model_f:.4g}, p = {fit.model_p:.4g}"
+              + (f"; lack of fit p = {fit.lack_of_fit_p:.4g}" if fit.lack_of_fit_p is not None else ""))
+        print(f"{'term':>12} {'coefficient':>13} {'p':>10}")
+        print(f"{'intercept':>12} {fit.intercept:>13.5g}")
+        for t in fit.terms:
+            print(f"{t:>12} {fit.coefficients[t]:>13.5g} {fit.p_values[t]:>10.4g}")
+    return 0
+
+
+# --------------------------------------------------------------------------- fit
+
+def cmd_fit(args) -> int:
+    from .genetic import optimise_to_target
+    from .surrogate import fit_surrogate
+
+    table = read_table(args.csv)
+    names, X, y = _columns(table, args.response, args.factors)
+    if X.shape[0] < 6:
+        raise ValueError(f"--csv: {X.shape[0]} rows is too few for a 7:3 train/test split, need >= 6")
+    bounds = np.column_stack([X.min(axis=0), X.max(axis=0)])
+    constant = [n for n, (lo, hi) in zip(names, bounds) if not hi > lo]
+    if constant:
+        raise ValueError(f"--csv: factor column(s) {', '.join(constant)} are constant; "
+                         "every factor needs a range")
+    report = fit_surrogate(X, y, test_fraction=args.test_fraction, seed=args.seed,
+                           n_members=args.ensemble, input_bounds=bounds)
+    ensemble = report.ensemble
+    ga = optimise_to_target(ensemble.predict, bounds, args.target, names=names,
+                            spread=lambda Z: ensemble.predict(Z, return_std=True)[1],
+                            population=args.population, generations=args.generations,
+                            tolerance=args.tolerance, seed=args.seed)
+    out = {"hidden_neurons": report.hidden_neurons,
+           "r2_train": report.r2_train, "r2_test": report.r2_test,
+           "mse_train": report.mse_train, "mse_test": report.mse_test,
+           "optimum": ga.best, "predicted": ga.predicted,
+           "prediction_spread": ga.spread, "n_solutions_within_tol": ga.n_solutions_within_tol,
+           "tolerance": args.tolerance, "target": args.target,
+           "ensemble_r2_test": report.ensemble_r2_test,
+           "ensemble_mse_test": report.ensemble_mse_test}
+    if args.json:
+        _print_json(out)
+    else:
+        print(f"MLP surrogate: {report.hidden_neurons} hidden neurons; R2 train {report.r2_train:.4f}"
+              f" / test {report.r2_test:.4f}; MSE train {report.mse_train:.4g} / test {report.mse_test:.4g}")
+        print("optimum: " + ", ".join(f"{n} = {v:.5g}" for n, v in ga.best.items()))
+        print(f"predicted {ga.predicted:.4f} +- {ga.spread:.3f} (target {args.target}); "
+              f"{ga.n_solutions_within_tol} distinct parameter sets within +-{args.tolerance}")
+    return 0
+
+
+# --------------------------------------------------------------------------- calibrate
+
+def cmd_calibrate(args) -> int:
+    from .campaign import Campaign, InProcessExecutor, PoolExecutor, config_for_fidelity
+
+    out = Path(args.out)
+    if out.exists() and not args.resume:
+        raise ValueError(f"--out {out} exists; pass --resume to continue that campaign "
+                         "or choose another --out")
+    config = None
+    if args.resume and out.exists():
+        stored = _stored_config(out)
+        if args.target is not None and args.target != stored.target:
+            raise ValueError(f"--target {args.target} differs from the campaign's stored target "
+                             f"{stored.target}; a resumed campaign keeps its settings")
+        if args.response is not None and stored.response_name and args.response != stored.response_name:
+            raise ValueError(f"--response {args.response!r} differs from the campaign's response "
+                             f"{stored.response_name!r}; a resumed campaign keeps its settings")
+        response_name = stored.response_name or args.response or "synthetic"
+        fidelity = stored.fidelity
+    else:
+        response_name = args.response or "synthetic"
+        fidelity = args.fidelity
+        target = 32.86 if args.target is None else args.target
+        if response_name not in RESPONSES:
+            raise ValueError(f"--response must be one of {', '.join(RESPONSES)}, got {response_name!r}")
+        config = config_for_fidelity(fidelity, target=target, seed=args.seed,
+                                     max_refinements=args.max_refinements, max_runs=args.max_runs,
+                                     response_name=response_name)
+    if response_name not in RESPONSES:
+        raise ValueError(f"--response must be one of {', '.join(RESPONSES)}, got {response_name!r}")
+    if args.workers is not None and args.workers < 0:
+        raise ValueError(f"--workers must be >= 0, got {args.workers}")
+    response = RESPONSES[response_name](fidelity)
+    executor = InProcessExecutor() if args.workers == 0 else PoolExecutor(args.workers)
+    bars: dict = {}
+
+    def progress(stage, done, total, eta_s):
+        if args.quiet:
+            return
+        from tqdm import tqdm
+
+        bar = bars.get(stage)
+        if bar is None:
+            bar = bars[stage] = tqdm(total=total, desc=f"{stage:>10}", unit="run", file=sys.stderr,
+                                     leave=True)
+        bar.n = done
+        if eta_s is not None:
+            bar.set_postfix_str(f"eta {eta_s:.0f} s")
+        bar.refresh()
+        if done >= total:
+            bar.close()
+
+    campaign = Campaign(out, config, response, executor, progress, resume=args.resume)
+    try:
+        final = campaign.run()
+    finally:
+        for bar in bars.values():
+            bar.close()
+    if args.json:
+        _print_json(final)
+    else:
+        print(f"verified {final['measured_mean']:.4f} vs predicted {final['predicted']:.4f} "
+              f"vs target {final['target']} ({final['n_runs']} runs, round {final['round']})")
+        print("parameters: " + ", ".join(f"{k} = {v:.5g}" for k, v in final["factors"].items()))
+    return 0
+
+
+def _stored_config(path: Path):
+    from .campaign import CampaignConfig, CampaignStore
+
+    with CampaignStore(path).read() as h5:
+        if "config" not in h5.attrs:
+            raise ValueError(f"--out {path} is not a Dibble calibration campaign file")
+        return CampaignConfig.from_json(h5.attrs["config"])
+
+
+# --------------------------------------------------------------------------- report
+
+def cmd_report(args) -> int:
+    from .campaign import load_summary
+    from .plots import write_campaign_plots
+
+    summary = load_summary(args.campaign)
+    campaign_path = Path(args.campaign)
+    plot_dir = (Path(args.plots) if args.plots
+                else campaign_path.with_name(campaign_path.stem + "_plots"))
+    written = write_campaign_plots(summary, plot_dir)
+    stages = summary["stages"]
+    brief = {
+        "status": summary["status"], "wall_time_s": summary["wall_time_s"],
+        "runs_done": summary["runs_done"], "runs_total": summary["runs_total"],
+        "stages": {n: {"complete": s["complete"], "runs_done": s.get("runs_done"),
+                       "runs_total": s.get("runs_total"), "runs_failed": s.get("runs_failed")}
+                   for n, s in stages.items()},
+        "final": summary["final"], "plots": [str(p) for p in written],
+    }
+    pb = stages.get("pb", {}).get("outputs")
+    if pb:
+        brief["pb"] = {"ranking": pb["ranking"], "significant": pb["significant"],
+                       "selected": pb["selected"], "p_values": pb["p_values"]}
+    steep = stages.get("steepest", {}).get("outputs")
+    if steep:
+        brief["steepest"] = {"best_index": steep["best_index"], "ranges": steep["ranges"],
+                             "at_edge": steep["at_edge"]}
+    sur = [n for n in stages if n.startswith("surrogate") and stages[n].get("outputs")]
+    if sur:
+        brief["surrogate"] = stages[sorted(sur, key=lambda n: (len(n), n))[-1]]["outputs"]
+    if args.json:
+        _print_json(brief)
+        return 0
+    print(f"campaign {args.campaign}: {summary['status']}, {summary['runs_done']}/"
+          f"{summary['runs_total']} runs done, wall time {summary['wall_time_s']:.1f} s")
+    for name, s in brief["stages"].items():
+        runs = f"{s['runs_done']}/{s['runs_total']} runs" if s["runs_total"] is not None else "model"
+        failed = f", {s['runs_failed']} failed" if s.get("runs_failed") else ""
+        print(f"  {name:<12} {'complete' if s['complete'] else 'incomplete':<11} {runs}{failed}")
+    if pb:
+        print(f"PB ranking: {', '.join(pb['ranking'])}; significant: "
+              f"{', '.join(pb['significant']) or 'none'}; carried on: {', '.join(pb['selected'])}")
+    if steep:
+        print(f"steepest ascent: level {steep['best_index'] + 1} nearest the target; next ranges "
+              + ", ".join(f"{k} {lo:.4g}-{hi:.4g}" for k, (lo, hi) in steep["ranges"].items()))
+    if sur:
+        m = brief["surrogate"]
+        print(f"surrogate: {m['hidden_neurons']} hidden neurons, R2 train {m['r2_train']:.4f} / test "
+              f"{m['r2_test']:.4f}, MSE train {m['mse_train']:.4g} / test {m['mse_test']:.4g}")
+    final = summary["final"]
+    if final:
+        print(f"final: verified {final['measured_mean']:.4f} vs predicted {final['predicted']:.4f}"
+              f" (+- {final['prediction_spread'] or 0:.3f}) vs target {final['target']}")
+        print("parameters: " + ", ".join(f"{k} = {v:.5g}" for k, v in final["factors"].items()))
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+# --------------------------------------------------------------------------- registration
+
+def register(subparsers) -> None:
+    """Add design, analyze, fit, calibrate and report to the `dibble` CLI."""
+    factor_help = ("NAME=LOW:HIGH, repeatable; a reference name (A-G) keeps its interaction-"
+                   "table entry. Default: the reference factors A-G with their Table 1 levels")
+
+    design = subparsers.add_parser("design", help="write a PB, steepest-ascent or BBD design as CSV")
+    kinds = design.add_subparsers(dest="kind", metavar="KIND", required=True)
+    pb = kinds.add_parser("pb", help="Plackett-Burman screening design (12 runs for 7 factors)")
+    steep = kinds.add_parser("steepest", help="steepest-ascent levels")
+    bbd = kinds.add_parser("bbd", help="Box-Behnken design")
+    for p in (pb, steep, bbd):
+        p.add_argument("--out", default="-", help="CSV path (default: stdout)")
+        p.add_argument("--coded", action="store_true", help="write coded -1/0/+1 instead of real units")
+        p.set_defaults(func=cmd_design)
+    pb.add_argument("--factor", action="append", help=factor_help)
+    bbd.add_argument("--factor", action="append", help=factor_help)
+    steep.add_argument("--factor", action="append",
+                       help="NAME=LOW:HIGH[:+|:-], repeatable; the sign is the direction in "
+                            "equal-steps mode. Default: the reference path B:+ C:- E:+ G:+ on "
+                            "their Table 1 levels")
+    for p in (pb, bbd):
+        p.add_argument("--replicates", type=_positive_int, default=3 if p is pb else 1,
+                       help="runs per design point, each with its own seed (default %(default)s)")
+        p.add_argument("--seed", type=int, default=0, help="base seed of the replicate seeds")
+    bbd.add_argument("--center", type=int, default=5, help="centre points (default 5; >= 0)")
+    steep.add_argument("--mode", choices=["equal-steps", "gradient"], default="equal-steps")
+    steep.add_argument("--levels", type=int, default=6, help="levels on the path (default 6; >= 3)")
+    steep.add_argument("--effect", action="append",
+                       help="NAME=VALUE coded coefficient (gradient mode, or default directions)")
+    steep.add_argument("--effects-json", help="the JSON of `dibble analyze pb --json`")
+    steep.add_argument("--start", type=float, default=-1.0,
+                       help="gradient mode: coded start of the key factor (default -1)")
+    steep.add_argument("--key-step", type=float, default=None,
+                       help="gradient mode: coded step of the key factor (default 2/(levels-1))")
+
+    analyze = subparsers.add_parser("analyze", help="ANOVA of PB or BBD results from a CSV")
+    akinds = analyze.add_subparsers(dest="kind", metavar="KIND", required=True)
+    for name, text in (("pb", "Plackett-Burman main effects"),
+                       ("bbd", "Box-Behnken quadratic response surface")):
+        p = akinds.add_parser(name, help=text)
+        p.add_argument("--csv", required=True, help="results, one row per run")
+        p.add_argument("--response", required=True, help="name of the response column")
+        p.add_argument("--factors", help="comma-separated factor columns (default: every column "
+                                         "but the response and run/replicate/seed/level)")
+        p.add_argument("--json", action="store_true")
+        p.set_defaults(func=cmd_analyze)
+        if name == "pb":
+            p.add_argument("--p-threshold", type=float, default=0.1,
+                           help="significance level (default 0.1; in (0, 1))")
+            p.add_argument("--top-k", type=int, default=None,
+                           help="take the k largest effects as significant instead")
+            p.add_argument("--no-average", action="store_true",
+                           help="keep replicate rows instead of averaging them per run")
+
+    fit = subparsers.add_parser("fit", help="MLP surrogate + GA on BBD results from a CSV")
+    fit.add_argument("--csv", required=True)
+    fit.add_argument("--response", required=True)
+    fit.add_argument("--target", type=float, required=True)
+    fit.add_argument("--seed", type=int, default=0)
+    fit.add_argument("--factors")
+    fit.add_argument("--tolerance", type=float, default=0.1,
+                     help="|prediction - target| counted as reaching the target (default 0.1)")
+    fit.add_argument("--ensemble", type=_positive_int, default=8, help="ensemble members (default 8)")
+    fit.add_argument("--test-fraction", type=float, default=0.3)
+    fit.add_argument("--population", type=int, default=20)
+    fit.add_argument("--generations", type=int, default=100)
+    fit.add_argument("--json", action="store_true")
+    fit.set_defaults(func=cmd_fit)
+
+    cal = subparsers.add_parser(
+        "calibrate", help="run a whole calibration campaign into one HDF5 file",
+        description="PB -> steepest ascent -> BBD -> MLP surrogate -> GA -> verification. "
+                    "--response synthetic is an analytic test response, not a DEM model; the "
+                    "DEM angle-of-repose response registers as 'aor' when available.")
+    cal.add_argument("--target", type=float, default=None,
+                     help="target response (default 32.86, the measured angle of repose, deg)")
+    cal.add_argument("--fidelity", choices=sorted(FIDELITY_PRESETS), default="standard",
+                     help="budget preset, also passed to the response: quick (1 replicate, "
+                          "smoke test) or standard (the reference's replicates and design sizes)")
+    cal.add_argument("--out", required=True, help="campaign HDF5 file")
+    cal.add_argument("--resume", action="store_true", help="continue the campaign in --out")
+    cal.add_argument("--response", default=None,
+                     help=f"response to calibrate: {', '.join(RESPONSES)} (default synthetic, "
+                          "an analytic test response; a resumed campaign keeps its own)")
+    cal.add_argument("--workers", type=int, default=None,
+                     help="worker processes (default: CPUs - 1; 0 = run in this process)")
+    cal.add_argument("--seed", type=int, default=0)
+    cal.add_argument("--max-refinements", type=int, default=0,
+                     help="refinement rounds after the first verification (default 0)")
+    cal.add_argument("--max-runs", type=int, default=None, help="run budget of the campaign")
+    cal.add_argument("--quiet", action="store_true", help="no progress bar")
+    cal.add_argument("--json", action="store_true")
+    cal.set_defaults(func=cmd_calibrate)
+
+    rep = subparsers.add_parser("report", help="summary and plots of a campaign file")
+    rep.add_argument("campaign", help="campaign HDF5 file")
+    rep.add_argument("--plots", help="folder for the PNGs (default: <campaign>_plots)")
+    rep.add_argument("--json", action="store_true")
+    rep.set_defaults(func=cmd_report)

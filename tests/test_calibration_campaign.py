@@ -1,0 +1,286 @@
+"""The campaign runner: end to end on a synthetic response, resume after failures and kills,
+executors, budget, and the calibrate/report CLI."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from dem.calibration.campaign import (BudgetExceeded, Campaign, CampaignRunError,
+                                      InProcessExecutor, PoolExecutor, SyntheticResponse,
+                                      config_for_fidelity, load_summary)
+from dem.calibration.factors import reference_factors
+from service.cli import main as dibble
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def small_config(**overrides):
+    """The quick preset with a smaller surrogate/GA search, to keep the suite fast."""
+    settings = dict(seed=1, hidden_candidates=[3, 6], ensemble_members=2, cv_folds=3,
+                    ga_generations=20, ga_restarts=2)
+    settings.update(overrides)
+    return config_for_fidelity("quick", **settings)
+
+
+class CountingResponse:
+    """Synthetic response that records every (factors, seed) it is asked for."""
+
+    def __init__(self, fail_after=None):
+        self.calls = []
+        self.fail_after = fail_after
+        self.inner = SyntheticResponse()
+
+    def __call__(self, factors, seed):
+        if self.fail_after is not None and len(self.calls) >= self.fail_after:
+            raise RuntimeError("simulated DEM crash")
+        self.calls.append((dict(factors), seed))
+        return self.inner(factors, seed)
+
+
+def _run_values(path):
+    values = {}
+    with h5py.File(path, "r") as h5:
+        for stage in h5["stages"]:
+            if "runs" in h5["stages"][stage]:
+                for key, run in h5["stages"][stage]["runs"].items():
+                    values[f"{stage}:{key}"] = (run.attrs["status"], run.attrs.get("value"))
+    return values
+
+
+def test_synthetic_campaign_end_to_end(tmp_path):
+    path = tmp_path / "campaign.h5"
+    events = []
+    response = CountingResponse()
+    start = time.perf_counter()
+    final = Campaign(path, small_config(), response, InProcessExecutor(),
+                     progress=lambda *e: events.append(e)).run()
+    wall = time.perf_counter() - start
+    summary = load_summary(path)
+    stages = summary["stages"]
+    assert list(stages)[:6] == ["pb", "steepest", "bbd", "surrogate", "ga", "verify"]
+    # Screening finds the four strong synthetic effects; the rest are fixed at midpoints.
+    pb = stages["pb"]["outputs"]
+    assert {"B", "C", "E", "G"} <= set(pb["significant"]) and pb["ranking"][0] == "G"
+    assert pb["effects"]["C"] < 0 < pb["effects"]["G"]
+    selected = final["selected_factors"]
+    for name, value in final["fixed_factors"].items():
+        assert name not in selected and value == pytest.approx(reference_factors()[name].midpoint)
+        assert final["factors"][name] == value
+    # Design sizes: 12 PB runs, 6 steepest levels, Box-Behnken 2k(k-1) + 3 centre points.
+    k = len(selected)
+    assert stages["pb"]["runs_total"] == 12 and stages["steepest"]["runs_total"] == 6
+    assert stages["bbd"]["runs_total"] == 2 * k * (k - 1) + 3
+    assert summary["runs_done"] == summary["runs_total"] == final["n_runs"] == len(response.calls)
+    # The optimum stays in the BBD box and truly (noise-free) hits the target.
+    box = {f["name"]: (f["low"], f["high"]) for f in stages["bbd"]["outputs"]["box"]}
+    for name, (lo, hi) in box.items():
+        assert lo - 1e-12 <= final["factors"][name] <= hi + 1e-12
+    assert abs(SyntheticResponse().mean(final["factors"]) - 32.86) < 0.6
+    # The verification run simulated exactly the reported optimum.
+    last_factors, last_seed = response.calls[-1]
+    assert last_factors == final["factors"]
+    assert final["measured"] == [pytest.approx(SyntheticResponse()(last_factors, last_seed))]
+    # Every run's spec and seed is in the file; seeds differ between runs.
+    with h5py.File(path, "r") as h5:
+        run = h5["stages/pb/runs/000-r0"]
+        spec = json.loads(run.attrs["spec"])
+        assert set(spec["factors"]) == set("ABCDEFG") and spec["seed"] == run.attrs["seed"]
+        assert h5.attrs["status"] == "complete" and json.loads(h5.attrs["final"])["round"] == 0
+    assert len({seed for _, seed in response.calls}) == len(response.calls)
+    # Progress: per stage, done counts rise to the total.
+    pb_events = [e for e in events if e[0] == "pb"]
+    assert pb_events[0][1] == 0 and pb_events[-1][1:3] == (12, 12)
+    assert all(a[1] <= b[1] for a, b in zip(pb_events, pb_events[1:]))
+    assert any(e[0] == "ga" and e[1] == e[2] == 1 for e in events)
+    print(f"synthetic quick campaign: {wall:.1f} s wall, {final['n_runs']} runs, "
+          f"verified {final['measured_mean']:.3f} vs predicted {final['predicted']:.3f}")
+    # Re-running a finished campaign computes nothing.
+    again = CountingResponse()
+    assert Campaign(path, None, again, InProcessExecutor(), resume=True).run() == final
+    assert again.calls == []
+
+
+def test_resume_after_crashing_runs_recomputes_nothing(tmp_path):
+    path = tmp_path / "campaign.h5"
+    crashing = CountingResponse(fail_after=7)
+    with pytest.raises(CampaignRunError, match="5 run\\(s\\) of stage pb failed"):
+        Campaign(path, small_config(), crashing, InProcessExecutor()).run()
+    first = _run_values(path)
+    done = {k: v for k, v in first.items() if v[0] == "done"}
+    assert len(done) == 7 and sum(v[0] == "error" for v in first.values()) == 5
+    with h5py.File(path, "r") as h5:
+        assert "simulated DEM crash" in h5["stages/pb/runs/011-r0"].attrs["error"]
+    resumed = CountingResponse()
+    final = Campaign(path, None, resumed, InProcessExecutor(), resume=True).run()
+    after = _run_values(path)
+    for key, value in done.items():          # finished runs kept, bit for bit
+        assert after[key] == value
+    assert len(resumed.calls) == final["n_runs"] - 7
+    # The crashed runs were retried with their original seeds.
+    with h5py.File(path, "r") as h5:
+        retried = h5["stages/pb/runs/011-r0"]
+        assert retried.attrs["status"] == "done" and retried.attrs["attempts"] == 2
+        assert "error" not in retried.attrs
+
+
+KILL_SCRIPT = textwrap.dedent("""
+    import os, signal, sys
+    from dem.calibration.campaign import Campaign, InProcessExecutor, SyntheticResponse, \\
+        config_for_fidelity
+
+    path, kill_after, delay = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+    calls = 0
+    synthetic = SyntheticResponse()
+
+    def response(factors, seed):
+        global calls
+        if kill_after >= 0 and calls == kill_after:
+            os.kill(os.getpid(), signal.SIGKILL)
+        calls += 1
+        if delay:
+            import time; time.sleep(delay)
+        return synthetic(factors, seed)
+
+    config = config_for_fidelity("quick", seed=1, hidden_candidates=[3, 6], ensemble_members=2,
+                                 cv_folds=3, ga_generations=20, ga_restarts=2)
+    Campaign(path, config, response, InProcessExecutor(), resume=True).run()
+""")
+
+
+def _spawn(tmp_path, path, kill_after, delay=0.0):
+    script = tmp_path / "drive.py"
+    script.write_text(KILL_SCRIPT)
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen([sys.executable, str(script), str(path), str(kill_after), str(delay)],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def test_sigkill_mid_campaign_loses_no_finished_run(tmp_path):
+    path = tmp_path / "campaign.h5"
+    proc = _spawn(tmp_path, path, kill_after=15)     # dies inside the 16th run (steepest stage)
+    proc.communicate(timeout=120)
+    assert proc.returncode == -signal.SIGKILL
+    values = _run_values(path)                        # the file is whole and readable
+    done = {k: v for k, v in values.items() if v[0] == "done"}
+    assert len(done) == 15
+    assert sum(k.startswith("pb:") for k in done) == 12
+    resumed = CountingResponse()
+    final = Campaign(path, small_config(), resumed, InProcessExecutor(), resume=True).run()
+    assert len(resumed.calls) == final["n_runs"] - 15
+    after = _run_values(path)
+    assert all(after[k] == v for k, v in done.items())
+
+
+def test_sigkill_at_a_random_moment_leaves_a_readable_file(tmp_path):
+    path = tmp_path / "campaign.h5"
+    proc = _spawn(tmp_path, path, kill_after=-1, delay=0.01)
+    deadline = time.time() + 60
+    while time.time() < deadline:                    # wait until runs are being written
+        if path.exists() and sum(v[0] == "done" for v in _run_values(path).values()) >= 3:
+            break
+        time.sleep(0.02)
+    time.sleep(float(np.random.default_rng().uniform(0.0, 0.15)))
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=30)
+    before = _run_values(path)
+    n_done = sum(v[0] == "done" for v in before.values())
+    assert n_done >= 3
+    resumed = CountingResponse()
+    final = Campaign(path, small_config(), resumed, InProcessExecutor(), resume=True).run()
+    assert len(resumed.calls) == final["n_runs"] - n_done
+
+
+def test_refinement_loop_and_run_budget(tmp_path):
+    # An unreachable verification tolerance forces every refinement round to run.
+    path = tmp_path / "refine.h5"
+    final = Campaign(path, small_config(verify_tolerance=1e-9, max_refinements=2),
+                     CountingResponse(), InProcessExecutor()).run()
+    stages = load_summary(path)["stages"]
+    assert {"verify", "verify-1", "verify-2", "surrogate-2", "ga-2"} <= set(stages)
+    n_bbd = stages["bbd"]["runs_total"]
+    assert stages["surrogate-1"]["arrays"]["X"].shape[0] == n_bbd + 1
+    assert stages["surrogate-2"]["arrays"]["X"].shape[0] == n_bbd + 2
+    assert final["n_rounds"] == 3
+    best = min((stages[n]["outputs"] for n in ("verify", "verify-1", "verify-2")),
+               key=lambda o: o["abs_error"])
+    assert final["abs_error"] == best["abs_error"]
+    # A budget that covers the main stages but no refinement stops after one round.
+    budget = final["n_runs"] - 2
+    capped = Campaign(tmp_path / "capped.h5",
+                      small_config(verify_tolerance=1e-9, max_refinements=2, max_runs=budget),
+                      CountingResponse(), InProcessExecutor()).run()
+    assert capped["n_runs"] <= budget and capped["n_rounds"] == 1
+    with pytest.raises(BudgetExceeded, match="max_runs=10"):
+        Campaign(tmp_path / "tiny.h5", small_config(max_runs=10), CountingResponse(),
+                 InProcessExecutor()).run()
+
+
+def test_campaign_file_rules(tmp_path):
+    path = tmp_path / "c.h5"
+    Campaign(path, small_config(), CountingResponse(), InProcessExecutor()).run()
+    with pytest.raises(FileExistsError):
+        Campaign(path, small_config(), CountingResponse(), InProcessExecutor())
+    with pytest.raises(ValueError, match="different configuration"):
+        Campaign(path, small_config(target=30.0), CountingResponse(), InProcessExecutor(),
+                 resume=True)
+    with pytest.raises(ValueError, match="steepest_mode"):
+        small_config(steepest_mode="sideways")
+    with pytest.raises(ValueError, match="pb_replicates"):
+        small_config(pb_replicates=0)
+
+
+def die_in_worker(factors, seed):
+    """A response whose worker process dies for one seed parity (module level: picklable)."""
+    if seed % 2:
+        os._exit(3)
+    return 1.0
+
+
+def test_pool_executor_runs_in_worker_processes():
+    specs = [{"run_id": f"s:{i}", "factors": {"G": 0.1 + 0.3 * i}, "seed": i * 2} for i in range(6)]
+    results = list(PoolExecutor(max_workers=2).run(specs, SyntheticResponse(noise_sd=0.0)))
+    assert sorted(r["run_id"] for r in results) == sorted(s["run_id"] for s in specs)
+    expected = {s["run_id"]: SyntheticResponse(noise_sd=0.0).mean(s["factors"]) for s in specs}
+    for r in results:
+        assert r["error"] is None and r["value"] == pytest.approx(expected[r["run_id"]])
+    # A worker that dies turns into error results instead of hanging the campaign.
+    dying = [{"run_id": f"d:{i}", "factors": {}, "seed": i} for i in range(4)]
+    outcome = list(PoolExecutor(max_workers=2).run(dying, die_in_worker))
+    assert len(outcome) == 4 and any(r["error"] for r in outcome)
+
+
+# ---------------------------------------------------------------- CLI
+
+def test_calibrate_and_report_cli(tmp_path, capsys):
+    out = tmp_path / "cli.h5"
+    rc = dibble(["calibrate", "--fidelity", "quick", "--out", str(out), "--workers", "0",
+                 "--quiet", "--json", "--seed", "1"])
+    assert rc == 0
+    final = json.loads(capsys.readouterr().out)
+    assert final["target"] == 32.86 and set(final["factors"]) == set("ABCDEFG")
+    assert dibble(["calibrate", "--out", str(out), "--workers", "0"]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert dibble(["calibrate", "--out", str(out), "--resume", "--target", "30",
+                   "--workers", "0"]) == 2
+    assert "--target" in capsys.readouterr().err
+    assert dibble(["calibrate", "--out", str(out), "--resume", "--workers", "0", "--quiet"]) == 0
+    capsys.readouterr()
+    plots = tmp_path / "plots"
+    assert dibble(["report", str(out), "--plots", str(plots)]) == 0
+    text = capsys.readouterr().out
+    assert "complete" in text and "verified" in text
+    names = {p.name for p in plots.glob("*.png")}
+    assert names == {"pb_pareto.png", "steepest_path.png", "surrogate_fit.png",
+                     "ga_convergence.png", "parameters.png"}
+    assert all((plots / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names)
+    assert dibble(["report", str(tmp_path / "missing.h5")]) == 2
+    assert dibble(["calibrate", "--out", str(tmp_path / "x.h5"), "--response", "nope"]) == 2
+    assert "--response must be one of synthetic" in capsys.readouterr().err
