@@ -24,6 +24,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import (
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     TypeAdapter,
@@ -184,35 +185,36 @@ def validate_params(value: Any) -> str | dict:
     return value
 
 
+Params = Annotated[
+    Union[str, dict[str, Any]],
+    BeforeValidator(validate_params),
+    Field(description="parameter-set name or object: " + ALLOWED["params"]),
+]
+Fidelity = Annotated[
+    Literal["quick", "standard", "paper"],
+    Field(description="fidelity preset: " + ALLOWED["fidelity"]),
+]
+Seed = Annotated[int, Field(ge=0, le=2**32 - 1, description="random seed, " + ALLOWED["seed"])]
+Depth = Annotated[float, Field(gt=0, le=40)]
+Speed = Annotated[float, Field(gt=0, le=100)]
+
+
 class _Spec(BaseModel):
-    """Fields every job kind shares."""
+    """Base of every job spec: unknown fields and non-finite numbers are errors."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    seed: int = Field(0, ge=0, le=2**32 - 1, description="random seed, " + ALLOWED["seed"])
 
-
-class _ParamsMixin(BaseModel):
-    params: Union[str, dict[str, Any]] = Field(
-        "xia2025", description="parameter-set name or object: " + ALLOWED["params"]
-    )
-    fidelity: Literal["quick", "standard", "paper"] = Field(
-        "standard", description="fidelity preset: " + ALLOWED["fidelity"]
-    )
-
-    @field_validator("params", mode="before")
-    @classmethod
-    def _params(cls, value: Any) -> Any:
-        return validate_params(value)
-
-
-class AorSpec(_Spec, _ParamsMixin):
+class AorSpec(_Spec):
     """Angle of repose by the funnel method."""
 
     kind: Literal["aor"] = "aor"
+    params: Params = "xia2025"
+    fidelity: Fidelity = "standard"
+    seed: Seed = 0
 
 
-class PressSpec(_Spec, _ParamsMixin):
+class PressSpec(_Spec):
     """One pressed hole at a given depth and head speed."""
 
     kind: Literal["press"] = "press"
@@ -220,13 +222,12 @@ class PressSpec(_Spec, _ParamsMixin):
     speed_mm_s: float = Field(
         ..., gt=0, le=100, description="head speed, " + ALLOWED["speed_mm_s"]
     )
+    params: Params = "xia2025"
+    fidelity: Fidelity = "standard"
+    seed: Seed = 0
 
 
-Depth = Annotated[float, Field(gt=0, le=40)]
-Speed = Annotated[float, Field(gt=0, le=100)]
-
-
-class PressGridSpec(_Spec, _ParamsMixin):
+class PressGridSpec(_Spec):
     """The speed x depth grid of pressing runs, with its two-way ANOVA."""
 
     kind: Literal["press-grid"] = "press-grid"
@@ -236,6 +237,9 @@ class PressGridSpec(_Spec, _ParamsMixin):
     speeds_mm_s: list[Speed] = Field(
         [4.0, 6.0, 8.0], min_length=1, max_length=10, description=ALLOWED["speeds_mm_s"]
     )
+    params: Params = "xia2025"
+    fidelity: Fidelity = "standard"
+    seed: Seed = 0
 
 
 class CalibrationSpec(_Spec):
@@ -243,9 +247,8 @@ class CalibrationSpec(_Spec):
 
     kind: Literal["calibration"] = "calibration"
     target: float = Field(32.86, gt=0, lt=90, description="target angle, " + ALLOWED["target"])
-    fidelity: Literal["quick", "standard", "paper"] = Field(
-        "standard", description="fidelity preset: " + ALLOWED["fidelity"]
-    )
+    fidelity: Fidelity = "standard"
+    seed: Seed = 0
 
 
 class MeasuredPoint(BaseModel):
@@ -261,7 +264,7 @@ class MeasuredPoint(BaseModel):
 EffectName = Annotated[str, Field(pattern=NAME_PATTERN.pattern)]
 
 
-class DiagnosisSpec(_Spec, _ParamsMixin):
+class DiagnosisSpec(_Spec):
     """Sim-to-real gap diagnosis against measured pressing data."""
 
     kind: Literal["diagnosis"] = "diagnosis"
@@ -272,6 +275,9 @@ class DiagnosisSpec(_Spec, _ParamsMixin):
     holdout_depth_mm: float | None = Field(
         None, gt=0, le=40, description=ALLOWED["holdout_depth_mm"]
     )
+    params: Params = "xia2025"
+    fidelity: Fidelity = "standard"
+    seed: Seed = 0
 
     @field_validator("measured")
     @classmethod
@@ -291,14 +297,8 @@ class SettleSpec(_Spec):
     sim_time_s: float = Field(
         0.3, gt=0, le=2, description="simulated time, " + ALLOWED["sim_time_s"]
     )
-    params: Union[str, dict[str, Any]] = Field(
-        "xia2025", description="parameter-set name or object: " + ALLOWED["params"]
-    )
-
-    @field_validator("params", mode="before")
-    @classmethod
-    def _params(cls, value: Any) -> Any:
-        return validate_params(value)
+    params: Params = "xia2025"
+    seed: Seed = 0
 
 
 #: The built-in kinds. Their union, discriminated by ``kind``, is the POST /jobs body.

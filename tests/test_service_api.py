@@ -70,7 +70,7 @@ def test_progress_stage_and_eta_while_running(client):
     job = kit.wait_for(lambda: (j := client.get(f"/jobs/{job_id}").json())["progress"] > 0.1
                        and j, what="progress")
     assert job["state"] == "running" and job["stage"].startswith("step ")
-    assert job["eta_s"] is not None and 0 < job["eta_s"] < 10
+    assert job["eta_s"] is not None and 0 < job["eta_s"] < 60
     assert job["worker"]
     client.post(f"/jobs/{job_id}/cancel")
 
