@@ -124,3 +124,99 @@ def test_quadratic_needs_three_levels_and_enough_runs():
     coded = box_behnken(reference_factors().subset("BCE"), center=0).coded
     with pytest.raises(ValueError, match="too few runs"):
         fit_quadratic(coded[:9], np.arange(9.0), list("BCE"))
+
+
+# ---------------------------------------------------------------- `dibble analyze` / `fit`
+
+def _write(path, header, rows):
+    path.write_text(",".join(header) + "\n" + "\n".join(",".join(map(str, r)) for r in rows) + "\n")
+    return path
+
+
+def _pb_csv(tmp_path, coded_units=False):
+    design, coded, y = _pb_response(noise_sd=0.1, replicates=3, seed=4)
+    space = design.space
+    values = coded if coded_units else space.decode(coded)
+    rows = [[i // 3 + 1, i % 3 + 1, 100 + i] + list(v) + [yy] for i, (v, yy) in enumerate(zip(values, y))]
+    return _write(tmp_path / "pb.csv", ["run", "replicate", "seed"] + NAMES + ["angle"], rows), y
+
+
+@pytest.mark.parametrize("coded_units", [False, True])
+def test_analyze_pb_cli_on_real_and_coded_columns(tmp_path, capsys, coded_units):
+    import json
+    from service.cli import main as dibble
+
+    path, _ = _pb_csv(tmp_path, coded_units)
+    assert dibble(["analyze", "pb", "--csv", str(path), "--response", "angle", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out) >= {"effects", "p_values", "ranking", "significant"}
+    assert set(out["effects"]) == set(NAMES)            # run/replicate/seed are not factors
+    for name, b in zip(NAMES, COEF):
+        assert out["effects"][name] == pytest.approx(2 * b, abs=0.2)
+    assert sorted(out["significant"]) == ["B", "C", "E", "G"] and out["df_resid"] == 4
+    assert dibble(["analyze", "pb", "--csv", str(path), "--response", "angle",
+                   "--factors", "B,G", "--top-k", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["significant"] == ["G"]
+
+
+def test_analyze_bbd_and_fit_cli(tmp_path, capsys):
+    import json
+    from service.cli import main as dibble
+
+    space = reference_factors().subset("BCEG").with_ranges(
+        {"B": (0.010, 0.046), "C": (0.51, 0.75), "E": (0.020, 0.026), "G": (0.10, 1.46)})
+    design = box_behnken(space)
+    u = design.coded
+    y = 32 + 2 * u[:, 0] - u[:, 1] + 0.5 * u[:, 2] + 3 * u[:, 3] - 1.0 * u[:, 3] ** 2
+    path = _write(tmp_path / "bbd.csv", list("BCEG") + ["angle"],
+                  [list(r) + [v] for r, v in zip(design.real, y)])
+    assert dibble(["analyze", "bbd", "--csv", str(path), "--response", "angle", "--json"]) == 0
+    quad = json.loads(capsys.readouterr().out)
+    assert quad["coefficients"]["G"] == pytest.approx(3.0, abs=1e-6)
+    assert quad["coefficients"]["G^2"] == pytest.approx(-1.0, abs=1e-6)
+    assert quad["ranges"]["G"] == pytest.approx([0.10, 1.46])
+    assert dibble(["fit", "--csv", str(path), "--response", "angle", "--target", "32.86",
+                   "--seed", "2", "--ensemble", "3", "--generations", "30", "--json"]) == 0
+    fit = json.loads(capsys.readouterr().out)
+    assert set(fit) >= {"hidden_neurons", "r2_train", "r2_test", "mse_train", "mse_test",
+                        "optimum", "predicted", "prediction_spread", "n_solutions_within_tol"}
+    assert fit["predicted"] == pytest.approx(32.86, abs=0.1) and fit["r2_test"] > 0.8
+    for name, (lo, hi) in {"B": (0.010, 0.046), "G": (0.10, 1.46)}.items():
+        assert lo <= fit["optimum"][name] <= hi
+    # The optimum is a true solution of the known surface, not just of the network.
+    c = space.encode([[fit["optimum"][n] for n in "BCEG"]])[0]
+    truth = 32 + 2 * c[0] - c[1] + 0.5 * c[2] + 3 * c[3] - c[3] ** 2
+    assert truth == pytest.approx(32.86, abs=0.5)
+
+
+@pytest.mark.parametrize("content, argv_extra, message", [
+    ("A,B,angle\n1,2,3\n", ["--response", "slope"], "--response 'slope': no such column"),
+    ("A,B,angle\n1,x,3\n-1,1,2\n", ["--response", "angle"], "column 'B' line 2: 'x' is not a number"),
+    ("A,B,angle\n1,1\n", ["--response", "angle"], "line 2 has 2 fields"),
+    ("", ["--response", "angle"], "the file is empty"),
+    ("A,B,angle\n", ["--response", "angle"], "no data rows"),
+    ("A,B,angle\n1,1,3\n-1,-1,2\n1,-1,2\n", ["--response", "angle"], "too few runs for 2 factors"),
+    ("A,B,angle\n1,1,3\n0,1,2\n-1,-1,2\n", ["--response", "angle"], "column 'A' has 3 distinct"),
+    ("A,B,angle\n1,1,3\n-1,-1,2\n", ["--response", "angle", "--factors", "A,Z"], "--factors: column(s) Z"),
+    ("A,B,angle\n1,1,nan\n-1,-1,2\n", ["--response", "angle"], "non-finite"),
+])
+def test_bad_csvs_give_one_line_errors(tmp_path, capsys, content, argv_extra, message):
+    from service.cli import main as dibble
+
+    path = tmp_path / "bad.csv"
+    path.write_text(content)
+    assert dibble(["analyze", "pb", "--csv", str(path)] + argv_extra) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_fit_and_bbd_cli_reject_too_few_rows(tmp_path, capsys):
+    from service.cli import main as dibble
+
+    path = _write(tmp_path / "few.csv", ["B", "C", "E", "angle"],
+                  [[0, 0, 0, 1], [1, 0, 0, 2], [0, 1, 0, 3], [0, 0, 1, 4]])
+    assert dibble(["fit", "--csv", str(path), "--response", "angle", "--target", "3"]) == 2
+    assert "too few" in capsys.readouterr().err
+    assert dibble(["analyze", "bbd", "--csv", str(path), "--response", "angle"]) == 2
+    assert "too few runs for a quadratic model" in capsys.readouterr().err
+    assert dibble(["analyze", "pb", "--csv", str(tmp_path / "none.csv"), "--response", "y"]) == 2

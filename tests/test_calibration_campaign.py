@@ -201,7 +201,8 @@ def test_sigkill_at_a_random_moment_leaves_a_readable_file(tmp_path):
 def test_refinement_loop_and_run_budget(tmp_path):
     # An unreachable verification tolerance forces every refinement round to run.
     path = tmp_path / "refine.h5"
-    final = Campaign(path, small_config(verify_tolerance=1e-9, max_refinements=2),
+    final = Campaign(path, small_config(verify_tolerance=1e-9, max_refinements=2,
+                                        hidden_candidates=[5]),
                      CountingResponse(), InProcessExecutor()).run()
     stages = load_summary(path)["stages"]
     assert {"verify", "verify-1", "verify-2", "surrogate-2", "ga-2"} <= set(stages)
@@ -215,7 +216,8 @@ def test_refinement_loop_and_run_budget(tmp_path):
     # A budget that covers the main stages but no refinement stops after one round.
     budget = final["n_runs"] - 2
     capped = Campaign(tmp_path / "capped.h5",
-                      small_config(verify_tolerance=1e-9, max_refinements=2, max_runs=budget),
+                      small_config(verify_tolerance=1e-9, max_refinements=2, max_runs=budget,
+                                   hidden_candidates=[5]),
                       CountingResponse(), InProcessExecutor()).run()
     assert capped["n_runs"] <= budget and capped["n_rounds"] == 1
     with pytest.raises(BudgetExceeded, match="max_runs=10"):

@@ -194,3 +194,63 @@ def test_bbd_4_factors_29_runs():
     assert box_behnken(reference_factors().subset("ABC"), center=3).n_runs == 15
     with pytest.raises(ValueError, match="at least 3 factors"):
         box_behnken(reference_factors().subset("AB"))
+
+
+# ---------------------------------------------------------------- `dibble design`
+
+def _read_csv(path):
+    import csv
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return rows
+
+
+def test_design_cli_writes_real_units(tmp_path, capsys):
+    from service.cli import main as dibble
+
+    out = tmp_path / "pb.csv"
+    assert dibble(["design", "pb", "--replicates", "2", "--out", str(out)]) == 0
+    rows = _read_csv(out)
+    assert len(rows) == 24 and list(rows[0]) == ["run", "replicate", "seed"] + list("ABCDEFG")
+    assert {float(r["G"]) for r in rows} == {0.1, 3.5}
+    assert len({r["seed"] for r in rows}) == 24
+
+    out = tmp_path / "bbd.csv"
+    assert dibble(["design", "bbd", "--factor", "B=0.01:0.046", "--factor", "C=0.51:0.75",
+                   "--factor", "E=0.02:0.026", "--factor", "G=0.1:1.46", "--center", "5",
+                   "--out", str(out)]) == 0
+    rows = _read_csv(out)
+    assert len(rows) == 29 and sorted({float(r["G"]) for r in rows}) == [0.1, 0.78, 1.46]
+
+    out = tmp_path / "steep.csv"
+    assert dibble(["design", "steepest", "--factor", "B=0.01:0.10:+", "--factor", "C=0.15:0.75:-",
+                   "--levels", "6", "--out", str(out)]) == 0
+    rows = _read_csv(out)
+    assert [float(r["B"]) for r in rows] == pytest.approx([0.01, 0.028, 0.046, 0.064, 0.082, 0.1])
+    assert [float(r["C"]) for r in rows] == pytest.approx([0.75, 0.63, 0.51, 0.39, 0.27, 0.15])
+
+    assert dibble(["design", "steepest", "--mode", "gradient", "--factor", "B=0.01:0.1",
+                   "--factor", "G=0.1:3.5", "--effect", "B=1", "--effect", "G=-2",
+                   "--levels", "3"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0] == "level,B,G"
+    # G is the key factor moving downward over its range; B moves a quarter of its range.
+    assert [float(x) for x in lines[1].split(",")[1:]] == pytest.approx([0.0325, 3.5])
+    assert [float(x) for x in lines[3].split(",")[1:]] == pytest.approx([0.0775, 0.1])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["design", "steepest", "--levels", "2"], "levels must be >= 3"),
+    (["design", "steepest", "--factor", "B=0.01:0.1"], "needs a direction"),
+    (["design", "bbd", "--factor", "B=0.01:0.05", "--factor", "C=0.2:0.4"], "at least 3 factors"),
+    (["design", "pb", "--factor", "C=0.5:1.5"], "physical bound"),
+    (["design", "pb", "--factor", "B=0.1:0.01"], "low must be less than high"),
+    (["design", "bbd", "--factor", "B=0.01:0.05", "--factor", "C=0.2:0.4", "--factor",
+      "E=0.02:0.03", "--center", "-1"], "center must be >= 0"),
+])
+def test_design_cli_errors_are_one_line(argv, message, capsys):
+    from service.cli import main as dibble
+
+    assert dibble(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1

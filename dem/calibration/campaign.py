@@ -718,10 +718,11 @@ class Campaign:
         values = self._execute(stage).ravel()
         outputs = self._stage_outputs(name)
         if outputs is None:
+            merged = {**ga["fixed"], **ga["optimum"]}
             measured = float(values.mean())
             outputs = {
                 "round": round_index,
-                "factors": {**ga["fixed"], **ga["optimum"]},
+                "factors": {n: merged[n] for n in self.space.names if n in merged},
                 "measured_mean": measured,
                 "measured_sd": float(values.std(ddof=1)) if values.size > 1 else None,
                 "measured": values.tolist(),

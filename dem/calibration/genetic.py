@@ -21,6 +21,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 from deap import base, tools
+from threadpoolctl import threadpool_limits
 
 
 class _MinimiseFitness(base.Fitness):
@@ -146,6 +147,7 @@ def optimise_to_target(predict: Callable[[np.ndarray], np.ndarray], bounds, targ
     # DEAP's operators draw from the module-level `random`; run them under our seed and
     # restore the caller's random state afterwards.
     saved_state = random.getstate()
+    blas = threadpool_limits(limits=1, user_api="blas")  # tiny matrices: threads only cost
     try:
         for restart in range(restarts):
             random.seed(int(seed) * 1_000_003 + restart)
@@ -171,6 +173,7 @@ def optimise_to_target(predict: Callable[[np.ndarray], np.ndarray], bounds, targ
                 mean_hist[restart, gen] = values.mean()
     finally:
         random.setstate(saved_state)
+        blas.restore_original_limits()
 
     X_all = np.vstack(archive_x)
     err_all = np.concatenate(archive_err)

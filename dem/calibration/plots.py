@@ -126,8 +126,9 @@ def parameter_table(rows: Sequence[Sequence[str]], path, title: str = "Calibrate
     fig = _figure(7.5, 0.5 + 0.32 * (len(rows) + 2))
     ax = fig.add_subplot()
     ax.axis("off")
+    widths = [0.12, 0.50, 0.22, 0.16] if len(header) == 4 else None
     table = ax.table(cellText=[list(map(str, r)) for r in rows], colLabels=list(header),
-                     loc="center", cellLoc="left")
+                     loc="center", cellLoc="left", colWidths=widths)
     table.auto_set_font_size(False)
     table.set_fontsize(9)
     table.scale(1.0, 1.3)
@@ -176,7 +177,11 @@ def write_campaign_plots(summary: Mapping, out_dir) -> list[Path]:
             entry = f"{f.get('pair', '')}.{f.get('parameter', '')}".strip(".")
             rows.append((name, entry, f"{value:.4g}", f.get("unit", "")))
         rows.append(("target", "", f"{final['target']:.4g}", ""))
-        rows.append(("predicted", "", f"{final['predicted']:.4g}", ""))
-        rows.append(("verified", "", f"{final['measured_mean']:.4g}", ""))
+        spread = final.get("prediction_spread")
+        rows.append(("predicted", "surrogate ensemble mean (+- spread)",
+                     f"{final['predicted']:.4g}" + (f" +- {spread:.2g}" if spread else ""), ""))
+        sd = final.get("measured_sd")
+        rows.append(("verified", f"mean of {len(final.get('measured', []))} run(s) (+- sd)",
+                     f"{final['measured_mean']:.4g}" + (f" +- {sd:.2g}" if sd else ""), ""))
         written.append(parameter_table(rows, out_dir / "parameters.png"))
     return written

@@ -12,6 +12,12 @@ Solver: the default is L-BFGS, which converges on a few dozen points where stoch
 back-propagation with a 0.01 learning rate and 100 epochs (the reference's setting,
 available as ``solver="sgd", learning_rate_init=0.01, max_iter=100``) usually does not.
 The response is standardised internally; predictions are in the response's units.
+
+Fitting runs with BLAS limited to one thread (:func:`single_thread_blas`): these networks
+are tiny, and multi-threaded BLAS on a busy machine made each fit tens of times slower in
+our measurements (0.8 s -> 40 s for one surrogate on 2 cores with one core loaded). Wrap
+long prediction loops (the GA) in the same context; it costs ~1 ms to enter, so
+``predict`` itself does not.
 """
 from __future__ import annotations
 
@@ -25,6 +31,12 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.metrics import mean_squared_error, r2_score
 from sklearn.model_selection import KFold, train_test_split
 from sklearn.neural_network import MLPRegressor
+from threadpoolctl import threadpool_limits
+
+
+def single_thread_blas():
+    """Context manager limiting BLAS to one thread (see the module docstring)."""
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def hidden_size_candidates(n_inputs: int, n_outputs: int = 1, c_values=range(1, 12)) -> list[int]:
@@ -91,6 +103,10 @@ class MLPSurrogate(RegressorMixin, BaseEstimator):
             return net.fit(X, y)
 
     def fit(self, X, y):
+        with single_thread_blas():
+            return self._fit(X, y)
+
+    def _fit(self, X, y):
         X, y = _check_xy(X, y)
         n, k = X.shape
         if self.input_bounds is not None:
@@ -110,12 +126,16 @@ class MLPSurrogate(RegressorMixin, BaseEstimator):
         ys = (y - self.y_mean_) / self.y_scale_
         self.n_features_in_ = k
         seed = int(self.random_state or 0)
-        if self.hidden_neurons is not None:
-            hidden = int(self.hidden_neurons)
+        candidates = (list(self.hidden_candidates) if self.hidden_candidates is not None
+                      else hidden_size_candidates(k, 1))
+        if not candidates or any(int(h) < 1 for h in candidates):
+            raise ValueError(f"hidden_candidates must be positive sizes, got {candidates}")
+        if self.hidden_neurons is not None or len(candidates) == 1:
+            hidden = int(self.hidden_neurons if self.hidden_neurons is not None else candidates[0])
+            if hidden < 1:
+                raise ValueError(f"hidden_neurons must be >= 1, got {hidden}")
             self.cv_mse_ = {}
         else:
-            candidates = (list(self.hidden_candidates) if self.hidden_candidates is not None
-                          else hidden_size_candidates(k, 1))
             folds = min(int(self.cv_folds), n)
             if folds < 2:
                 raise ValueError(f"cross-validation needs at least 2 training rows, got {n}")
@@ -169,6 +189,10 @@ class MLPEnsemble(RegressorMixin, BaseEstimator):
                             max_iter=self.max_iter, alpha=self.alpha, random_state=seed)
 
     def fit(self, X, y):
+        with single_thread_blas():
+            return self._fit(X, y)
+
+    def _fit(self, X, y):
         X, y = _check_xy(X, y)
         if int(self.n_members) < 1:
             raise ValueError(f"n_members must be >= 1, got {self.n_members}")
