@@ -172,6 +172,12 @@ def test_sigkill_mid_campaign_loses_no_finished_run(tmp_path):
     done = {k: v for k, v in values.items() if v[0] == "done"}
     assert len(done) == 15
     assert sum(k.startswith("pb:") for k in done) == 12
+    # A killed campaign can be reported on: finished stages only, no final answer yet.
+    summary = load_summary(path)
+    assert summary["status"] == "running" and summary["final"] is None
+    assert summary["stages"]["pb"]["complete"] and not summary["stages"]["steepest"]["complete"]
+    assert dibble(["report", str(path), "--plots", str(tmp_path / "partial")]) == 0
+    assert [p.name for p in (tmp_path / "partial").glob("*.png")] == ["pb_pareto.png"]
     resumed = CountingResponse()
     final = Campaign(path, small_config(), resumed, InProcessExecutor(), resume=True).run()
     assert len(resumed.calls) == final["n_runs"] - 15
@@ -223,6 +229,22 @@ def test_refinement_loop_and_run_budget(tmp_path):
     with pytest.raises(BudgetExceeded, match="max_runs=10"):
         Campaign(tmp_path / "tiny.h5", small_config(max_runs=10), CountingResponse(),
                  InProcessExecutor()).run()
+
+
+def test_gradient_mode_campaign_follows_the_pb_coefficients(tmp_path):
+    path = tmp_path / "gradient.h5"
+    final = Campaign(path, small_config(steepest_mode="gradient"), CountingResponse(),
+                     InProcessExecutor()).run()
+    summary = load_summary(path)
+    coefficients = summary["stages"]["pb"]["outputs"]["coefficients"]
+    selected = summary["stages"]["pb"]["outputs"]["selected"]
+    path_coded = summary["stages"]["steepest"]["arrays"]["design_coded"]
+    beta = np.array([coefficients[n] for n in selected])
+    # Every level lies on the line through the centre along the coefficient vector.
+    expected_t = np.linspace(-1, 1, 6)
+    np.testing.assert_allclose(path_coded, np.outer(expected_t, beta / np.abs(beta).max()),
+                               atol=1e-12)
+    assert abs(SyntheticResponse().mean(final["factors"]) - 32.86) < 1.0
 
 
 def test_campaign_file_rules(tmp_path):

@@ -8,8 +8,8 @@ finished run is never recomputed; runs that failed are retried. Each finished ru
 written to the file as soon as it arrives, by copy-on-write: the file is copied to a
 temporary name, updated, flushed to disk and renamed over the original (an atomic
 replace), so a campaign killed at any moment leaves the last complete file behind and
-loses no finished run. Campaign files are small (tens of kB per hundred runs), so the copy
-is cheap next to a DEM run.
+loses no finished run. Campaign files are small (a few kB per run), so the copy is cheap
+next to a DEM run.
 
 Runs go through an executor (:class:`InProcessExecutor`, :class:`PoolExecutor`): it takes
 run specs, plain dicts ``{"run_id", "stage", "run", "replicate", "factors", "seed"}``,
@@ -31,7 +31,7 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, fields
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Callable, Iterable, Iterator, Mapping, Protocol
+from typing import Callable, Iterator, Mapping, Protocol
 
 import numpy as np
 
@@ -314,7 +314,13 @@ class CampaignStore:
         if self.path.exists():
             shutil.copyfile(self.path, self.tmp_path)
         try:
-            with h5py.File(self.tmp_path, "a") as handle:
+            # Persistent free-space tracking lets later updates reuse the space freed by
+            # rewritten attributes, instead of growing the file on every run.
+            if self.path.exists():
+                mode, options = "a", {}
+            else:
+                mode, options = "w", {"fs_strategy": "fsm", "fs_persist": True}
+            with h5py.File(self.tmp_path, mode, **options) as handle:
                 yield handle
                 handle.flush()
             with open(self.tmp_path, "rb+") as fh:
@@ -328,6 +334,26 @@ class CampaignStore:
                     os.close(dir_fd)
             except OSError:  # pragma: no cover - platforms without directory fsync
                 pass
+        except BaseException:
+            if self.tmp_path.exists():
+                self.tmp_path.unlink()
+            raise
+
+    def compact(self) -> None:
+        """Rewrite the file without the free space left by updated attributes (atomic)."""
+        import h5py
+
+        if self.tmp_path.exists():
+            self.tmp_path.unlink()
+        try:
+            with h5py.File(self.path, "r") as src, h5py.File(self.tmp_path, "w") as dst:
+                for key, value in src.attrs.items():
+                    dst.attrs[key] = value
+                for key in src:
+                    src.copy(src[key], dst, name=key)
+            with open(self.tmp_path, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(self.tmp_path, self.path)
         except BaseException:
             if self.tmp_path.exists():
                 self.tmp_path.unlink()
@@ -745,6 +771,7 @@ class Campaign:
                 with self.store.write() as h5:
                     h5.attrs["wall_time_s"] = float(h5.attrs.get("wall_time_s", 0.0)) + (
                         time.perf_counter() - started)
+            self.store.compact()
             return final
 
     def _run_stages(self) -> dict:

@@ -383,6 +383,9 @@ def cmd_report(args) -> int:
     if steep:
         print(f"steepest ascent: level {steep['best_index'] + 1} nearest the target; next ranges "
               + ", ".join(f"{k} {lo:.4g}-{hi:.4g}" for k, (lo, hi) in steep["ranges"].items()))
+        if steep["at_edge"]:
+            print("  warning: the nearest level is at the end of the path; the target may lie "
+                  "beyond the Box-Behnken box")
     if sur:
         m = brief["surrogate"]
         print(f"surrogate: {m['hidden_neurons']} hidden neurons, R2 train {m['r2_train']:.4f} / test "
