@@ -308,3 +308,28 @@ def test_calibrate_and_report_cli(tmp_path, capsys):
     assert dibble(["report", str(tmp_path / "missing.h5")]) == 2
     assert dibble(["calibrate", "--out", str(tmp_path / "x.h5"), "--response", "nope"]) == 2
     assert "--response must be one of synthetic" in capsys.readouterr().err
+
+
+def test_registered_response_drives_calibrate(tmp_path, capsys):
+    from dem.calibration import commands
+
+    asked = []
+
+    def factory(fidelity):
+        asked.append(fidelity)
+        return SyntheticResponse(intercept=30.0)
+
+    commands.register_response("shifted-test", factory)
+    try:
+        rc = dibble(["calibrate", "--fidelity", "quick", "--out", str(tmp_path / "r.h5"),
+                     "--workers", "0", "--quiet", "--json", "--response", "shifted-test",
+                     "--target", "28"])
+        assert rc == 0 and asked == ["quick"]
+        final = json.loads(capsys.readouterr().out)
+        assert abs(SyntheticResponse(intercept=30.0).mean(final["factors"]) - 28.0) < 1.0
+        with h5py.File(tmp_path / "r.h5", "r") as h5:
+            assert json.loads(h5.attrs["config"])["response_name"] == "shifted-test"
+    finally:
+        commands.RESPONSES.pop("shifted-test", None)
+    with pytest.raises(ValueError, match="response name"):
+        commands.register_response("bad name", factory)

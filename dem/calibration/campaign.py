@@ -161,7 +161,22 @@ class PoolExecutor:
 
 @dataclass
 class CampaignConfig:
-    """Every setting of a campaign; defaults follow the reference (Xia et al. 2025)."""
+    """Every setting of a campaign; defaults follow the reference (Xia et al. 2025).
+
+    ``factors``: the factor space as a list of :meth:`Factor.to_dict` (default A-G).
+    Screening: ``pb_replicates`` runs per PB row (averaged), significance by
+    ``p_threshold`` or ``top_k``; if fewer than ``min_factors`` (>= 3, what a Box-Behnken
+    design needs) are significant, the next-ranked factors are carried on too (recorded
+    as ``padded``). The others are fixed at their midpoints. Steepest ascent:
+    ``steepest_mode``, ``steepest_levels``, ``steepest_replicates``. Box-Behnken:
+    ``bbd_center`` centre points, ``bbd_replicates``. Surrogate: ``test_fraction``,
+    ``ensemble_members``, ``cv_folds``, ``hidden_candidates`` (None: the sqrt(n + l) + c
+    rule). GA: ``ga_*`` (``ga_tolerance`` counts distinct near-target solutions).
+    Verification: ``verify_replicates`` runs at the optimum, accepted within
+    ``verify_tolerance`` of ``target``; up to ``max_refinements`` further rounds add the
+    verified point to the surrogate's data. ``max_runs`` caps the total number of runs.
+    ``fidelity`` and ``response_name`` record what the response was.
+    """
 
     target: float = 32.86
     factors: list = field(default_factory=lambda: reference_factors().to_list())
@@ -361,7 +376,11 @@ class CampaignStore:
 
     @contextmanager
     def lock(self):
-        """Hold an exclusive lock so two processes never drive the same campaign."""
+        """Hold an exclusive lock so two processes never drive the same campaign.
+
+        The lock is an ``flock`` on a ``<file>.lock`` sidecar (the HDF5 file itself is
+        replaced on every update, so it cannot carry the lock); the sidecar is left behind.
+        """
         import fcntl
 
         lock_path = self.path.with_name(self.path.name + ".lock")
@@ -771,6 +790,10 @@ class Campaign:
                 with self.store.write() as h5:
                     h5.attrs["wall_time_s"] = float(h5.attrs.get("wall_time_s", 0.0)) + (
                         time.perf_counter() - started)
+                    h5.attrs["last_executor"] = dumps({
+                        "type": type(self.executor).__name__,
+                        "max_workers": getattr(self.executor, "max_workers", None),
+                        "cpu_count": os.cpu_count()})
             self.store.compact()
             return final
 

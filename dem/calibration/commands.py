@@ -30,10 +30,19 @@ def _synthetic_response(fidelity: str):
 
 # Responses `dibble calibrate --response NAME` can drive: name -> factory(fidelity) returning
 # a picklable ``response(factors: dict, seed: int) -> float``. The DEM angle-of-repose
-# experiment registers itself here as "aor" when it is available.
+# experiment is to be registered here as "aor" (``register_response("aor", factory)`` from
+# a module the CLI imports before this one, e.g. dem.experiments.commands, or an entry
+# added to this dict).
 RESPONSES: dict[str, Callable[[str], Callable[[dict, int], float]]] = {
     "synthetic": _synthetic_response,
 }
+
+
+def register_response(name: str, factory: Callable[[str], Callable[[dict, int], float]]) -> None:
+    """Make ``dibble calibrate --response NAME`` available; ``factory(fidelity)`` builds it."""
+    if not name or not name.replace("-", "").replace("_", "").isalnum():
+        raise ValueError(f"response name must be letters, digits, '-' or '_', got {name!r}")
+    RESPONSES[name] = factory
 
 
 # --------------------------------------------------------------------------- helpers
@@ -368,6 +377,8 @@ def cmd_report(args) -> int:
     sur = [n for n in stages if n.startswith("surrogate") and stages[n].get("outputs")]
     if sur:
         brief["surrogate"] = stages[sorted(sur, key=lambda n: (len(n), n))[-1]]["outputs"]
+    if stages.get("bbd", {}).get("outputs"):
+        brief["bbd_quadratic"] = stages["bbd"]["outputs"]["quadratic"]
     if args.json:
         _print_json(brief)
         return 0
@@ -386,10 +397,18 @@ def cmd_report(args) -> int:
         if steep["at_edge"]:
             print("  warning: the nearest level is at the end of the path; the target may lie "
                   "beyond the Box-Behnken box")
+    bbd = stages.get("bbd", {}).get("outputs")
+    if bbd:
+        q = bbd["quadratic"]
+        lof = q.get("lack_of_fit_p")
+        print(f"BBD quadratic baseline: R2 {q['r_squared']:.4f}, adj R2 {q['adj_r_squared']:.4f}, "
+              f"pred R2 {q['pred_r_squared']:.4f}, model p {q['model_p']:.3g}"
+              + (f", lack of fit p {lof:.3g}" if lof is not None else ""))
     if sur:
         m = brief["surrogate"]
         print(f"surrogate: {m['hidden_neurons']} hidden neurons, R2 train {m['r2_train']:.4f} / test "
-              f"{m['r2_test']:.4f}, MSE train {m['mse_train']:.4g} / test {m['mse_test']:.4g}")
+              f"{m['r2_test']:.4f}, MSE train {m['mse_train']:.4g} / test {m['mse_test']:.4g}; "
+              f"ensemble R2 test {m['ensemble_r2_test']:.4f}, MSE test {m['ensemble_mse_test']:.4g}")
     final = summary["final"]
     if final:
         print(f"final: verified {final['measured_mean']:.4f} vs predicted {final['predicted']:.4f}"
