@@ -475,7 +475,6 @@ class Campaign:
             config.validate()
             self.config = config
         self.space = self.config.space
-        self._runs_in_file = 0
 
     # -- file helpers
     def _init_file(self) -> None:
@@ -763,7 +762,8 @@ class Campaign:
         values = self._execute(stage).ravel()
         outputs = self._stage_outputs(name)
         if outputs is None:
-            merged = {**ga["fixed"], **ga["optimum"]}
+            # The factors exactly as simulated (coded round trip included).
+            merged = stage.specs(self.config.seed)[0]["factors"]
             measured = float(values.mean())
             outputs = {
                 "round": round_index,
