@@ -1,0 +1,136 @@
+"""The 'settle' benchmark of ../shared/anchors, run exactly as the LIGGGHTS deck.
+
+State files: ``id x y z d [vx vy vz wx wy wz]`` with a header giving N (and L
+for the gas state; for bed states L = 0.27 mm x sqrt(N)).  Box x, y in [0, L]
+with plane walls at x = 0, L, y = 0, L, z = 0; E = 28 MPa, nu = 0.4,
+rho = 632 kg/m3; walls E = 193 GPa, nu = 0.3; pp e = 0.5448, mu = 0.62,
+mu_r = 0.0349; pw e = 0.16, mu = 0.25, mu_r = 0.0233 (CDT); dt = 1e-6 s,
+skin 0.3 mm.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .geometry.walls import Box
+from .materials import Interaction, InteractionTable, Material
+
+PARTICLE = Material.from_youngs("particle", 2.8e7, 0.4, 632.0)
+WALL = Material.from_youngs("wall", 1.93e11, 0.3, 7850.0)
+
+
+def read_state(path) -> dict:
+    path = Path(path)
+    with open(path) as fh:
+        header = fh.readline()
+    m_n = re.search(r"N=(\d+)", header)
+    if not m_n:
+        raise ValueError(f"{path}: header line must give N=...")
+    n = int(m_n.group(1))
+    m_l = re.search(r"\bL=(\S+)", header)
+    box = float(m_l.group(1)) if m_l else 0.27e-3 * math.sqrt(n)
+    data = np.loadtxt(path, comments="#")
+    if data.ndim != 2 or data.shape[0] != n or data.shape[1] not in (5, 11):
+        raise ValueError(f"{path}: expected {n} rows of 5 or 11 columns, got {data.shape}")
+    order = np.argsort(data[:, 0], kind="stable")
+    data = data[order]
+    out = {"n": n, "box": box, "pos": data[:, 1:4], "radius": 0.5 * data[:, 4]}
+    if data.shape[1] == 11:
+        out["vel"], out["omega"] = data[:, 5:8], data[:, 8:11]
+    return out
+
+
+def settle_simulation(state: dict, threads: int | None = None):
+    from .engine.simulation import Simulation
+    table = InteractionTable([PARTICLE, WALL])
+    table.set("particle", "particle", Interaction(0.62, 0.0349, 0.5448))
+    table.set("particle", "wall", Interaction(0.25, 0.0233, 0.16))
+    sim = Simulation(table, gravity=(0, 0, -9.81), dt=1e-6, skin=3e-4, threads=threads)
+    L = state["box"]
+    sim.add_walls(Box((0, 0, 0), (L, L, 1.0), open_top=True, material="wall"))
+    sim.add_spheres(state["pos"], state["radius"], "particle", state.get("vel"), state.get("omega"))
+    return sim
+
+
+def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 1000) -> dict:
+    """Warm-up steps (includes Numba compilation) then ``steps`` timed steps."""
+    state = read_state(state_path)
+    t0 = time.perf_counter()
+    sim = settle_simulation(state, threads)
+    sim.run(steps=warmup)
+    compile_and_warm = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    sim.run(steps=steps)
+    wall = time.perf_counter() - t1
+    return {"particles": sim.n, "steps": steps, "threads": sim.threads, "wall_s": wall,
+            "particle_steps_per_s": sim.n * steps / wall, "kinetic_energy_J": sim.kinetic_energy(),
+            "bed_height_m": 2.0 * sim.centre_of_mass_height(), "warmup_steps": warmup,
+            "warmup_and_compile_s": compile_and_warm, "rebuilds": sim.rebuilds,
+            "state": str(state_path)}
+
+
+def run_liggghts(state_path, steps: int, threads: int = 1, warmup: int = 1000, deck_dir=None) -> dict:
+    """Run the anchor deck with LIGGGHTS on the same state; parse its loop time."""
+    exe = shutil.which("liggghts")
+    if exe is None:
+        raise FileNotFoundError("liggghts is not installed (apt-get install liggghts)")
+    state_path = Path(state_path).resolve()
+    deck_dir = Path(deck_dir or state_path.parent)
+    data = state_path.with_suffix(".data")
+    st = read_state(state_path)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "log.liggghts"
+        cmd = ([exe] if threads == 1 else ["mpirun", "--allow-run-as-root", "-np", str(threads), exe]) + [
+            "-in", str(deck_dir / "in.settle"), "-var", "N", str(st["n"]), "-var", "L", repr(st["box"]),
+            "-var", "WARM", str(warmup), "-var", "STEPS", str(steps), "-var", "DATA", str(data),
+            "-var", "THERMO", str(max(steps // 4, 1)), "-log", str(log), "-screen", "none"]
+        subprocess.run(cmd, cwd=tmp, check=True, capture_output=True, env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"})
+        text = log.read_text()
+    loops = re.findall(r"Loop time of (\S+) on (\d+) procs for (\d+) steps", text)
+    wall = float(loops[-1][0])
+    thermo = [l.split() for l in text.splitlines() if re.match(r"^\s*\d+\s+\d+\s+\S+\s+\S+\s+\S+\s+\S+\s*$", l)]
+    last = thermo[-1]
+    return {"engine": "liggghts", "particles": st["n"], "steps": steps, "threads": threads, "wall_s": wall,
+            "particle_steps_per_s": st["n"] * steps / wall, "kinetic_energy_J": float(last[2]) + float(last[3]),
+            "bed_height_m": float(last[4])}
+
+
+def compare(states, steps_for, threads_list=(1, 2), repeats: int = 1) -> list[dict]:
+    """Dibble and LIGGGHTS side by side, one row per (state, threads, repeat)."""
+    rows = []
+    for state in states:
+        steps = steps_for(state)
+        for t in threads_list:
+            for _ in range(repeats):
+                ours = run_bench(state, steps, threads=t)
+                theirs = run_liggghts(state, steps, threads=t)
+                rows.append({"state": Path(state).name, "threads": t, "steps": steps,
+                             "dibble_psps": ours["particle_steps_per_s"],
+                             "liggghts_psps": theirs["particle_steps_per_s"],
+                             "speed_ratio": ours["particle_steps_per_s"] / theirs["particle_steps_per_s"],
+                             "dibble_bed_height_m": ours["bed_height_m"],
+                             "liggghts_bed_height_m": theirs["bed_height_m"],
+                             "dibble_ke_J": ours["kinetic_energy_J"], "liggghts_ke_J": theirs["kinetic_energy_J"]})
+    return rows
+
+
+def markdown_table(rows) -> str:
+    lines = ["| state | threads | steps | Dibble M p-steps/s | LIGGGHTS M p-steps/s | ratio | bed height Dibble / LIGGGHTS [mm] |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(f"| {r['state']} | {r['threads']} | {r['steps']} | {r['dibble_psps'] / 1e6:.2f} | "
+                     f"{r['liggghts_psps'] / 1e6:.2f} | {r['speed_ratio']:.2f} | "
+                     f"{r['dibble_bed_height_m'] * 1e3:.3f} / {r['liggghts_bed_height_m'] * 1e3:.3f} |")
+    return "\n".join(lines)
+
+
+def dumps(obj) -> str:
+    return json.dumps(obj, indent=2)

@@ -1,0 +1,88 @@
+"""JKR cohesion in the form EDEM implements it (Johnson, Kendall & Roberts 1971).
+
+With contact radius ``a``, surface energy ``gamma`` and the effective E*, R*:
+
+    F_JKR(a)  = 4 E* a^3 / (3 R*) - 4 sqrt(pi gamma E*) a^(3/2)
+    delta(a)  = a^2 / R* - sqrt(4 pi gamma a / E*)
+
+(``gamma`` enters as EDEM's "surface energy"; the work of adhesion of the
+classical theory is w = 2 gamma.)  Conventions followed here:
+
+* ``a(delta)`` is the root on the stable, large-``a`` branch (a >= a_m, where
+  d delta / d a = 0, a_m^3 = pi gamma R*^2 / (4 E*)), found by Newton's method.
+* A contact, once made (delta >= 0), persists at negative overlap down to
+  delta_c = delta(a_c) with a_c = [9 pi gamma R*^2 / (2 E*) (3/4 - 1/sqrt 2)]^(1/3),
+  EDEM's break point; below delta_c the force is zero and the contact is gone.
+  At a_c itself F_JKR = -1.5 pi gamma R*.  Because delta_c lies on the stable
+  branch at a' (a_m < a' ), the last force the kernel applies before the break
+  is F_JKR(a') ~ -1.83 pi gamma R*; the force-controlled pull-off (the minimum
+  of F_JKR) is -3 pi gamma R* at a^3 = 9 pi gamma R*^2 / (4 E*).
+* Stiffnesses for damping and the tangential spring use the JKR contact
+  radius: S_n = 2 E* a, S_t = 8 G* a (Hertz's values with sqrt(R* delta) -> a).
+* Coulomb limit: |F_t| <= mu (F_JKR + 2 F_po) with F_po = 3 pi gamma R*
+  (Thornton & Yin 1991): the friction limit stays positive while the adhesive
+  contact is held together, and reduces to mu F_n without cohesion.
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+
+@njit(cache=True)
+def jkr_force(a, e_star, r_star, gamma):
+    """F_JKR(a) = 4 E* a^3 / (3 R*) - 4 sqrt(pi gamma E*) a^(3/2)."""
+    return 4.0 * e_star * a * a * a / (3.0 * r_star) - 4.0 * math.sqrt(math.pi * gamma * e_star) * a * math.sqrt(a)
+
+
+@njit(cache=True)
+def jkr_overlap(a, e_star, r_star, gamma):
+    """delta(a) = a^2 / R* - sqrt(4 pi gamma a / E*)."""
+    return a * a / r_star - math.sqrt(4.0 * math.pi * gamma * a / e_star)
+
+
+@njit(cache=True)
+def jkr_break_radius(e_star, r_star, gamma):
+    """a_c = [9 pi gamma R*^2 / (2 E*) (3/4 - 1/sqrt 2)]^(1/3) (EDEM)."""
+    return (9.0 * math.pi * gamma * r_star * r_star / (2.0 * e_star) * (0.75 - 1.0 / math.sqrt(2.0))) ** (1.0 / 3.0)
+
+
+@njit(cache=True)
+def jkr_break_overlap(e_star, r_star, gamma):
+    """delta_c = delta(a_c) < 0: the contact breaks below this overlap."""
+    return jkr_overlap(jkr_break_radius(e_star, r_star, gamma), e_star, r_star, gamma)
+
+
+@njit(cache=True)
+def jkr_pull_off_force(r_star, gamma):
+    """Force-controlled pull-off magnitude F_po = 3 pi gamma R* (min of F_JKR)."""
+    return 3.0 * math.pi * gamma * r_star
+
+
+@njit(cache=True)
+def jkr_contact_radius(delta, e_star, r_star, gamma, a_guess):
+    """Contact radius on the stable branch for overlap ``delta`` (Newton).
+
+    ``a_guess`` (e.g. last step's value, 0 if none) speeds convergence; any
+    start right of a_m converges because delta(a) is convex and increasing
+    there."""
+    c = math.sqrt(4.0 * math.pi * gamma / e_star)
+    a_m = (0.25 * c * r_star) ** (2.0 / 3.0)
+    a0 = math.sqrt(2.0 * r_star * abs(delta))
+    a1 = (2.0 * c * r_star) ** (2.0 / 3.0)
+    a = a0 if a0 > a1 else a1          # f(a) >= 0 here: a safe start from the right
+    if a_guess > 1.02 * a_m and a_guess < a:
+        a = a_guess
+    for _ in range(50):
+        sa = math.sqrt(a)
+        f = a * a / r_star - c * sa - delta
+        df = 2.0 * a / r_star - 0.5 * c / sa
+        step = f / df
+        a_new = a - step
+        if a_new < a_m:
+            a_new = 0.5 * (a + a_m)
+        if abs(a_new - a) <= 1e-13 * a:
+            return a_new
+        a = a_new
+    return a

@@ -1,0 +1,154 @@
+"""Time integration: velocity Verlet for spheres, quaternions for clumps.
+
+Per step (as LIGGGHTS ``nve/sphere``): half kick v += dt/2 (F/m + g),
+omega += dt/2 T/I; drift x += dt v; new forces; second half kick.  Rigid clumps
+keep their world-frame angular momentum L; during the drift the orientation q
+is advanced by the exact rotation of angle |omega| dt about omega, with
+omega = R I_body^-1 R^T L re-evaluated after it (Euler's equations enter
+through that re-evaluation).  Member spheres are slaved to their clump.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(parallel=True, cache=True)
+def kick_spheres(vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h):
+    for i in prange(vel.shape[0]):
+        if clump[i] >= 0:
+            continue
+        a = h / mass[i]
+        b = h / inertia[i]
+        vel[i, 0] += a * force[i, 0] + h * gx
+        vel[i, 1] += a * force[i, 1] + h * gy
+        vel[i, 2] += a * force[i, 2] + h * gz
+        omega[i, 0] += b * torque[i, 0]
+        omega[i, 1] += b * torque[i, 1]
+        omega[i, 2] += b * torque[i, 2]
+
+
+@njit(parallel=True, cache=True)
+def drift_spheres(pos, vel, clump, dt, err, step):
+    for i in prange(pos.shape[0]):
+        if clump[i] >= 0:
+            continue
+        pos[i, 0] += dt * vel[i, 0]
+        pos[i, 1] += dt * vel[i, 1]
+        pos[i, 2] += dt * vel[i, 2]
+        if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
+            if err[0] == 0:
+                err[0] = 1
+                err[1] = step
+                err[2] = i
+
+
+@njit(cache=True)
+def rotation_matrix(q, R):
+    """R(q) for the unit quaternion q = (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    R[0, 0] = 1 - 2 * (y * y + z * z)
+    R[0, 1] = 2 * (x * y - w * z)
+    R[0, 2] = 2 * (x * z + w * y)
+    R[1, 0] = 2 * (x * y + w * z)
+    R[1, 1] = 1 - 2 * (x * x + z * z)
+    R[1, 2] = 2 * (y * z - w * x)
+    R[2, 0] = 2 * (x * z - w * y)
+    R[2, 1] = 2 * (y * z + w * x)
+    R[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def _angular_velocity(R, inertia_body, L, w_out):
+    """omega = R diag(1/I) R^T L."""
+    for a in range(3):
+        w_out[a] = 0.0
+    for k in range(3):
+        lb = (R[0, k] * L[0] + R[1, k] * L[1] + R[2, k] * L[2]) / inertia_body[k]
+        for a in range(3):
+            w_out[a] += R[a, k] * lb
+
+
+@njit(cache=True)
+def _slave_members(c, body_pos, body_vel, body_quat, body_omega, member_start, member_idx, member_offset,
+                   pos, vel, omega, move):
+    R = np.empty((3, 3))
+    rotation_matrix(body_quat[c], R)
+    for m in range(member_start[c], member_start[c + 1]):
+        i = member_idx[m]
+        b = member_offset[m]
+        rx = R[0, 0] * b[0] + R[0, 1] * b[1] + R[0, 2] * b[2]
+        ry = R[1, 0] * b[0] + R[1, 1] * b[1] + R[1, 2] * b[2]
+        rz = R[2, 0] * b[0] + R[2, 1] * b[1] + R[2, 2] * b[2]
+        if move:
+            pos[i, 0] = body_pos[c, 0] + rx
+            pos[i, 1] = body_pos[c, 1] + ry
+            pos[i, 2] = body_pos[c, 2] + rz
+        w = body_omega[c]
+        vel[i, 0] = body_vel[c, 0] + w[1] * rz - w[2] * ry
+        vel[i, 1] = body_vel[c, 1] + w[2] * rx - w[0] * rz
+        vel[i, 2] = body_vel[c, 2] + w[0] * ry - w[1] * rx
+        omega[i, 0] = w[0]
+        omega[i, 1] = w[1]
+        omega[i, 2] = w[2]
+
+
+@njit(parallel=True, cache=True)
+def kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h):
+    for c in prange(body_pos.shape[0]):
+        fx = fy = fz = tx = ty = tz = 0.0
+        for m in range(member_start[c], member_start[c + 1]):
+            i = member_idx[m]
+            rx = pos[i, 0] - body_pos[c, 0]
+            ry = pos[i, 1] - body_pos[c, 1]
+            rz = pos[i, 2] - body_pos[c, 2]
+            fx += force[i, 0]
+            fy += force[i, 1]
+            fz += force[i, 2]
+            tx += torque[i, 0] + ry * force[i, 2] - rz * force[i, 1]
+            ty += torque[i, 1] + rz * force[i, 0] - rx * force[i, 2]
+            tz += torque[i, 2] + rx * force[i, 1] - ry * force[i, 0]
+        a = h / body_mass[c]
+        body_vel[c, 0] += a * fx + h * gx
+        body_vel[c, 1] += a * fy + h * gy
+        body_vel[c, 2] += a * fz + h * gz
+        body_angmom[c, 0] += h * tx
+        body_angmom[c, 1] += h * ty
+        body_angmom[c, 2] += h * tz
+        R = np.empty((3, 3))
+        rotation_matrix(body_quat[c], R)
+        _angular_velocity(R, body_inertia[c], body_angmom[c], body_omega[c])
+        _slave_members(c, body_pos, body_vel, body_quat, body_omega, member_start, member_idx, member_offset,
+                       pos, vel, omega, False)
+
+
+@njit(parallel=True, cache=True)
+def drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
+                 member_start, member_idx, member_offset, pos, vel, omega, dt):
+    for c in prange(body_pos.shape[0]):
+        for a in range(3):
+            body_pos[c, a] += dt * body_vel[c, a]
+        w = body_omega[c]
+        wmag = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        q = body_quat[c]
+        if wmag > 0.0:
+            half = 0.5 * wmag * dt
+            s = math.sin(half) / wmag
+            dw, dx, dy, dz = math.cos(half), s * w[0], s * w[1], s * w[2]
+            qw = dw * q[0] - dx * q[1] - dy * q[2] - dz * q[3]
+            qx = dw * q[1] + dx * q[0] + dy * q[3] - dz * q[2]
+            qy = dw * q[2] - dx * q[3] + dy * q[0] + dz * q[1]
+            qz = dw * q[3] + dx * q[2] - dy * q[1] + dz * q[0]
+            norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            q[0] = qw / norm
+            q[1] = qx / norm
+            q[2] = qy / norm
+            q[3] = qz / norm
+        R = np.empty((3, 3))
+        rotation_matrix(q, R)
+        _angular_velocity(R, body_inertia[c], body_angmom[c], body_omega[c])
+        _slave_members(c, body_pos, body_vel, body_quat, body_omega, member_start, member_idx, member_offset,
+                       pos, vel, omega, True)

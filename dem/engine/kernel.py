@@ -1,0 +1,356 @@
+"""The force kernel: one pass over the neighbour list and the walls.
+
+Reading order, top to bottom: :func:`pair_contact` (one particle pair: Hertz
+or JKR normal force, damping, Mindlin tangential spring, rolling resistance),
+:func:`wall_contact` (one particle against one wall surface point), and
+:func:`compute_forces`, the parallel loop that applies them.
+
+Race-free parallel accumulation: particles are split into T fixed chunks (T =
+thread count); chunk t writes only into its own force buffer ``fbuf[t]`` and
+the buffers are summed in a fixed order, so a run is bit-reproducible for a
+given thread count.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_tangential
+from ..contact.jkr import jkr_break_overlap, jkr_contact_radius, jkr_force, jkr_pull_off_force
+from ..contact.rolling import cdt_torque, epsd_torque
+from ..geometry.stl import closest_point_on_triangle
+from ..geometry.walls import MESH, PLANE, REVOLUTION
+
+# layout of one contact-history row
+H_SX, H_SY, H_SZ, H_MX, H_MY, H_MZ, H_A, H_FLAG = 0, 1, 2, 3, 4, 5, 6, 7
+HIST = 8
+
+# error codes written to err[0]
+ERR_NONE, ERR_NAN, ERR_OVERLAP, ERR_LIST_FULL = 0, 1, 2, 3
+#: an overlap beyond this fraction of the smaller radius stops the run
+MAX_OVERLAP_FRACTION = 0.5
+
+
+@njit(cache=True)
+def _reset(h):
+    for c in range(HIST):
+        h[c] = 0.0
+
+
+@njit(cache=True)
+def normal_law(delta, e_star, g_star, r_star, gamma, h):
+    """Normal elastic force, load for friction/rolling and stiffnesses.
+
+    Hertz when ``gamma`` = 0, else JKR (see :mod:`dem.contact.jkr`); ``h`` is the
+    contact's history row (stores the JKR contact radius as a warm start).
+    Returns (F_elastic, F_load, S_n, S_t, friction_base)."""
+    if gamma > 0.0:
+        a = jkr_contact_radius(delta, e_star, r_star, gamma, h[H_A])
+        h[H_A] = a
+        f_el = jkr_force(a, e_star, r_star, gamma)
+        f_load = 4.0 * e_star * a * a * a / (3.0 * r_star)
+        return f_el, f_load, 2.0 * e_star * a, 8.0 * g_star * a, f_el + 2.0 * jkr_pull_off_force(r_star, gamma)
+    f_el, sn, a = hertz_normal(delta, e_star, r_star)
+    return f_el, f_el, sn, 8.0 * g_star * a, -1.0
+
+
+@njit(cache=True)
+def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist,
+                 E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step):
+    """Forces between particles i and j (neighbour entry k), added to F and TQ."""
+    dx = pos[i, 0] - pos[j, 0]
+    dy = pos[i, 1] - pos[j, 1]
+    dz = pos[i, 2] - pos[j, 2]
+    ri = radius[i]
+    rj = radius[j]
+    rsum = ri + rj
+    d2 = dx * dx + dy * dy + dz * dz
+    h = hist[k]
+    mi = material[i]
+    mj = material[j]
+    gamma = GAM[mi, mj]
+    if d2 >= rsum * rsum:
+        if h[H_FLAG] == 0.0 or gamma == 0.0:
+            if h[H_FLAG] != 0.0:
+                _reset(h)
+            return
+    d = math.sqrt(d2)
+    delta = rsum - d
+    r_star = ri * rj / rsum
+    e_star = E[mi, mj]
+    if delta < 0.0 and delta < jkr_break_overlap(e_star, r_star, gamma):
+        _reset(h)                       # adhesive neck broken
+        return
+    if delta > MAX_OVERLAP_FRACTION * min(ri, rj) and err[0] == ERR_NONE:
+        err[0] = ERR_OVERLAP
+        err[1] = step
+        err[2] = i
+        err[3] = j
+    h[H_FLAG] = 1.0
+    nx = dx / d
+    ny = dy / d
+    nz = dz / d
+    m_star = mass[i] * mass[j] / (mass[i] + mass[j])
+    f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mj], r_star, gamma, h)
+
+    # relative velocity of the contact point (i relative to j)
+    cri = ri - 0.5 * delta
+    crj = rj - 0.5 * delta
+    wsx = cri * omega[i, 0] + crj * omega[j, 0]
+    wsy = cri * omega[i, 1] + crj * omega[j, 1]
+    wsz = cri * omega[i, 2] + crj * omega[j, 2]
+    vrx = vel[i, 0] - vel[j, 0] - (wsy * nz - wsz * ny)
+    vry = vel[i, 1] - vel[j, 1] - (wsz * nx - wsx * nz)
+    vrz = vel[i, 2] - vel[j, 2] - (wsx * ny - wsy * nx)
+    vn = vrx * nx + vry * ny + vrz * nz
+    vtx = vrx - vn * nx
+    vty = vry - vn * ny
+    vtz = vrz - vn * nz
+
+    beta = BETA[mi, mj]
+    fn = f_el - damping_coefficient(beta, sn, m_star) * vn
+    limit = MU[mi, mj] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
+    sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
+        h[H_SX], h[H_SY], h[H_SZ], vtx, vty, vtz, nx, ny, nz, dt, st,
+        damping_coefficient(beta, st, m_star), limit)
+    h[H_SX] = sx
+    h[H_SY] = sy
+    h[H_SZ] = sz
+
+    fx = fn * nx + ftx
+    fy = fn * ny + fty
+    fz = fn * nz + ftz
+    F[i, 0] += fx
+    F[i, 1] += fy
+    F[i, 2] += fz
+    F[j, 0] -= fx
+    F[j, 1] -= fy
+    F[j, 2] -= fz
+    # torque of the tangential force: tau = -cr (n x Ft) on both bodies
+    tx = ny * ftz - nz * fty
+    ty = nz * ftx - nx * ftz
+    tz = nx * fty - ny * ftx
+    TQ[i, 0] -= cri * tx
+    TQ[i, 1] -= cri * ty
+    TQ[i, 2] -= cri * tz
+    TQ[j, 0] -= crj * tx
+    TQ[j, 1] -= crj * ty
+    TQ[j, 2] -= crj * tz
+
+    model = RMODEL[mi, mj]
+    if model != 0:
+        wx = omega[i, 0] - omega[j, 0]
+        wy = omega[i, 1] - omega[j, 1]
+        wz = omega[i, 2] - omega[j, 2]
+        i_red = inertia[i] * inertia[j] / (inertia[i] + inertia[j])
+        if model == 1:
+            rx, ry, rz = cdt_torque(wx, wy, wz, nx, ny, nz, MUR[mi, mj], f_load, r_star, i_red, dt)
+        else:
+            mx, my, mz, rx, ry, rz = epsd_torque(h[H_MX], h[H_MY], h[H_MZ], wx, wy, wz, nx, ny, nz,
+                                                 MUR[mi, mj], f_load, sn, r_star, i_red, RDAMP[mi, mj], dt)
+            h[H_MX] = mx
+            h[H_MY] = my
+            h[H_MZ] = mz
+        TQ[i, 0] += rx
+        TQ[i, 1] += ry
+        TQ[i, 2] += rz
+        TQ[j, 0] -= rx
+        TQ[j, 1] -= ry
+        TQ[j, 2] -= rz
+
+
+@njit(cache=True)
+def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia, material,
+                 wall_mat, wall_vel, wall_ref, h, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                 dt, F, TQ, WF, err, step):
+    """Force of wall w on particle i; n points from the wall into the particle."""
+    ri = radius[i]
+    mi = material[i]
+    mw = wall_mat[w]
+    gamma = GAM[mi, mw]
+    e_star = E[mi, mw]
+    if delta < 0.0:
+        if h[H_FLAG] == 0.0 or gamma == 0.0 or delta < jkr_break_overlap(e_star, ri, gamma):
+            if h[H_FLAG] != 0.0:
+                _reset(h)
+            return
+    if delta > MAX_OVERLAP_FRACTION * ri and err[0] == ERR_NONE:
+        err[0] = ERR_OVERLAP
+        err[1] = step
+        err[2] = i
+        err[3] = -1 - w
+    h[H_FLAG] = 1.0
+    m_star = mass[i]
+    f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mw], ri, gamma, h)
+    cri = ri - delta
+    wsx = cri * omega[i, 0]
+    wsy = cri * omega[i, 1]
+    wsz = cri * omega[i, 2]
+    vrx = vel[i, 0] - wall_vel[w, 0] - (wsy * nz - wsz * ny)
+    vry = vel[i, 1] - wall_vel[w, 1] - (wsz * nx - wsx * nz)
+    vrz = vel[i, 2] - wall_vel[w, 2] - (wsx * ny - wsy * nx)
+    vn = vrx * nx + vry * ny + vrz * nz
+    vtx = vrx - vn * nx
+    vty = vry - vn * ny
+    vtz = vrz - vn * nz
+    beta = BETA[mi, mw]
+    fn = f_el - damping_coefficient(beta, sn, m_star) * vn
+    limit = MU[mi, mw] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
+    sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
+        h[H_SX], h[H_SY], h[H_SZ], vtx, vty, vtz, nx, ny, nz, dt, st,
+        damping_coefficient(beta, st, m_star), limit)
+    h[H_SX] = sx
+    h[H_SY] = sy
+    h[H_SZ] = sz
+    fx = fn * nx + ftx
+    fy = fn * ny + fty
+    fz = fn * nz + ftz
+    F[i, 0] += fx
+    F[i, 1] += fy
+    F[i, 2] += fz
+    tx = -cri * (ny * ftz - nz * fty)
+    ty = -cri * (nz * ftx - nx * ftz)
+    tz = -cri * (nx * fty - ny * ftx)
+    model = RMODEL[mi, mw]
+    if model != 0:
+        if model == 1:
+            rx, ry, rz = cdt_torque(omega[i, 0], omega[i, 1], omega[i, 2], nx, ny, nz,
+                                    MUR[mi, mw], f_load, ri, inertia[i], dt)
+        else:
+            mx, my, mz, rx, ry, rz = epsd_torque(h[H_MX], h[H_MY], h[H_MZ], omega[i, 0], omega[i, 1],
+                                                 omega[i, 2], nx, ny, nz, MUR[mi, mw], f_load, sn, ri,
+                                                 inertia[i], RDAMP[mi, mw], dt)
+            h[H_MX] = mx
+            h[H_MY] = my
+            h[H_MZ] = mz
+        tx += rx
+        ty += ry
+        tz += rz
+    TQ[i, 0] += tx
+    TQ[i, 1] += ty
+    TQ[i, 2] += tz
+    # reaction on the wall: force -f at the contact point, torque about wall_ref
+    cx = pos[i, 0] - cri * nx - wall_ref[w, 0]
+    cy = pos[i, 1] - cri * ny - wall_ref[w, 1]
+    cz = pos[i, 2] - cri * nz - wall_ref[w, 2]
+    WF[w, 0] -= fx
+    WF[w, 1] -= fy
+    WF[w, 2] -= fz
+    WF[w, 3] -= cy * fz - cz * fy
+    WF[w, 4] -= cz * fx - cx * fz
+    WF[w, 5] -= cx * fy - cy * fx
+
+
+@njit(cache=True)
+def revolution_distance(px, py, pz, g, off):
+    """Closest point of a revolved segment g = (cx, cy, r0, z0, r1, z1) (moved by off).
+
+    Returns (distance, nx, ny, nz) with n from the surface to the point."""
+    ex = px - (g[0] + off[0])
+    ey = py - (g[1] + off[1])
+    z = pz - off[2]
+    rho = math.sqrt(ex * ex + ey * ey)
+    if rho > 0.0:
+        ux = ex / rho
+        uy = ey / rho
+    else:
+        ux = 1.0
+        uy = 0.0
+    sr = g[4] - g[2]
+    sz = g[5] - g[3]
+    s = ((rho - g[2]) * sr + (z - g[3]) * sz) / (sr * sr + sz * sz)
+    s = min(1.0, max(0.0, s))
+    dr = rho - (g[2] + s * sr)
+    dzz = z - (g[3] + s * sz)
+    dist = math.sqrt(dr * dr + dzz * dzz)
+    if dist > 0.0:
+        return dist, dr / dist * ux, dr / dist * uy, dzz / dist
+    return 0.0, ux, uy, 0.0
+
+
+@njit(parallel=True, cache=True)
+def compute_forces(pos, vel, omega, radius, mass, inertia, material,
+                   nl_start, nl_nbr, hist,
+                   wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
+                   tri, tri_wall, mc_start, mc_tri,
+                   E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                   dt, chunks, fbuf, tbuf, wbuf, err, step):
+    """All contact forces and torques at the current positions.
+
+    Leaves the totals in fbuf[0], tbuf[0] and the wall reactions in wbuf[0]."""
+    n = pos.shape[0]
+    nthreads = chunks.shape[0] - 1
+    nwall = wall_kind.shape[0]
+    for t in prange(nthreads):
+        F = fbuf[t]
+        TQ = tbuf[t]
+        WF = wbuf[t]
+        F[:, :] = 0.0
+        TQ[:, :] = 0.0
+        WF[:, :] = 0.0
+        for i in range(chunks[t], chunks[t + 1]):
+            for k in range(nl_start[i], nl_start[i + 1]):
+                pair_contact(i, nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist,
+                             E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step)
+            ri = radius[i]
+            for w in range(nwall):
+                kind = wall_kind[w]
+                if kind == PLANE:
+                    g = wall_geom[w]
+                    nx = g[3]
+                    ny = g[4]
+                    nz = g[5]
+                    dist = ((pos[i, 0] - g[0] - wall_off[w, 0]) * nx + (pos[i, 1] - g[1] - wall_off[w, 1]) * ny
+                            + (pos[i, 2] - g[2] - wall_off[w, 2]) * nz)
+                elif kind == REVOLUTION:
+                    dist, nx, ny, nz = revolution_distance(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom[w], wall_off[w])
+                else:
+                    continue
+                h = wall_hist[i, w]
+                if dist < ri or h[H_FLAG] != 0.0:
+                    if dist > -ri:
+                        wall_contact(i, w, ri - dist, nx, ny, nz, pos, vel, omega, radius, mass, inertia,
+                                     material, wall_mat, wall_vel, wall_ref, h, E, G, BETA, MU, MUR, GAM,
+                                     RMODEL, RDAMP, dt, F, TQ, WF, err, step)
+            # meshes: one contact per mesh, at the closest candidate triangle
+            k = mc_start[i]
+            kend = mc_start[i + 1]
+            p = pos[i]
+            while k < kend:
+                w = tri_wall[mc_tri[k]]
+                best = 1e300
+                bx = 0.0
+                by = 0.0
+                bz = 0.0
+                while k < kend and tri_wall[mc_tri[k]] == w:
+                    tr = tri[mc_tri[k]]
+                    o = wall_off[w]
+                    q = closest_point_on_triangle(p - o, tr[0], tr[1], tr[2])
+                    ddx = p[0] - o[0] - q[0]
+                    ddy = p[1] - o[1] - q[1]
+                    ddz = p[2] - o[2] - q[2]
+                    dd = ddx * ddx + ddy * ddy + ddz * ddz
+                    if dd < best:
+                        best = dd
+                        bx = ddx
+                        by = ddy
+                        bz = ddz
+                    k += 1
+                h = wall_hist[i, w]
+                dist = math.sqrt(best)
+                if (dist < ri or h[H_FLAG] != 0.0) and dist > 0.0:
+                    wall_contact(i, w, ri - dist, bx / dist, by / dist, bz / dist, pos, vel, omega, radius,
+                                 mass, inertia, material, wall_mat, wall_vel, wall_ref, h, E, G, BETA, MU,
+                                 MUR, GAM, RMODEL, RDAMP, dt, F, TQ, WF, err, step)
+    if nthreads > 1:
+        for i in prange(n):
+            for t in range(1, nthreads):
+                for c in range(3):
+                    fbuf[0, i, c] += fbuf[t, i, c]
+                    tbuf[0, i, c] += tbuf[t, i, c]
+        for t in range(1, nthreads):
+            for w in range(nwall):
+                for c in range(6):
+                    wbuf[0, w, c] += wbuf[t, w, c]

@@ -1,0 +1,212 @@
+"""Neighbour search: cell binning + half Verlet list with a skin.
+
+The list holds, for every particle i, the particles j > i (not of the same
+clump) with |x_i - x_j| < r_i + r_j + skin.  It stays valid until some particle
+has moved more than skin/2 since the build.  Building costs O(N): a counting
+sort of the particles into cubic cells of edge >= 2 r_max + skin, then a scan of
+the 27 surrounding cells.  Contact history moves with the pair on a rebuild.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .kernel import HIST
+
+
+@njit(cache=True)
+def bin_particles(pos, cell_size, max_cells):
+    """Counting sort into a cell grid covering the particles' bounding box.
+
+    Returns (lo, cell_size, dims, cell_start, cell_items)."""
+    n = pos.shape[0]
+    lo = np.empty(3)
+    hi = np.empty(3)
+    for c in range(3):
+        lo[c] = 1e300
+        hi[c] = -1e300
+    for i in range(n):
+        for c in range(3):
+            v = pos[i, c]
+            if v < lo[c]:
+                lo[c] = v
+            if v > hi[c]:
+                hi[c] = v
+    if n == 0:
+        for c in range(3):
+            lo[c] = 0.0
+            hi[c] = 0.0
+    dims = np.empty(3, dtype=np.int64)
+    while True:
+        total = 1
+        for c in range(3):
+            dims[c] = max(1, int((hi[c] - lo[c]) / cell_size) + 1)
+            total *= dims[c]
+        if total <= max_cells:
+            break
+        cell_size *= 1.26
+    cell_of = np.empty(n, dtype=np.int64)
+    counts = np.zeros(total + 1, dtype=np.int64)
+    for i in range(n):
+        cx = min(int((pos[i, 0] - lo[0]) / cell_size), dims[0] - 1)
+        cy = min(int((pos[i, 1] - lo[1]) / cell_size), dims[1] - 1)
+        cz = min(int((pos[i, 2] - lo[2]) / cell_size), dims[2] - 1)
+        c = (cz * dims[1] + cy) * dims[0] + cx
+        cell_of[i] = c
+        counts[c + 1] += 1
+    for c in range(total):
+        counts[c + 1] += counts[c]
+    fill = counts[:-1].copy()
+    items = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = cell_of[i]
+        items[fill[c]] = i
+        fill[c] += 1
+    return lo, cell_size, dims, counts, items
+
+
+@njit(cache=True)
+def _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, out, base):
+    """Count (out is None-like: size 0) or write the neighbours j > i of i."""
+    cx = min(int((pos[i, 0] - lo[0]) / cell_size), dims[0] - 1)
+    cy = min(int((pos[i, 1] - lo[1]) / cell_size), dims[1] - 1)
+    cz = min(int((pos[i, 2] - lo[2]) / cell_size), dims[2] - 1)
+    count = 0
+    write = out.shape[0] > 0
+    for z in range(max(cz - 1, 0), min(cz + 2, dims[2])):
+        for y in range(max(cy - 1, 0), min(cy + 2, dims[1])):
+            for x in range(max(cx - 1, 0), min(cx + 2, dims[0])):
+                c = (z * dims[1] + y) * dims[0] + x
+                for s in range(cell_start[c], cell_start[c + 1]):
+                    j = cell_items[s]
+                    if j <= i:
+                        continue
+                    if clump[i] >= 0 and clump[i] == clump[j]:
+                        continue
+                    dx = pos[i, 0] - pos[j, 0]
+                    dy = pos[i, 1] - pos[j, 1]
+                    dz = pos[i, 2] - pos[j, 2]
+                    cut = radius[i] + radius[j] + skin
+                    if dx * dx + dy * dy + dz * dz < cut * cut:
+                        if write:
+                            out[base + count] = j
+                        count += 1
+    return count
+
+
+@njit(parallel=True, cache=True)
+def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist):
+    """New half list (start, nbr, hist) with the old contact history carried over."""
+    n = pos.shape[0]
+    rmax = 0.0
+    for i in range(n):
+        rmax = max(rmax, radius[i])
+    lo, cell_size, dims, cell_start, cell_items = bin_particles(pos, 2.0 * rmax + skin, 4 * n + 64)
+    counts = np.zeros(n + 1, dtype=np.int64)
+    empty = np.empty(0, dtype=np.int64)
+    for i in prange(n):
+        counts[i + 1] = _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, empty, 0)
+    for i in range(n):
+        counts[i + 1] += counts[i]
+    nbr = np.empty(counts[n], dtype=np.int64)
+    hist = np.zeros((counts[n], HIST))
+    n_old = old_start.shape[0] - 1
+    for i in prange(n):
+        _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, nbr, counts[i])
+        if i < n_old:
+            for k in range(counts[i], counts[i + 1]):
+                j = nbr[k]
+                for ko in range(old_start[i], old_start[i + 1]):
+                    if old_nbr[ko] == j:
+                        for c in range(HIST):
+                            hist[k, c] = old_hist[ko, c]
+                        break
+    return counts, nbr, hist
+
+
+@njit(parallel=True, cache=True)
+def build_mesh_candidates(pos, radius, skin, tri, tri_off):
+    """For each particle, the triangles whose bounding box lies within r + skin.
+
+    ``tri_off`` (ntri, 3) is each triangle's current translation."""
+    n = pos.shape[0]
+    ntri = tri.shape[0]
+    counts = np.zeros(n + 1, dtype=np.int64)
+    if ntri == 0:
+        return counts, np.empty(0, dtype=np.int64)
+    tlo = np.empty((ntri, 3))
+    thi = np.empty((ntri, 3))
+    glo = np.full(3, 1e300)
+    ghi = np.full(3, -1e300)
+    for t in range(ntri):
+        for c in range(3):
+            a = min(tri[t, 0, c], min(tri[t, 1, c], tri[t, 2, c])) + tri_off[t, c]
+            b = max(tri[t, 0, c], max(tri[t, 1, c], tri[t, 2, c])) + tri_off[t, c]
+            tlo[t, c] = a
+            thi[t, c] = b
+            glo[c] = min(glo[c], a)
+            ghi[c] = max(ghi[c], b)
+    for phase in range(2):
+        if phase == 1:
+            for i in range(n):
+                counts[i + 1] += counts[i]
+            out = np.empty(counts[n], dtype=np.int64)
+        else:
+            out = np.empty(0, dtype=np.int64)
+        for i in prange(n):
+            cut = radius[i] + skin
+            inside = True
+            for c in range(3):
+                if pos[i, c] < glo[c] - cut or pos[i, c] > ghi[c] + cut:
+                    inside = False
+            if not inside:
+                continue
+            m = 0
+            for t in range(ntri):
+                ok = True
+                for c in range(3):
+                    if pos[i, c] < tlo[t, c] - cut or pos[i, c] > thi[t, c] + cut:
+                        ok = False
+                        break
+                if ok:
+                    if phase == 1:
+                        out[counts[i] + m] = t
+                    m += 1
+            if phase == 0:
+                counts[i + 1] = m
+    return counts, out
+
+
+@njit(parallel=True, cache=True)
+def max_displacement(pos, pos_at_build, vel, dt):
+    """Upper bound of any particle's displacement since the last build one step
+    from now: max |x - x_build| + |v| dt."""
+    n = pos.shape[0]
+    nchunk = 64
+    best = np.zeros(nchunk)
+    for c in prange(nchunk):
+        lo = c * n // nchunk
+        hi = (c + 1) * n // nchunk
+        m = 0.0
+        for i in range(lo, hi):
+            dx = pos[i, 0] - pos_at_build[i, 0]
+            dy = pos[i, 1] - pos_at_build[i, 1]
+            dz = pos[i, 2] - pos_at_build[i, 2]
+            v2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2]
+            d = math.sqrt(dx * dx + dy * dy + dz * dz) + math.sqrt(v2) * dt
+            if d > m:
+                m = d
+        best[c] = m
+    return best.max()
+
+
+def balanced_chunks(nl_start: np.ndarray, n_chunks: int) -> np.ndarray:
+    """Split particles into contiguous chunks of about equal work (pairs + 1 each)."""
+    n = nl_start.size - 1
+    work = nl_start + np.arange(n + 1)
+    targets = np.linspace(0, work[-1], n_chunks + 1)
+    edges = np.searchsorted(work, targets).astype(np.int64)
+    edges[0], edges[-1] = 0, n
+    return np.maximum.accumulate(edges)

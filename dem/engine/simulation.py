@@ -1,0 +1,585 @@
+"""The simulation driver: state arrays, the step loop, events and faults.
+
+Pipeline of one step (all in Numba, many steps per call, see :func:`advance`):
+
+    half kick -> drift -> move walls -> forces (pairs, walls, meshes) -> half kick
+    -> list validity check
+
+Python regains control only to rebuild the neighbour list, to insert
+particles, to write output, or to report a fault.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+
+import numba
+import numpy as np
+from numba import njit
+
+from ..geometry.motion import update_walls
+from ..geometry.walls import MESH, TriangleMesh, Wall
+from ..materials import InteractionTable, rayleigh_time
+from ..particles import ClumpTemplate
+from .integrator import drift_clumps, drift_spheres, kick_clumps, kick_spheres, rotation_matrix
+from .kernel import (ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces)
+from .neighbours import balanced_chunks, build_mesh_candidates, build_pair_list, max_displacement
+
+
+class SimulationError(RuntimeError):
+    """A fault that stopped the run (NaN, exploding overlap, unsafe time step)."""
+
+
+#: a user-given time step may be at most this fraction of the Rayleigh time
+MAX_DT_FRACTION = 0.5
+
+
+@njit(cache=True)
+def advance(nsteps, step0, t0, dt, gx, gy, gz,
+            pos, vel, omega, radius, mass, inertia, material, clump,
+            nl_start, nl_nbr, hist, pos_build, skin,
+            wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist,
+            motion_t, motion_v, motion_n, wall_off_build,
+            tri, tri_wall, mc_start, mc_tri,
+            body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+            member_start, member_idx, member_offset,
+            E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+            chunks, fbuf, tbuf, wbuf, err):
+    """Run up to ``nsteps`` velocity-Verlet steps.
+
+    Returns (steps_done, rebuild_needed).  Stops early on a fault (err[0] != 0)
+    or when the neighbour or mesh list would go stale in the next step."""
+    h = 0.5 * dt
+    nwall = wall_kind.shape[0]
+    for s in range(nsteps):
+        step = step0 + s
+        force = fbuf[0]
+        torque = tbuf[0]
+        kick_spheres(vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h)
+        kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                    member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h)
+        drift_spheres(pos, vel, clump, dt, err, step + 1)
+        drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
+                     member_start, member_idx, member_offset, pos, vel, omega, dt)
+        update_walls(motion_t, motion_v, motion_n, (step0 + s + 1) * dt, wall_off, wall_vel)
+        for w in range(nwall):
+            for c in range(3):
+                wall_ref[w, c] = wall_ref0[w, c] + wall_off[w, c]
+        compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist,
+                       wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
+                       tri, tri_wall, mc_start, mc_tri, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                       dt, chunks, fbuf, tbuf, wbuf, err, step + 1)
+        kick_spheres(vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h)
+        kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                    member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h)
+        if err[0] != ERR_NONE:
+            return s + 1, False
+        disp = max_displacement(pos, pos_build, vel, dt)
+        if 2.0 * disp > skin:
+            return s + 1, True
+        mesh_disp = 0.0
+        for w in range(nwall):
+            if wall_kind[w] == MESH:
+                dx = wall_off[w, 0] - wall_off_build[w, 0]
+                dy = wall_off[w, 1] - wall_off_build[w, 1]
+                dz = wall_off[w, 2] - wall_off_build[w, 2]
+                mesh_disp = max(mesh_disp, math.sqrt(dx * dx + dy * dy + dz * dz) + math.sqrt(
+                    wall_vel[w, 0] ** 2 + wall_vel[w, 1] ** 2 + wall_vel[w, 2] ** 2) * dt)
+        if mesh_disp > 0.0 and disp + mesh_disp > skin:
+            return s + 1, True
+    return nsteps, False
+
+
+_PARTICLE_FIELDS = {  # name: (trailing shape, dtype)
+    "pos": ((3,), np.float64), "vel": ((3,), np.float64), "omega": ((3,), np.float64),
+    "radius": ((), np.float64), "mass": ((), np.float64), "inertia": ((), np.float64),
+    "material": ((), np.int64), "clump": ((), np.int64),
+}
+_BODY_FIELDS = {
+    "body_pos": ((3,), np.float64), "body_vel": ((3,), np.float64), "body_angmom": ((3,), np.float64),
+    "body_quat": ((4,), np.float64), "body_omega": ((3,), np.float64), "body_mass": ((), np.float64),
+    "body_inertia": ((3,), np.float64),
+}
+
+
+class Simulation:
+    """A DEM system: particles, clumps, walls, an interaction table.
+
+    Parameters
+    ----------
+    table : InteractionTable  — materials and pair properties.
+    gravity : (3,) m/s2.
+    dt : time step [s]; ``None`` = ``dt_safety`` x the Rayleigh time of the
+        smallest particle present at the first run.  A given dt above
+        0.5 x that Rayleigh time is refused.
+    skin : Verlet skin [m]; default 0.3 x the smallest diameter, at least 0.1 mm.
+    threads : Numba threads (default: all); results are reproducible for a
+        given (seed, thread count).
+    """
+
+    def __init__(self, table: InteractionTable, gravity=(0.0, 0.0, -9.81), dt: float | None = None,
+                 dt_safety: float = 0.2, skin: float | None = None, threads: int | None = None):
+        if not 0 < dt_safety <= MAX_DT_FRACTION:
+            raise ValueError(f"dt_safety = {dt_safety} is outside the allowed range (0, {MAX_DT_FRACTION}]")
+        if dt is not None and not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt = {dt!r} must be a positive number of seconds")
+        self.table = table
+        self.pair = table.arrays()
+        self.gravity = np.asarray(gravity, dtype=np.float64)
+        self._dt_requested = dt
+        self.dt_safety = dt_safety
+        self.dt: float | None = dt
+        self.skin = skin
+        self.threads = int(threads or numba.config.NUMBA_NUM_THREADS)
+        self.time = 0.0
+        self.step = 0
+        self.walls: list[Wall] = []
+        self.factories = []
+        self.a = {k: np.zeros((0,) + shp, dtype=dt_) for k, (shp, dt_) in _PARTICLE_FIELDS.items()}
+        self.a.update({k: np.zeros((0,) + shp, dtype=dt_) for k, (shp, dt_) in _BODY_FIELDS.items()})
+        self.a["member_start"] = np.zeros(1, dtype=np.int64)
+        self.a["member_idx"] = np.zeros(0, dtype=np.int64)
+        self.a["member_offset"] = np.zeros((0, 3))
+        self.force = np.zeros((0, 3))
+        self.torque = np.zeros((0, 3))
+        self._lists_valid = False
+        self._forces_valid = False
+        self._wall_hist = np.zeros((0, 0, HIST))
+        self.wall_force = np.zeros((0, 6))
+        self.rebuilds = 0
+        self.compute_seconds = 0.0
+
+    # ------------------------------------------------------------------ set-up
+    @property
+    def n(self) -> int:
+        return self.a["pos"].shape[0]
+
+    @property
+    def n_clumps(self) -> int:
+        return self.a["body_pos"].shape[0]
+
+    def _material(self, material) -> int:
+        return material if isinstance(material, (int, np.integer)) else self.table.index(material)
+
+    def add_wall(self, wall: Wall) -> int:
+        """Add a wall; returns its index (the column of its force record)."""
+        self.table.index(wall.material)
+        wall.geometry()  # validates
+        self.walls.append(wall)
+        self._wall_arrays = None
+        self._lists_valid = False
+        old = self._wall_hist
+        self._wall_hist = np.zeros((self.n, len(self.walls), HIST))
+        self._wall_hist[:, : old.shape[1]] = old[: self.n]
+        return len(self.walls) - 1
+
+    def add_walls(self, walls) -> list[int]:
+        return [self.add_wall(w) for w in walls]
+
+    def _append(self, fields: dict):
+        n_new = fields["pos"].shape[0]
+        for k in _PARTICLE_FIELDS:
+            self.a[k] = np.ascontiguousarray(np.concatenate([self.a[k], fields[k]]))
+        self.force = np.concatenate([self.force, np.zeros((n_new, 3))])
+        self.torque = np.concatenate([self.torque, np.zeros((n_new, 3))])
+        self._wall_hist = np.concatenate([self._wall_hist, np.zeros((n_new, len(self.walls), HIST))])
+        self._lists_valid = False
+        self._check_dt()
+
+    def add_spheres(self, positions, radii, material, velocities=None, angular_velocities=None) -> np.ndarray:
+        """Add free spheres; returns their indices."""
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        k = pos.shape[0]
+        rad = np.broadcast_to(np.asarray(radii, dtype=np.float64), (k,)).copy()
+        if np.any(~(rad > 0)):
+            raise ValueError("radius must be > 0 for every sphere")
+        mat = self._material(material)
+        rho = self.pair["density"][mat]
+        mass = rho * 4.0 / 3.0 * np.pi * rad ** 3
+        first = self.n
+        self._append({
+            "pos": pos, "vel": _vec(velocities, k), "omega": _vec(angular_velocities, k), "radius": rad,
+            "mass": mass, "inertia": 0.4 * mass * rad ** 2, "material": np.full(k, mat, dtype=np.int64),
+            "clump": np.full(k, -1, dtype=np.int64)})
+        return np.arange(first, first + k)
+
+    def add_clumps(self, template: ClumpTemplate, positions, material, orientations=None, scales=None,
+                   velocities=None, angular_velocities=None) -> np.ndarray:
+        """Add rigid clumps of ``template`` centred (centre of mass) at ``positions``.
+
+        ``orientations`` are unit quaternions (w, x, y, z) of the template frame;
+        ``scales`` multiply the template's size per clump.  Returns clump indices."""
+        pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+        k = pos.shape[0]
+        quats = np.tile([1.0, 0, 0, 0], (k, 1)) if orientations is None else np.asarray(orientations, float).reshape(k, 4)
+        scales = np.ones(k) if scales is None else np.broadcast_to(np.asarray(scales, float), (k,))
+        vel = _vec(velocities, k)
+        ang = _vec(angular_velocities, k)
+        mat = self._material(material)
+        rho = self.pair["density"][mat]
+        props = template.mass_properties()
+        evals, evecs = np.linalg.eigh(props.inertia_per_density)
+        if np.linalg.det(evecs) < 0:
+            evecs[:, 0] *= -1
+        body_offsets = (template.offsets - props.centre) @ evecs      # in the principal frame
+        q_principal = _quat_from_matrix(evecs)
+        m_members = template.radii.size
+        first_body = self.n_clumps
+        R = np.empty((3, 3))
+        new = {f: [] for f in _PARTICLE_FIELDS}
+        bodies = {f: [] for f in _BODY_FIELDS}
+        offsets, idx = [], []
+        starts = list(self.a["member_start"])
+        base = self.n
+        for c in range(k):
+            s = scales[c]
+            mass = rho * props.volume * s ** 3
+            inertia_b = rho * evals * s ** 5
+            q = _quat_mul(_normalise(quats[c]), q_principal)
+            rotation_matrix(q, R)
+            members = pos[c] + (body_offsets * s) @ R.T
+            I_world = R @ np.diag(inertia_b) @ R.T
+            bodies["body_pos"].append(pos[c]); bodies["body_vel"].append(vel[c])
+            bodies["body_angmom"].append(I_world @ ang[c]); bodies["body_quat"].append(q)
+            bodies["body_omega"].append(ang[c]); bodies["body_mass"].append(mass)
+            bodies["body_inertia"].append(inertia_b)
+            r_mem = template.radii * s
+            new["pos"].append(members)
+            new["vel"].append(vel[c] + np.cross(ang[c], members - pos[c]))
+            new["omega"].append(np.tile(ang[c], (m_members, 1)))
+            new["radius"].append(r_mem)
+            new["mass"].append(np.full(m_members, mass))
+            new["inertia"].append(np.full(m_members, inertia_b.min()))
+            new["material"].append(np.full(m_members, mat, dtype=np.int64))
+            new["clump"].append(np.full(m_members, first_body + c, dtype=np.int64))
+            offsets.append(body_offsets * s)
+            idx.append(base + c * m_members + np.arange(m_members))
+            starts.append(starts[-1] + m_members)
+        for f in _BODY_FIELDS:
+            self.a[f] = np.ascontiguousarray(np.concatenate([self.a[f], np.array(bodies[f]).reshape((k,) + _BODY_FIELDS[f][0])]))
+        self.a["member_start"] = np.array(starts, dtype=np.int64)
+        self.a["member_idx"] = np.concatenate([self.a["member_idx"], np.concatenate(idx)]).astype(np.int64)
+        self.a["member_offset"] = np.ascontiguousarray(np.concatenate([self.a["member_offset"], np.concatenate(offsets)]))
+        self._append({f: np.concatenate(v) for f, v in new.items()})
+        return np.arange(first_body, first_body + k)
+
+    def add_factory(self, factory):
+        """Register a particle factory; it inserts particles during :meth:`run`."""
+        self.factories.append(factory)
+
+    # -------------------------------------------------------------- time step
+    def rayleigh_time(self, radius: float | None = None, material: int | None = None) -> float:
+        """Rayleigh time of the smallest particle (or of a given radius/material)."""
+        if radius is None:
+            if self.n == 0:
+                return math.inf
+            i = int(np.argmin(self.a["radius"]))
+            radius, material = float(self.a["radius"][i]), int(self.a["material"][i])
+        return rayleigh_time(radius, self.table.materials[material])
+
+    def _check_dt(self, radius=None, material=None):
+        t_r = self.rayleigh_time(radius, material)
+        if self._dt_requested is None:
+            if self.dt is None or self.dt > self.dt_safety * t_r * (1 + 1e-12):
+                if self.step > 0 and self.dt is not None:
+                    raise SimulationError(
+                        f"a particle of radius {radius or self.a['radius'].min():.3g} m needs dt <= "
+                        f"{self.dt_safety * t_r:.3g} s, smaller than the running dt = {self.dt:.3g} s")
+                self.dt = self.dt_safety * t_r if math.isfinite(t_r) else None
+        elif self._dt_requested > MAX_DT_FRACTION * t_r:
+            raise SimulationError(
+                f"time step dt = {self._dt_requested:.3g} s is unsafe: the allowed range is (0, "
+                f"{MAX_DT_FRACTION * t_r:.3g}] s ({MAX_DT_FRACTION} x the Rayleigh time {t_r:.3g} s of the "
+                f"smallest particle)")
+
+    # ------------------------------------------------------------ kernel data
+    def _build_wall_arrays(self):
+        W = len(self.walls)
+        kinds = np.array([w.kind for w in self.walls], dtype=np.int64)
+        geom = np.zeros((W, 6))
+        ref0 = np.zeros((W, 3))
+        tris, tri_wall = [np.zeros((0, 3, 3))], [np.zeros(0, dtype=np.int64)]
+        kmax = max([w.motion.times.size for w in self.walls] + [1])
+        mt = np.zeros((W, kmax))
+        mv = np.zeros((W, kmax, 3))
+        mn = np.zeros(W, dtype=np.int64)
+        for k, w in enumerate(self.walls):
+            g = w.geometry()
+            geom[k, : min(6, g.size)] = g[:6]
+            ref0[k] = w.reference_point()
+            if isinstance(w, TriangleMesh):
+                tris.append(w.triangles)
+                tri_wall.append(np.full(len(w.triangles), k, dtype=np.int64))
+                ref0[k] = w.triangles.reshape(-1, 3).mean(0)
+            n_k = w.motion.times.size
+            mt[k, :n_k], mv[k, :n_k], mn[k] = w.motion.times, w.motion.velocities, n_k
+        self._wall_arrays = {
+            "wall_kind": kinds, "wall_geom": geom,
+            "wall_mat": np.array([self.table.index(w.material) for w in self.walls], dtype=np.int64),
+            "wall_off": np.zeros((W, 3)), "wall_vel": np.zeros((W, 3)), "wall_ref0": ref0,
+            "wall_ref": ref0.copy(), "motion_t": mt, "motion_v": mv, "motion_n": mn,
+            "wall_off_build": np.zeros((W, 3)),
+            "tri": np.ascontiguousarray(np.concatenate(tris)), "tri_wall": np.concatenate(tri_wall),
+        }
+        update_walls(mt, mv, mn, self.time, self._wall_arrays["wall_off"], self._wall_arrays["wall_vel"])
+        self._wall_arrays["wall_ref"][:] = ref0 + self._wall_arrays["wall_off"]
+
+    def _default_skin(self) -> float:
+        if self.skin is None:
+            dmin = 2 * float(self.a["radius"].min()) if self.n else 1e-3
+            self.skin = max(0.3 * dmin, 1e-4)
+        return self.skin
+
+    def _rebuild(self):
+        if getattr(self, "_wall_arrays", None) is None:
+            self._build_wall_arrays()
+        skin = self._default_skin()
+        old = getattr(self, "_nl", None)
+        if old is None or old[0].size - 1 > self.n:
+            old = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, HIST)))
+        self._nl = build_pair_list(self.a["pos"], self.a["radius"], self.a["clump"], skin, *old)
+        wa = self._wall_arrays
+        wa["wall_off_build"][:] = wa["wall_off"]
+        tri_off = wa["wall_off"][wa["tri_wall"]] if wa["tri"].shape[0] else np.zeros((0, 3))
+        self._mc = build_mesh_candidates(self.a["pos"], self.a["radius"], skin, wa["tri"],
+                                         np.ascontiguousarray(tri_off))
+        self._pos_build = self.a["pos"].copy()
+        self._chunks = balanced_chunks(self._nl[0], self.threads)
+        self._lists_valid = True
+        self.rebuilds += 1
+
+    def _buffers(self):
+        T, n, W = self.threads, self.n, len(self.walls)
+        fb = getattr(self, "_fbuf", None)
+        if fb is None or fb.shape[:2] != (T, n) or self._wbuf.shape[1] != W:
+            self._fbuf = np.zeros((T, n, 3))
+            self._tbuf = np.zeros((T, n, 3))
+            self._wbuf = np.zeros((T, W, 6))
+            self._fbuf[0] = self.force
+            self._tbuf[0] = self.torque
+            if W and self.wall_force.shape[0] == W:
+                self._wbuf[0] = self.wall_force
+        return self._fbuf, self._tbuf, self._wbuf
+
+    def _kernel_args(self):
+        a, wa, p = self.a, self._wall_arrays, self.pair
+        return (a["pos"], a["vel"], a["omega"], a["radius"], a["mass"], a["inertia"], a["material"], a["clump"],
+                self._nl[0], self._nl[1], self._nl[2], self._pos_build, self.skin,
+                wa["wall_kind"], wa["wall_geom"], wa["wall_mat"], wa["wall_off"], wa["wall_vel"], wa["wall_ref0"],
+                wa["wall_ref"], self._wall_hist, wa["motion_t"], wa["motion_v"], wa["motion_n"],
+                wa["wall_off_build"], wa["tri"], wa["tri_wall"], self._mc[0], self._mc[1],
+                a["body_pos"], a["body_vel"], a["body_angmom"], a["body_quat"], a["body_omega"], a["body_mass"],
+                a["body_inertia"], a["member_start"], a["member_idx"], a["member_offset"],
+                p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["roll_model"],
+                p["roll_damp"])
+
+    def _initial_forces(self):
+        """Forces at the current state without advancing the contact history."""
+        fb, tb, wb = self._buffers()
+        a, wa, p = self.a, self._wall_arrays, self.pair
+        err = np.zeros(4, dtype=np.int64)
+        compute_forces(a["pos"], a["vel"], a["omega"], a["radius"], a["mass"], a["inertia"], a["material"],
+                       self._nl[0], self._nl[1], self._nl[2], wa["wall_kind"], wa["wall_geom"], wa["wall_mat"],
+                       wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
+                       self._mc[0], self._mc[1], p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"],
+                       p["gamma"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err, self.step)
+        self._raise_fault(err)
+        self._sync_forces()
+        self._forces_valid = True
+
+    def _sync_forces(self):
+        self.force = self._fbuf[0]
+        self.torque = self._tbuf[0]
+        self.wall_force = self._wbuf[0]
+
+    # ----------------------------------------------------------------- faults
+    def _raise_fault(self, err):
+        code = int(err[0])
+        if code == ERR_NONE:
+            return
+        step, i, j = int(err[1]), int(err[2]), int(err[3])
+        t = step * (self.dt or 0.0)
+        if code == ERR_NAN:
+            raise SimulationError(f"step {step} (t = {t:.6g} s): particle {i} has a non-finite position (NaN); "
+                                  f"the time step is likely too large or a force diverged")
+        if code == ERR_OVERLAP:
+            other = f"wall {-1 - j}" if j < 0 else f"particle {j}"
+            raise SimulationError(f"step {step} (t = {t:.6g} s): exploding overlap between particle {i} and "
+                                  f"{other} (more than {MAX_OVERLAP_FRACTION:g} x the smaller radius)")
+        raise SimulationError(f"step {step}: fault code {code} at particle {i}")
+
+    # -------------------------------------------------------------------- run
+    def run(self, duration: float | None = None, steps: int | None = None, output_every: int | None = None,
+            on_output=None, stop_when=None):
+        """Advance by ``steps`` (or ``duration`` seconds).
+
+        ``on_output(sim)`` is called every ``output_every`` steps (and at the end);
+        ``stop_when(sim) -> bool`` is evaluated at those times and ends the run
+        early when true.  Returns the number of steps taken."""
+        if self.n == 0 and not self.factories:
+            raise ValueError("nothing to simulate: add particles or a factory first")
+        for f in self.factories:
+            f.prime(self)
+        self._check_dt()
+        if self.dt is None:
+            raise ValueError("no particles yet: give dt explicitly when starting from an empty domain")
+        if steps is None:
+            if duration is None:
+                raise ValueError("give steps or duration")
+            steps = int(round(duration / self.dt))
+        if steps < 0:
+            raise ValueError(f"steps = {steps} must be >= 0")
+        numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        done = 0
+        while done < steps:
+            for f in self.factories:
+                f.insert_due(self)
+            if not self._lists_valid:
+                self._rebuild()
+            if not self._forces_valid:
+                self._initial_forces()
+            target = steps - done
+            if output_every:
+                target = min(target, output_every - done % output_every)
+            for f in self.factories:
+                target = min(target, max(1, f.steps_until_next(self)))
+            err = np.zeros(4, dtype=np.int64)
+            fb, tb, wb = self._buffers()
+            t0 = _time.perf_counter()
+            k, rebuild = advance(target, self.step, self.step * self.dt, self.dt, self.gravity[0],
+                                 self.gravity[1], self.gravity[2], *self._kernel_args(),
+                                 self._chunks, fb, tb, wb, err)
+            self.compute_seconds += _time.perf_counter() - t0
+            self.step += k
+            done += k
+            self.time = self.step * self.dt
+            self._sync_forces()
+            self._raise_fault(err)
+            if rebuild:
+                self._lists_valid = False
+            if (output_every and done % output_every == 0) or done == steps:
+                if on_output is not None:
+                    on_output(self)
+                if stop_when is not None and stop_when(self):
+                    break
+        return done
+
+    # ------------------------------------------------------------ diagnostics
+    def kinetic_energy(self) -> float:
+        """Translational + rotational kinetic energy [J] of spheres and clumps."""
+        a = self.a
+        free = a["clump"] < 0
+        ke = 0.5 * np.sum(a["mass"][free] * np.sum(a["vel"][free] ** 2, axis=1))
+        ke += 0.5 * np.sum(a["inertia"][free] * np.sum(a["omega"][free] ** 2, axis=1))
+        if self.n_clumps:
+            ke += 0.5 * np.sum(a["body_mass"] * np.sum(a["body_vel"] ** 2, axis=1))
+            ke += 0.5 * np.sum(np.sum(a["body_angmom"] * a["body_omega"], axis=1))
+        return float(ke)
+
+    def centre_of_mass_height(self) -> float:
+        a = self.a
+        free = a["clump"] < 0
+        m = np.r_[a["mass"][free], a["body_mass"]]
+        z = np.r_[a["pos"][free, 2], a["body_pos"][:, 2]]
+        return float(np.sum(m * z) / np.sum(m)) if m.size else math.nan
+
+    def coordination(self) -> np.ndarray:
+        """Number of touching partners (particles and walls) per particle."""
+        if not self._lists_valid and getattr(self, "_nl", None) is None:
+            return np.zeros(self.n, dtype=np.int64)
+        start, nbr, hist = self._nl
+        touching = hist[:, 7] != 0.0
+        counts = np.zeros(self.n, dtype=np.int64)
+        owner = np.repeat(np.arange(start.size - 1), np.diff(start))
+        np.add.at(counts, owner[touching], 1)
+        np.add.at(counts, nbr[touching], 1)
+        counts[: self._wall_hist.shape[0]] += (self._wall_hist[:, :, 7] != 0.0).sum(axis=1)
+        return counts
+
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """Per-particle arrays for output (SI units)."""
+        a = self.a
+        return {"position": a["pos"].copy(), "radius": a["radius"].copy(), "velocity": a["vel"].copy(),
+                "angular_velocity": a["omega"].copy(), "material": a["material"].copy(),
+                "clump_id": a["clump"].copy(), "coordination": self.coordination()}
+
+    # ------------------------------------------------------- checkpointing
+    def checkpoint_state(self) -> tuple[dict, dict]:
+        """Everything needed to continue bit-identically: arrays and scalars."""
+        if getattr(self, "_nl", None) is None:
+            self._rebuild()
+        state = {k: v for k, v in self.a.items()}
+        state.update(force=self.force, torque=self.torque, wall_force=self.wall_force, wall_hist=self._wall_hist,
+                     nl_start=self._nl[0], nl_nbr=self._nl[1], nl_hist=self._nl[2], pos_build=self._pos_build,
+                     mc_start=self._mc[0], mc_tri=self._mc[1], chunks=self._chunks,
+                     wall_off_build=self._wall_arrays["wall_off_build"])
+        scalars = {"time": self.time, "step": self.step, "dt": self.dt, "skin": self.skin,
+                   "threads": self.threads, "lists_valid": int(self._lists_valid), "rebuilds": self.rebuilds}
+        for k, f in enumerate(self.factories):
+            scalars[f"factory_{k}"] = f.state_json()
+        return state, scalars
+
+    def restore_state(self, state: dict, scalars: dict):
+        """Load a :meth:`checkpoint_state` into a simulation built the same way."""
+        for k in list(self.a):
+            self.a[k] = np.ascontiguousarray(state[k])
+        self.force, self.torque = state["force"].copy(), state["torque"].copy()
+        self.wall_force = state["wall_force"].copy()
+        self._wall_hist = np.ascontiguousarray(state["wall_hist"])
+        self.time, self.step = float(scalars["time"]), int(scalars["step"])
+        self.dt, self.skin = float(scalars["dt"]), float(scalars["skin"])
+        self.threads = int(scalars["threads"])
+        self._build_wall_arrays()
+        self._wall_arrays["wall_off_build"][:] = state["wall_off_build"]
+        self._nl = (state["nl_start"].copy(), state["nl_nbr"].copy(), state["nl_hist"].copy())
+        self._mc = (state["mc_start"].copy(), state["mc_tri"].copy())
+        self._pos_build = state["pos_build"].copy()
+        self._chunks = state["chunks"].copy()
+        self._lists_valid = bool(scalars["lists_valid"])
+        self.rebuilds = int(scalars["rebuilds"])
+        self._fbuf = None
+        self._buffers()
+        self._forces_valid = True
+        for k, f in enumerate(self.factories):
+            f.load_state_json(scalars[f"factory_{k}"])
+
+
+def _vec(v, k):
+    if v is None:
+        return np.zeros((k, 3))
+    return np.broadcast_to(np.asarray(v, dtype=np.float64), (k, 3)).copy()
+
+
+def _normalise(q):
+    q = np.asarray(q, float)
+    n = np.linalg.norm(q)
+    if not n > 0:
+        raise ValueError("orientation quaternion must be non-zero")
+    return q / n
+
+
+def _quat_mul(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def _quat_from_matrix(R):
+    """Unit quaternion of a proper rotation matrix (Shepperd's method)."""
+    tr = np.trace(R)
+    if tr > 0:
+        s = 2 * math.sqrt(1 + tr)
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    else:
+        k = int(np.argmax(np.diag(R)))
+        if k == 0:
+            s = 2 * math.sqrt(1 + R[0, 0] - R[1, 1] - R[2, 2])
+            q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+        elif k == 1:
+            s = 2 * math.sqrt(1 + R[1, 1] - R[0, 0] - R[2, 2])
+            q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+        else:
+            s = 2 * math.sqrt(1 + R[2, 2] - R[0, 0] - R[1, 1])
+            q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    return _normalise(q)

@@ -1,0 +1,172 @@
+"""Materials and the interaction table of material pairs.
+
+A :class:`Material` holds bulk elastic properties; an :class:`Interaction` holds
+what belongs to a *pair* of materials (sliding and rolling friction,
+restitution, JKR surface energy, rolling model).  The :class:`InteractionTable`
+turns both into the dense (M, M) arrays the Numba kernel reads.
+
+The paper's calibration factors map onto the table as (Xia et al. 2025, Table 1):
+A = particle–particle sliding friction, B = particle–particle rolling friction,
+C = particle–particle restitution, D = particle–steel sliding friction,
+E = particle–steel rolling friction, F = particle–steel restitution,
+G = particle–particle JKR surface energy [J/m2].
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+#: Rolling resistance sub-models, chosen per material pair.  Codes are what
+#: the kernel switches on.
+ROLLING_MODELS = {"none": 0, "cdt": 1, "epsd": 2}
+
+
+def _check_range(name: str, value: float, lo: float, hi: float, lo_open=False, hi_open=False):
+    ok_lo = value > lo if lo_open else value >= lo
+    ok_hi = value < hi if hi_open else value <= hi
+    if not (ok_lo and ok_hi and math.isfinite(value)):
+        lb = "(" if lo_open else "["
+        rb = ")" if hi_open else "]"
+        raise ValueError(f"{name} = {value!r} is outside the allowed range {lb}{lo:g}, {hi:g}{rb}")
+
+
+@dataclass(frozen=True)
+class Material:
+    """An isotropic elastic material (SI units)."""
+
+    name: str
+    shear_modulus: float        # G [Pa]
+    poisson_ratio: float        # nu [-]
+    density: float              # rho [kg/m3]
+
+    def __post_init__(self):
+        _check_range(f"{self.name}.shear_modulus", self.shear_modulus, 0.0, 1e13, lo_open=True)
+        _check_range(f"{self.name}.poisson_ratio", self.poisson_ratio, -1.0, 0.5, lo_open=True, hi_open=True)
+        _check_range(f"{self.name}.density", self.density, 0.0, 1e5, lo_open=True)
+
+    @property
+    def youngs_modulus(self) -> float:
+        """E = 2 G (1 + nu)."""
+        return 2.0 * self.shear_modulus * (1.0 + self.poisson_ratio)
+
+    @classmethod
+    def from_youngs(cls, name: str, youngs_modulus: float, poisson_ratio: float, density: float):
+        return cls(name, youngs_modulus / (2.0 * (1.0 + poisson_ratio)), poisson_ratio, density)
+
+
+#: The substrate's shared mechanical properties (Xia et al. 2025) and stainless steel.
+SUBSTRATE = Material("substrate", shear_modulus=10e6, poisson_ratio=0.4, density=632.0)
+STEEL = Material.from_youngs("steel", youngs_modulus=193e9, poisson_ratio=0.3, density=7850.0)
+
+
+@dataclass(frozen=True)
+class Interaction:
+    """Properties of one material pair.
+
+    ``rolling_damping`` is the EPSD viscous damping ratio eta_r (Ai et al. 2011,
+    type C); it is ignored by the CDT model.
+    """
+
+    sliding_friction: float = 0.5
+    rolling_friction: float = 0.0
+    restitution: float = 0.5
+    surface_energy: float = 0.0         # JKR gamma [J/m2]; 0 switches cohesion off
+    rolling_model: str = "cdt"
+    rolling_damping: float = 0.3
+
+    def __post_init__(self):
+        _check_range("sliding_friction", self.sliding_friction, 0.0, 10.0)
+        _check_range("rolling_friction", self.rolling_friction, 0.0, 1.0)
+        _check_range("restitution", self.restitution, 0.0, 1.0, lo_open=True)
+        _check_range("surface_energy", self.surface_energy, 0.0, 1e3)
+        _check_range("rolling_damping", self.rolling_damping, 0.0, 10.0)
+        if self.rolling_model not in ROLLING_MODELS:
+            raise ValueError(f"rolling_model = {self.rolling_model!r}; allowed: {', '.join(ROLLING_MODELS)}")
+
+    def with_(self, **changes) -> "Interaction":
+        return replace(self, **changes)
+
+
+def damping_ratio(restitution: float) -> float:
+    """beta = ln e / sqrt(ln^2 e + pi^2)  (Tsuji et al. 1992; as in EDEM and LIGGGHTS).
+
+    beta <= 0; e = 1 gives beta = 0 (no damping)."""
+    if restitution >= 1.0:
+        return 0.0
+    ln_e = math.log(restitution)
+    return ln_e / math.sqrt(ln_e * ln_e + math.pi * math.pi)
+
+
+def effective_youngs(m1: Material, m2: Material) -> float:
+    """1/E* = (1 - nu1^2)/E1 + (1 - nu2^2)/E2."""
+    return 1.0 / ((1 - m1.poisson_ratio ** 2) / m1.youngs_modulus + (1 - m2.poisson_ratio ** 2) / m2.youngs_modulus)
+
+
+def effective_shear(m1: Material, m2: Material) -> float:
+    """1/G* = 2(2 - nu1)(1 + nu1)/E1 + 2(2 - nu2)(1 + nu2)/E2 (Mindlin; as LIGGGHTS Geff)."""
+    return 1.0 / (2 * (2 - m1.poisson_ratio) * (1 + m1.poisson_ratio) / m1.youngs_modulus
+                  + 2 * (2 - m2.poisson_ratio) * (1 + m2.poisson_ratio) / m2.youngs_modulus)
+
+
+@dataclass
+class InteractionTable:
+    """Materials plus one :class:`Interaction` per unordered material pair."""
+
+    materials: list[Material]
+    default: Interaction = field(default_factory=Interaction)
+    _pairs: dict = field(default_factory=dict, repr=False)
+
+    def index(self, name: str) -> int:
+        for k, m in enumerate(self.materials):
+            if m.name == name:
+                return k
+        raise ValueError(f"unknown material {name!r}; known: {', '.join(m.name for m in self.materials)}")
+
+    def _key(self, a, b):
+        ia = a if isinstance(a, int) else self.index(a)
+        ib = b if isinstance(b, int) else self.index(b)
+        return (min(ia, ib), max(ia, ib))
+
+    def set(self, a, b, interaction: Interaction | None = None, **values) -> "InteractionTable":
+        base = interaction or self._pairs.get(self._key(a, b), self.default)
+        self._pairs[self._key(a, b)] = base.with_(**values) if values else base
+        return self
+
+    def get(self, a, b) -> Interaction:
+        return self._pairs.get(self._key(a, b), self.default)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Dense (M, M) pair arrays and (M,) material arrays for the kernel."""
+        m = len(self.materials)
+        out = {k: np.zeros((m, m)) for k in
+               ("E_star", "G_star", "beta", "mu", "mu_roll", "gamma", "roll_damp")}
+        out["roll_model"] = np.zeros((m, m), dtype=np.int64)
+        for i, mi in enumerate(self.materials):
+            for j, mj in enumerate(self.materials):
+                it = self.get(i, j)
+                out["E_star"][i, j] = effective_youngs(mi, mj)
+                out["G_star"][i, j] = effective_shear(mi, mj)
+                out["beta"][i, j] = damping_ratio(it.restitution)
+                out["mu"][i, j] = it.sliding_friction
+                out["mu_roll"][i, j] = it.rolling_friction
+                out["gamma"][i, j] = it.surface_energy
+                out["roll_damp"][i, j] = it.rolling_damping
+                out["roll_model"][i, j] = ROLLING_MODELS[it.rolling_model] if it.rolling_friction > 0 else 0
+        out["density"] = np.array([mt.density for mt in self.materials])
+        out["shear_modulus"] = np.array([mt.shear_modulus for mt in self.materials])
+        out["poisson_ratio"] = np.array([mt.poisson_ratio for mt in self.materials])
+        return out
+
+    def to_dict(self) -> dict:
+        pairs = {f"{self.materials[a].name}|{self.materials[b].name}": vars(v).copy()
+                 for (a, b), v in sorted(self._pairs.items())}
+        return {"materials": [vars(m).copy() for m in self.materials], "pairs": pairs,
+                "default": vars(self.default).copy()}
+
+
+def rayleigh_time(radius: float, material: Material) -> float:
+    """Rayleigh wave time T_R = pi R sqrt(rho/G) / (0.1631 nu + 0.8766) (Ning 1995)."""
+    return math.pi * radius * math.sqrt(material.density / material.shear_modulus) / (
+        0.1631 * material.poisson_ratio + 0.8766)
