@@ -79,6 +79,15 @@ def test_pb_12_runs_7_factors_4_dummies_orthogonal():
         assert set(np.round(real[:, j], 12)) == {round(factor.low, 12), round(factor.high, 12)}
 
 
+def test_pb_12_matches_the_published_table():
+    # Plackett & Burman (1946), N = 12: the first row is the generator below, each next row is
+    # the previous one shifted right by one column, and the last row is all minus.
+    generator = np.array([1 if c == "+" else -1 for c in "++-+++---+-"])
+    published = np.vstack([np.roll(generator, i) for i in range(11)] + [-np.ones(11)])
+    design = plackett_burman(reference_factors())
+    np.testing.assert_array_equal(np.hstack([design.coded, design.dummy_coded]), published)
+
+
 def test_pb_sizes_follow_factor_count():
     three = FactorSpace(tuple(Factor(n, 0, 1) for n in "XYZ"))
     assert plackett_burman(three).coded.shape == (8, 3)     # 4 runs would leave no dummy

@@ -113,7 +113,30 @@ def plackett_burman(space: FactorSpace, n_runs: int | None = None) -> Design:
         raise ValueError(
             f"pyDOE3 has no {n_runs}-run Plackett-Burman design (it gives {matrix.shape[0]} "
             f"runs for {n_runs - 1} columns)")
+    matrix = _published_orientation(matrix)
     return Design("pb", space, matrix[:, :k], matrix[:, k:])
+
+
+def _is_cyclic_pb(matrix: np.ndarray) -> bool:
+    """True for the cyclic layout of Plackett & Burman (1946): each row the previous one
+    shifted right by one column, and a last row of all -1."""
+    rows = matrix[:-1]
+    return bool(np.all(matrix[-1] == -1) and all(
+        np.array_equal(rows[i + 1], np.roll(rows[i], 1)) for i in range(rows.shape[0] - 1)))
+
+
+def _published_orientation(matrix: np.ndarray) -> np.ndarray:
+    """pyDOE3's matrix in the layout of the published tables where that is a relabelling.
+
+    For 12 runs pyDOE3 returns the Plackett-Burman design with its columns in reverse order
+    and all signs flipped (its last row is all +1); reversing the columns and the signs
+    gives exactly the published table (first row + + - + + + - - - + -). Both are the same
+    orthogonal design; the published layout lets results be compared row by row with
+    papers. Sizes where this relabelling does not give the cyclic layout are left as
+    pyDOE3 builds them.
+    """
+    oriented = -matrix[:, ::-1]
+    return oriented if _is_cyclic_pb(oriented) else matrix
 
 
 # --------------------------------------------------------------------------- steepest ascent
