@@ -47,6 +47,13 @@ class ClumpTemplate:
         return ClumpTemplate(self.name, self.offsets * factor, self.radii * factor)
 
     def mass_properties(self, resolution: int = 96) -> MassProperties:
+        """Volume, centre and inertia/density (cached per template and resolution)."""
+        cache = self.__dict__.setdefault("_mass_cache", {})
+        if resolution not in cache:
+            cache[resolution] = self._mass_properties(resolution)
+        return cache[resolution]
+
+    def _mass_properties(self, resolution: int) -> MassProperties:
         if not self.overlapping():
             vol = 4.0 / 3.0 * math.pi * self.radii ** 3
             com = (vol[:, None] * self.offsets).sum(0) / vol.sum()

@@ -1,0 +1,85 @@
+"""CLI sub-commands of the engine: demo, verify, bench."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+
+def register(sub):
+    p = sub.add_parser("demo", help="a short settling run; writes HDF5 + XDMF (open the .xdmf in ParaView)")
+    p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
+    p.add_argument("--particles", type=int, default=1000)
+    p.add_argument("--sim-time-s", type=float, default=0.1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.set_defaults(func=_demo)
+
+    p = sub.add_parser("verify", help="analytic verification suite (Chung & Ooi 2011 and more)")
+    p.add_argument("--json", action="store_true", help="print the JSON array of results")
+    p.set_defaults(func=_verify)
+
+    p = sub.add_parser("bench", help="the 'settle' benchmark on an anchor state file")
+    p.add_argument("--state", required=False, help="state file, e.g. ../shared/anchors/bed100ms_10000.txt")
+    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--warmup", type=int, default=1000)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--compare-liggghts", action="store_true",
+                   help="also run LIGGGHTS on the same states (1 and 2 cores) and print the side-by-side table")
+    p.add_argument("--states", nargs="*", help="with --compare-liggghts: state files (default: the 4 anchors)")
+    p.set_defaults(func=_bench)
+
+
+def _demo(args):
+    from .demo import run_settle
+    out = Path(args.out) / "settle.h5"
+    print(f"settling {args.particles} substrate particles for {args.sim_time_s} s ...", file=sys.stderr)
+    s = run_settle(out, n_particles=args.particles, sim_time_s=args.sim_time_s, seed=args.seed,
+                   threads=args.threads, progress=_bar())
+    print(json.dumps(s, indent=2))
+    print(f"wrote {s['h5']} and {s['xdmf']} (open the .xdmf in ParaView)", file=sys.stderr)
+    return 0
+
+
+def _bar():
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return None
+    bar = tqdm(total=100, unit="%", file=sys.stderr, leave=False)
+
+    def update(frac, stage):
+        bar.set_description(stage)
+        bar.n = int(100 * frac)
+        bar.refresh()
+    return update
+
+
+def _verify(args):
+    from .verify import main_json, run_verification
+    if args.json:
+        return main_json()
+    rows = run_verification()
+    for r in rows:
+        print(f"{'PASS' if r['pass'] else 'FAIL'}  {r['test']:<40} {r['quantity']:<32} expected {r['expected']:.6g} "
+              f"got {r['got']:.6g} (rel {r['rel_error']:.2e}, tol {r['tolerance']:.1e})")
+    return 0 if all(r["pass"] for r in rows) else 1
+
+
+def _bench(args):
+    from . import bench
+    if args.compare_liggghts:
+        anchors = Path(__file__).resolve().parents[2] / "shared" / "anchors"
+        states = args.states or [str(Path("../shared/anchors") / f) for f in
+                                 ("bed100ms_10000.txt", "bed100ms_40000.txt", "init_10000.txt", "init_40000.txt")]
+        rows = bench.compare(states, lambda s: args.steps)
+        print(bench.dumps(rows) if args.json else bench.markdown_table(rows))
+        return 0
+    if not args.state:
+        raise ValueError("--state is required (or use --compare-liggghts)")
+    r = bench.run_bench(args.state, args.steps, threads=args.threads, warmup=args.warmup)
+    print(json.dumps(r, indent=2) if args.json else
+          f"{r['particles']} particles, {r['steps']} steps, {r['threads']} thread(s): "
+          f"{r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, bed height {r['bed_height_m'] * 1e3:.3f} mm")
+    return 0

@@ -1,0 +1,59 @@
+"""The sowing substrate of Xia et al. (2025): materials, interaction table and
+particle templates built from a parameter set (factors A–G + extras).
+
+peat : perlite : vermiculite = 6 : 3 : 1 by mass; peat and vermiculite are
+single spheres of reference diameter 0.8 mm scaled by U(0.375, 1.56) and
+U(0.375, 2.5); perlite is the 8-sphere flake (1 mm spheres, see
+:func:`dem.particles.perlite_flake`) scaled by U(0.6, 2).  All three share
+G = 10 MPa, nu = 0.4, rho = 632 kg/m3 unless the parameter set says otherwise;
+walls are stainless steel.
+"""
+from __future__ import annotations
+
+from .factory import Template
+from .materials import Interaction, InteractionTable, Material
+from .parameter_sets import ParameterSet, load_parameters
+from .particles import perlite_flake
+
+#: the paper's particle counts for the repose test (peat, perlite, vermiculite)
+PAPER_COUNTS = {"peat": 75_000, "perlite": 2_500, "vermiculite": 12_500}
+MASS_RATIO = {"peat": 6.0, "perlite": 3.0, "vermiculite": 1.0}
+
+
+def materials_from(params: ParameterSet) -> tuple[Material, Material]:
+    x = {**params.extras}
+    particle = Material("substrate", x.get("shear_modulus_Pa", 10e6), x.get("poisson_ratio", 0.4),
+                        x.get("density_kg_m3", 632.0))
+    steel = Material.from_youngs("steel", x.get("wall_youngs_modulus_Pa", 193e9), x.get("wall_poisson_ratio", 0.3),
+                                 x.get("wall_density_kg_m3", 7850.0))
+    return particle, steel
+
+
+def interaction_table(params) -> InteractionTable:
+    """Interaction table for a parameter set name, file, dict or ParameterSet."""
+    ps = load_parameters(params) if not isinstance(params, ParameterSet) else params
+    ps.require_supported()
+    f = ps.factors
+    rolling = ps.extras.get("rolling_model", "cdt")
+    damping = ps.extras.get("rolling_damping", 0.3)
+    particle, steel = materials_from(ps)
+    table = InteractionTable([particle, steel])
+    table.set("substrate", "substrate", Interaction(f["A"], f["B"], f["C"], surface_energy=f["G"],
+                                                    rolling_model=rolling, rolling_damping=damping))
+    table.set("substrate", "steel", Interaction(f["D"], f["E"], f["F"], rolling_model=rolling,
+                                                rolling_damping=damping))
+    return table
+
+
+def templates(by: str = "mass", size_scale: float = 1.0, fractions: dict | None = None) -> list[Template]:
+    """The three substrate templates.  ``size_scale`` > 1 coarse-grains every
+    particle by that factor (documented per fidelity preset)."""
+    if by not in ("mass", "count"):
+        raise ValueError(f"by = {by!r}; allowed: mass, count")
+    w = fractions or (MASS_RATIO if by == "mass" else PAPER_COUNTS)
+    s = size_scale
+    return [
+        Template("peat", "substrate", diameter=0.8e-3 * s, scale_range=(0.375, 1.56), fraction=w["peat"]),
+        Template("perlite", "substrate", clump=perlite_flake(1e-3 * s), scale_range=(0.6, 2.0), fraction=w["perlite"]),
+        Template("vermiculite", "substrate", diameter=0.8e-3 * s, scale_range=(0.375, 2.5), fraction=w["vermiculite"]),
+    ]
