@@ -157,6 +157,8 @@ class Factory:
 
     def insert_due(self, sim) -> int:
         """Insert the batch due at the current time, if any; returns how many."""
+        if sim.dt is None:
+            self.prime(sim)
         if self.done or sim.time + 0.5 * sim.dt < self.next_time:
             return 0
         elapsed = self.next_time - self.start_s + self.interval_s

@@ -13,7 +13,7 @@ class VelocityProfile:
 
     ``VelocityProfile.steps([(duration_s, (vx, vy, vz)), ...])`` builds the
     usual press-hold-return profile with 1 µs ramps between segments; the wall
-    stops after the last segment."""
+    stops after the last segment and is at rest before ``start_s``."""
 
     def __init__(self, times, velocities):
         t = np.asarray(times, dtype=np.float64).reshape(-1)
@@ -35,6 +35,9 @@ class VelocityProfile:
     @classmethod
     def steps(cls, segments, ramp_s: float = 1e-6, start_s: float = 0.0):
         times, vels, t = [], [], start_s
+        if start_s > 0:                      # at rest until start_s
+            times.append(max(0.0, start_s - ramp_s))
+            vels.append((0.0, 0.0, 0.0))
         for duration, vel in segments:
             if duration <= 0 or not math.isfinite(duration):
                 raise ValueError(f"motion: segment duration {duration!r} must be > 0")

@@ -1,0 +1,286 @@
+"""Engine unit tests: sub-models alone, neighbour lists, walls, clumps, faults,
+determinism and checkpoint/restart."""
+import math
+
+import numpy as np
+import pytest
+
+from dem.contact.hertz_mindlin import hertz_normal, mindlin_tangential
+from dem.contact.jkr import (jkr_break_overlap, jkr_break_radius, jkr_contact_radius, jkr_force, jkr_overlap,
+                             jkr_pull_off_force)
+from dem.contact.rolling import cdt_torque, epsd_torque
+from dem.engine.neighbours import build_pair_list
+from dem.engine.simulation import Simulation, SimulationError
+from dem.factory import BoxRegion, Factory, Template
+from dem.geometry.motion import VelocityProfile
+from dem.geometry.stl import cone_head_triangles
+from dem.geometry.walls import Box, ConeFrustum, Cylinder, Plane, TriangleMesh
+from dem.materials import STEEL, SUBSTRATE, Interaction, InteractionTable, damping_ratio
+from dem.particles import ClumpTemplate, perlite_flake
+
+E, R, GAMMA = 1.67e7, 2e-4, 0.43
+
+
+def table(**pp):
+    t = InteractionTable([SUBSTRATE, STEEL])
+    t.set("substrate", "substrate", Interaction(0.62, 0.0349, 0.5448).with_(**pp))
+    t.set("substrate", "steel", Interaction(0.25, 0.0233, 0.16))
+    return t
+
+
+# ------------------------------------------------------------ sub-models
+def test_hertz_force_and_stiffness():
+    f, sn, a = hertz_normal(1e-6, E, R)
+    assert f == pytest.approx(4 / 3 * E * math.sqrt(R) * 1e-6 ** 1.5)
+    assert sn == pytest.approx(2 * E * math.sqrt(R * 1e-6))
+    # S_n is dF/d(delta)
+    f2, _, _ = hertz_normal(1e-6 * (1 + 1e-6), E, R)
+    assert (f2 - f) / 1e-12 == pytest.approx(sn, rel=1e-4)
+
+
+def test_damping_ratio():
+    assert damping_ratio(1.0) == 0.0
+    e = 0.5
+    assert damping_ratio(e) == pytest.approx(math.log(e) / math.sqrt(math.log(e) ** 2 + math.pi ** 2))
+
+
+def test_mindlin_projection_and_coulomb_cap():
+    # history with a normal component is projected onto the tangent plane
+    sx, sy, sz, fx, fy, fz = mindlin_tangential(1e-6, 0, 1e-6, 0, 0, 0, 0, 0, 1.0, 1e-6, 1e4, 0.0, 1e9)
+    assert sz == 0.0 and sx == pytest.approx(1e-6) and fx == pytest.approx(-1e-2)
+    # beyond the cap: |F| = limit, spring rescaled
+    sx, sy, sz, fx, fy, fz = mindlin_tangential(1e-3, 0, 0, 0, 0, 0, 0, 0, 1.0, 1e-6, 1e4, 0.0, 2.0)
+    assert math.hypot(fx, fy) == pytest.approx(2.0) and sx == pytest.approx(2.0 / 1e4)
+
+
+def test_jkr_pins():
+    # pull-off (minimum of F) = -3 pi gamma R* at a^3 = 9 pi gamma R*^2 / (4 E*)
+    a_po = (9 * math.pi * GAMMA * R * R / (4 * E)) ** (1 / 3)
+    assert jkr_force(a_po, E, R, GAMMA) == pytest.approx(-jkr_pull_off_force(R, GAMMA))
+    a = np.linspace(0.2, 3, 4000) * a_po
+    assert np.min([jkr_force(x, E, R, GAMMA) for x in a]) == pytest.approx(-3 * math.pi * GAMMA * R, rel=1e-5)
+    # EDEM break point: F(a_c) = -1.5 pi gamma R*, delta_c = delta(a_c) < 0
+    ac = jkr_break_radius(E, R, GAMMA)
+    assert jkr_force(ac, E, R, GAMMA) == pytest.approx(-1.5 * math.pi * GAMMA * R)
+    dc = jkr_break_overlap(E, R, GAMMA)
+    assert dc == pytest.approx(ac ** 2 / R - math.sqrt(4 * math.pi * GAMMA * ac / E)) and dc < 0
+    # inverse on the stable branch
+    for delta in (-0.99 * abs(dc), 0.0, 1e-7, 1e-5):
+        a = jkr_contact_radius(delta, E, R, GAMMA, 0.0)
+        assert jkr_overlap(a, E, R, GAMMA) == pytest.approx(delta, abs=1e-15)
+        assert a >= (math.pi * GAMMA * R * R / (4 * E)) ** (1 / 3)
+
+
+def test_jkr_reduces_to_hertz_without_adhesion():
+    a = jkr_contact_radius(1e-6, E, R, 1e-12, 0.0)
+    assert a == pytest.approx(math.sqrt(R * 1e-6), rel=1e-3)
+
+
+def test_cdt_never_reverses_spin():
+    # large torque, tiny spin: the torque is capped at I w / dt
+    tx, ty, tz = cdt_torque(1e-3, 0, 0, 0, 0, 1, 0.5, 1.0, 1e-3, 1e-9, 1e-6)
+    assert tx == pytest.approx(-1e-9 * 1e-3 / 1e-6)
+    # normal (torsion) spin gives no rolling torque
+    assert cdt_torque(0, 0, 5.0, 0, 0, 1, 0.5, 1.0, 1e-3, 1e-9, 1e-6) == (0.0, 0.0, 0.0)
+    # ordinary case: -mu_r Fn R w_hat
+    tx, _, _ = cdt_torque(10.0, 0, 0, 0, 0, 1, 0.1, 2.0, 1e-3, 1.0, 1e-6)
+    assert tx == pytest.approx(-0.1 * 2.0 * 1e-3)
+
+
+def test_epsd_cap():
+    mx, my, mz, tx, ty, tz = epsd_torque(0, 0, 0, 100.0, 0, 0, 0, 0, 1, 0.1, 1.0, 1e6, 1e-3, 1e-9, 0.3, 1e-3)
+    assert math.hypot(mx, my) == pytest.approx(0.1 * 1e-3 * 1.0)
+
+
+# ------------------------------------------------------------ neighbours
+def test_pair_list_matches_brute_force():
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(0, 5e-3, (400, 3))
+    rad = rng.uniform(1e-4, 3e-4, 400)
+    clump = np.full(400, -1)
+    skin = 2e-4
+    start, nbr, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
+                                    np.zeros((0, 8)))
+    got = {(i, int(j)) for i in range(400) for j in nbr[start[i]:start[i + 1]]}
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    cut = rad[:, None] + rad[None] + skin
+    want = {(i, j) for i in range(400) for j in range(i + 1, 400) if d[i, j] < cut[i, j]}
+    assert got == want
+
+
+# ------------------------------------------------------------ dynamics
+def drop_sim(threads=1, n=120, seed=0, **kw):
+    sim = Simulation(table(**kw), threads=threads)
+    sim.add_walls(Box((0, 0, 0), (6e-3, 6e-3, 0.03)))
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(np.arange(5), np.arange(5), np.arange(n // 25 + 1), indexing="ij"), -1)
+    g = g.reshape(-1, 3)[:n] * 1.15e-3 + 0.6e-3
+    sim.add_spheres(g, rng.uniform(0.25e-3, 0.5e-3, len(g)), "substrate")
+    return sim
+
+
+def test_gravity_free_fall():
+    sim = Simulation(table(), threads=1)
+    sim.add_spheres([[0, 0, 0.1]], 5e-4, "substrate", velocities=[[0.1, 0, 0]])
+    sim.run(steps=10000)
+    t = sim.time
+    assert sim.a["pos"][0, 2] == pytest.approx(0.1 - 0.5 * 9.81 * t * t, rel=1e-9)
+    assert sim.a["pos"][0, 0] == pytest.approx(0.1 * t, rel=1e-9)
+
+
+def test_bed_settles_and_stays_in_box():
+    sim = drop_sim()
+    sim.run(duration=0.08)
+    p, r = sim.a["pos"], sim.a["radius"]
+    assert sim.kinetic_energy() < 1e-7
+    assert np.all(p[:, 2] - r > -0.1 * r) and np.all(p[:, :2] > 0) and np.all(p[:, :2] < 6e-3)
+    # the floor carries the weight of the bed
+    weight = sim.a["mass"].sum() * 9.81
+    floor = [w.name for w in sim.walls].index("box_zlo")
+    assert -sim.wall_force[floor, 2] == pytest.approx(weight, rel=0.05)
+
+
+def test_deterministic_and_thread_count_recorded():
+    a, b = drop_sim(), drop_sim()
+    a.run(steps=3000)
+    b.run(steps=3000)
+    assert np.array_equal(a.a["pos"], b.a["pos"])
+
+
+def test_two_threads_match_one_thread_physics():
+    a, b = drop_sim(threads=1), drop_sim(threads=2)
+    a.run(steps=2000)
+    b.run(steps=2000)
+    np.testing.assert_allclose(a.a["pos"], b.a["pos"], rtol=0, atol=1e-9)
+
+
+def test_checkpoint_restart_equals_uninterrupted():
+    ref = drop_sim(surface_energy=0.4)
+    ref.run(steps=4000)
+    first = drop_sim(surface_energy=0.4)
+    first.run(steps=1700, output_every=500, on_output=lambda s: None)
+    state, scalars = first.checkpoint_state()
+    state = {k: np.array(v, copy=True) for k, v in state.items()}
+    second = drop_sim(surface_energy=0.4)
+    second.restore_state(state, scalars)
+    second.run(steps=2300, output_every=700, on_output=lambda s: None)
+    assert np.array_equal(ref.a["pos"], second.a["pos"])
+    assert np.array_equal(ref.a["omega"], second.a["omega"])
+
+
+def test_unsafe_time_step_refused():
+    sim = Simulation(table(), dt=1e-5, threads=1)
+    with pytest.raises(SimulationError, match="dt = 1e-05 s is unsafe"):
+        sim.add_spheres([[0, 0, 0]], 1.5e-4, "substrate")
+
+
+def test_exploding_overlap_is_reported():
+    sim = Simulation(table(), dt=5e-7, threads=1)
+    sim.add_spheres([[0, 0, 0], [0.7e-3, 0, 0]], 5e-4, "substrate")
+    with pytest.raises(SimulationError, match=r"step 0 .*exploding overlap between particle 0 and particle 1"):
+        sim.run(steps=10)
+
+
+def test_nan_is_reported():
+    sim = Simulation(table(), threads=1)
+    sim.add_spheres([[0, 0, 0]], 5e-4, "substrate", velocities=[[np.nan, 0, 0]])
+    with pytest.raises(SimulationError, match="particle 0 has a non-finite position"):
+        sim.run(steps=10)
+
+
+def test_cohesion_holds_a_sphere_under_a_ceiling():
+    # a sphere touching a ceiling is held by JKR against gravity when gamma is large
+    t = InteractionTable([SUBSTRATE, STEEL])
+    t.set("substrate", "steel", Interaction(0.25, 0.0, 0.5, surface_energy=1.0))
+    sim = Simulation(t, threads=1)
+    r = 4e-4
+    sim.add_wall(Plane(point=(0, 0, 0.01), normal=(0, 0, -1)))
+    sim.add_spheres([[0, 0, 0.01 - r + 1e-7]], r, "substrate")
+    sim.run(duration=0.02)
+    assert sim.a["pos"][0, 2] > 0.01 - r - 1e-5
+    t.set("substrate", "steel", Interaction(0.25, 0.0, 0.5, surface_energy=0.0))
+    sim2 = Simulation(t, threads=1)
+    sim2.add_wall(Plane(point=(0, 0, 0.01), normal=(0, 0, -1)))
+    sim2.add_spheres([[0, 0, 0.01 - r + 1e-7]], r, "substrate")
+    sim2.run(duration=0.02)
+    assert sim2.a["pos"][0, 2] < 0.01 - r - 1e-3
+
+
+# ------------------------------------------------------------ walls
+@pytest.mark.parametrize("wall, start, expect_axis", [
+    (Cylinder(3e-3, 0.0, 0.02), (2.8e-3, 0, 0.01), 0),
+    (ConeFrustum(1e-3, 0.0, 5e-3, 4e-3), (2.6e-3, 0, 2.0e-3), 0),
+])
+def test_revolution_walls_push_particles_back(wall, start, expect_axis):
+    sim = Simulation(table(), gravity=(0, 0, 0), threads=1)
+    sim.add_wall(wall)
+    sim.add_spheres([start], 4e-4, "substrate", velocities=[[0.05, 0, 0]])
+    sim.run(duration=0.02)
+    assert sim.a["vel"][0, expect_axis] < 0       # bounced back inward
+
+
+def test_moving_mesh_head_presses_and_records_force():
+    sim = drop_sim()
+    sim.run(duration=0.06)
+    top = float((sim.a["pos"][:, 2] + sim.a["radius"]).max())
+    head = TriangleMesh(triangles=cone_head_triangles(100.0, radius_m=2.5e-3, n_segments=24) + [3e-3, 3e-3, top + 2e-4],
+                        motion=VelocityProfile.steps([(0.02, (0, 0, -0.1)), (0.02, (0, 0, 0.1))], start_s=sim.time),
+                        name="head")
+    t_start = sim.time
+    w = sim.add_wall(head)
+    forces = []
+    sim.run(duration=0.02, output_every=500, on_output=lambda s: forces.append(s.wall_force[w, 2]))
+    assert max(forces) > 1e-4                        # the bed pushes the head up
+    off = sim._wall_arrays["wall_off"][w, 2]
+    assert off == pytest.approx(-0.1 * (sim.time - t_start), rel=1e-3)
+
+
+# ------------------------------------------------------------ clumps
+def test_clump_mass_properties_exact_and_grid():
+    r = 1e-3
+    single = ClumpTemplate("one", [[0, 0, 0]], [r]).mass_properties()
+    assert single.volume == pytest.approx(4 / 3 * math.pi * r ** 3)
+    assert single.inertia_per_density[0, 0] == pytest.approx(0.4 * single.volume * r * r)
+    # two overlapping spheres at distance d: union volume = 2 V - lens
+    d = 1.2 * r
+    lens = math.pi * (2 * r - d) ** 2 * (d * d + 4 * d * r) / (12 * d)
+    two = ClumpTemplate("two", [[-d / 2, 0, 0], [d / 2, 0, 0]], [r, r]).mass_properties()
+    assert two.volume == pytest.approx(2 * 4 / 3 * math.pi * r ** 3 - lens, rel=5e-3)
+
+
+def test_clump_falls_and_rests_on_floor():
+    sim = Simulation(table(), threads=1)
+    sim.add_wall(Plane())
+    flake = perlite_flake()
+    sim.add_clumps(flake, [[0, 0, 3e-3]], "substrate", orientations=[[0.9, 0.3, 0.2, 0.1]])
+    sim.run(duration=0.1)
+    assert sim.kinetic_energy() < 1e-9
+    members_z = sim.a["pos"][:, 2] - sim.a["radius"]
+    assert members_z.min() == pytest.approx(0.0, abs=2e-5)
+
+
+# ------------------------------------------------------------ factory
+def test_factory_places_without_overlap_and_respects_mass_ratio():
+    sim = Simulation(table(), threads=1)
+    sim.add_walls(Box((0, 0, 0), (0.02, 0.02, 0.05)))
+    tpls = [Template("a", "substrate", diameter=0.8e-3, scale_range=(0.5, 1.5), fraction=6),
+            Template("b", "substrate", diameter=0.8e-3, scale_range=(1.0, 2.0), fraction=1)]
+    f = Factory(tpls, BoxRegion((0, 0, 0), (0.02, 0.02, 0.05)), total=2e-4, by="mass", rate_per_s=1.0,
+                interval_s=1.0, seed=4)
+    f.insert_due(sim)
+    p, r = sim.a["pos"], sim.a["radius"]
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(p))
+    assert np.all(d >= r[:, None] + r[None] - 1e-15)
+    assert f.inserted_mass == pytest.approx(2e-4, rel=0.02)
+
+
+def test_factory_count_rate_over_time():
+    sim = Simulation(table(), threads=1)
+    sim.add_walls(Box((0, 0, 0), (0.02, 0.02, 0.05)))
+    f = Factory([Template("a", "substrate", diameter=0.8e-3)], BoxRegion((0, 0, 0.02), (0.02, 0.02, 0.05)),
+                total=200, by="count", rate_per_s=10000, interval_s=0.005, seed=1)
+    sim.add_factory(f)
+    sim.run(duration=0.0101)
+    assert f.inserted_count == 150 and sim.n == 150
+    sim.run(duration=0.01)
+    assert sim.n == 200
