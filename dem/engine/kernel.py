@@ -33,22 +33,28 @@ ERR_NONE, ERR_NAN, ERR_OVERLAP, ERR_LIST_FULL = 0, 1, 2, 3
 MAX_OVERLAP_FRACTION = 0.5
 
 
-@njit(cache=True)
-def _reset(h):
+@njit(cache=True, inline="always")
+def _reset(H, k):
     for c in range(HIST):
-        h[c] = 0.0
+        H[k, c] = 0.0
 
 
-@njit(cache=True)
-def normal_law(delta, e_star, g_star, r_star, gamma, h):
+@njit(cache=True, inline="always")
+def _reset_wall(WH, i, w):
+    for c in range(HIST):
+        WH[i, w, c] = 0.0
+
+
+@njit(cache=True, inline="always")
+def normal_law(delta, e_star, g_star, r_star, gamma, H, k):
     """Normal elastic force, load for friction/rolling and stiffnesses.
 
     Hertz when ``gamma`` = 0, else JKR (see :mod:`dem.contact.jkr`); ``h`` is the
-    contact's history row (stores the JKR contact radius as a warm start).
+    contact's history row H[k] (stores the JKR contact radius as a warm start).
     Returns (F_elastic, F_load, S_n, S_t, friction_base)."""
     if gamma > 0.0:
-        a = jkr_contact_radius(delta, e_star, r_star, gamma, h[H_A])
-        h[H_A] = a
+        a = jkr_contact_radius(delta, e_star, r_star, gamma, H[k, H_A])
+        H[k, H_A] = a
         f_el = jkr_force(a, e_star, r_star, gamma)
         f_load = 4.0 * e_star * a * a * a / (3.0 * r_star)
         return f_el, f_load, 2.0 * e_star * a, 8.0 * g_star * a, f_el + 2.0 * jkr_pull_off_force(r_star, gamma)
@@ -56,7 +62,7 @@ def normal_law(delta, e_star, g_star, r_star, gamma, h):
     return f_el, f_el, sn, 8.0 * g_star * a, -1.0
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist,
                  E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step):
     """Forces between particles i and j (neighbour entry k), added to F and TQ."""
@@ -67,33 +73,32 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     rj = radius[j]
     rsum = ri + rj
     d2 = dx * dx + dy * dy + dz * dz
-    h = hist[k]
     mi = material[i]
     mj = material[j]
     gamma = GAM[mi, mj]
     if d2 >= rsum * rsum:
-        if h[H_FLAG] == 0.0 or gamma == 0.0:
-            if h[H_FLAG] != 0.0:
-                _reset(h)
+        if hist[k, H_FLAG] == 0.0 or gamma == 0.0:
+            if hist[k, H_FLAG] != 0.0:
+                _reset(hist, k)
             return
     d = math.sqrt(d2)
     delta = rsum - d
     r_star = ri * rj / rsum
     e_star = E[mi, mj]
     if delta < 0.0 and delta < jkr_break_overlap(e_star, r_star, gamma):
-        _reset(h)                       # adhesive neck broken
+        _reset(hist, k)                       # adhesive neck broken
         return
     if delta > MAX_OVERLAP_FRACTION * min(ri, rj) and err[0] == ERR_NONE:
         err[0] = ERR_OVERLAP
         err[1] = step
         err[2] = i
         err[3] = j
-    h[H_FLAG] = 1.0
+    hist[k, H_FLAG] = 1.0
     nx = dx / d
     ny = dy / d
     nz = dz / d
     m_star = mass[i] * mass[j] / (mass[i] + mass[j])
-    f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mj], r_star, gamma, h)
+    f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mj], r_star, gamma, hist, k)
 
     # relative velocity of the contact point (i relative to j)
     cri = ri - 0.5 * delta
@@ -113,11 +118,11 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     fn = f_el - damping_coefficient(beta, sn, m_star) * vn
     limit = MU[mi, mj] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
     sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-        h[H_SX], h[H_SY], h[H_SZ], vtx, vty, vtz, nx, ny, nz, dt, st,
+        hist[k, H_SX], hist[k, H_SY], hist[k, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, st,
         damping_coefficient(beta, st, m_star), limit)
-    h[H_SX] = sx
-    h[H_SY] = sy
-    h[H_SZ] = sz
+    hist[k, H_SX] = sx
+    hist[k, H_SY] = sy
+    hist[k, H_SZ] = sz
 
     fx = fn * nx + ftx
     fy = fn * ny + fty
@@ -148,11 +153,11 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
         if model == 1:
             rx, ry, rz = cdt_torque(wx, wy, wz, nx, ny, nz, MUR[mi, mj], f_load, r_star, i_red, dt)
         else:
-            mx, my, mz, rx, ry, rz = epsd_torque(h[H_MX], h[H_MY], h[H_MZ], wx, wy, wz, nx, ny, nz,
+            mx, my, mz, rx, ry, rz = epsd_torque(hist[k, H_MX], hist[k, H_MY], hist[k, H_MZ], wx, wy, wz, nx, ny, nz,
                                                  MUR[mi, mj], f_load, sn, r_star, i_red, RDAMP[mi, mj], dt)
-            h[H_MX] = mx
-            h[H_MY] = my
-            h[H_MZ] = mz
+            hist[k, H_MX] = mx
+            hist[k, H_MY] = my
+            hist[k, H_MZ] = mz
         TQ[i, 0] += rx
         TQ[i, 1] += ry
         TQ[i, 2] += rz
@@ -163,7 +168,7 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
 
 @njit(cache=True)
 def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia, material,
-                 wall_mat, wall_vel, wall_ref, h, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                 wall_mat, wall_vel, wall_ref, WH, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
                  dt, F, TQ, WF, err, step):
     """Force of wall w on particle i; n points from the wall into the particle."""
     ri = radius[i]
@@ -172,18 +177,18 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
     gamma = GAM[mi, mw]
     e_star = E[mi, mw]
     if delta < 0.0:
-        if h[H_FLAG] == 0.0 or gamma == 0.0 or delta < jkr_break_overlap(e_star, ri, gamma):
-            if h[H_FLAG] != 0.0:
-                _reset(h)
+        if WH[i, w, H_FLAG] == 0.0 or gamma == 0.0 or delta < jkr_break_overlap(e_star, ri, gamma):
+            if WH[i, w, H_FLAG] != 0.0:
+                _reset_wall(WH, i, w)
             return
     if delta > MAX_OVERLAP_FRACTION * ri and err[0] == ERR_NONE:
         err[0] = ERR_OVERLAP
         err[1] = step
         err[2] = i
         err[3] = -1 - w
-    h[H_FLAG] = 1.0
+    WH[i, w, H_FLAG] = 1.0
     m_star = mass[i]
-    f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mw], ri, gamma, h)
+    f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mw], ri, gamma, WH[i], w)
     cri = ri - delta
     wsx = cri * omega[i, 0]
     wsy = cri * omega[i, 1]
@@ -199,11 +204,11 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
     fn = f_el - damping_coefficient(beta, sn, m_star) * vn
     limit = MU[mi, mw] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
     sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-        h[H_SX], h[H_SY], h[H_SZ], vtx, vty, vtz, nx, ny, nz, dt, st,
+        WH[i, w, H_SX], WH[i, w, H_SY], WH[i, w, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, st,
         damping_coefficient(beta, st, m_star), limit)
-    h[H_SX] = sx
-    h[H_SY] = sy
-    h[H_SZ] = sz
+    WH[i, w, H_SX] = sx
+    WH[i, w, H_SY] = sy
+    WH[i, w, H_SZ] = sz
     fx = fn * nx + ftx
     fy = fn * ny + fty
     fz = fn * nz + ftz
@@ -219,12 +224,12 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
             rx, ry, rz = cdt_torque(omega[i, 0], omega[i, 1], omega[i, 2], nx, ny, nz,
                                     MUR[mi, mw], f_load, ri, inertia[i], dt)
         else:
-            mx, my, mz, rx, ry, rz = epsd_torque(h[H_MX], h[H_MY], h[H_MZ], omega[i, 0], omega[i, 1],
+            mx, my, mz, rx, ry, rz = epsd_torque(WH[i, w, H_MX], WH[i, w, H_MY], WH[i, w, H_MZ], omega[i, 0], omega[i, 1],
                                                  omega[i, 2], nx, ny, nz, MUR[mi, mw], f_load, sn, ri,
                                                  inertia[i], RDAMP[mi, mw], dt)
-            h[H_MX] = mx
-            h[H_MY] = my
-            h[H_MZ] = mz
+            WH[i, w, H_MX] = mx
+            WH[i, w, H_MY] = my
+            WH[i, w, H_MZ] = mz
         tx += rx
         ty += ry
         tz += rz
@@ -308,11 +313,10 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                     dist, nx, ny, nz = revolution_distance(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom[w], wall_off[w])
                 else:
                     continue
-                h = wall_hist[i, w]
-                if dist < ri or h[H_FLAG] != 0.0:
+                if dist < ri or wall_hist[i, w, H_FLAG] != 0.0:
                     if dist > -ri:
                         wall_contact(i, w, ri - dist, nx, ny, nz, pos, vel, omega, radius, mass, inertia,
-                                     material, wall_mat, wall_vel, wall_ref, h, E, G, BETA, MU, MUR, GAM,
+                                     material, wall_mat, wall_vel, wall_ref, wall_hist, E, G, BETA, MU, MUR, GAM,
                                      RMODEL, RDAMP, dt, F, TQ, WF, err, step)
             # meshes: one contact per mesh, at the closest candidate triangle
             k = mc_start[i]
@@ -338,11 +342,10 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                         by = ddy
                         bz = ddz
                     k += 1
-                h = wall_hist[i, w]
                 dist = math.sqrt(best)
-                if (dist < ri or h[H_FLAG] != 0.0) and dist > 0.0:
+                if (dist < ri or wall_hist[i, w, H_FLAG] != 0.0) and dist > 0.0:
                     wall_contact(i, w, ri - dist, bx / dist, by / dist, bz / dist, pos, vel, omega, radius,
-                                 mass, inertia, material, wall_mat, wall_vel, wall_ref, h, E, G, BETA, MU,
+                                 mass, inertia, material, wall_mat, wall_vel, wall_ref, wall_hist, E, G, BETA, MU,
                                  MUR, GAM, RMODEL, RDAMP, dt, F, TQ, WF, err, step)
     if nthreads > 1:
         for i in prange(n):
