@@ -152,3 +152,111 @@ def drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_in
         _angular_velocity(R, body_inertia[c], body_angmom[c], body_omega[c])
         _slave_members(c, body_pos, body_vel, body_quat, body_omega, member_start, member_idx, member_offset,
                        pos, vel, omega, True)
+
+
+@njit(parallel=True, cache=True)
+def finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
+                     start_next, pos_build, err, step):
+    """One fused pass per particle (a single parallel region):
+
+    sum the per-thread force buffers into fbuf[0] / tbuf[0]; second half kick
+    of this step; and, if ``start_next``, the first half kick and the drift of
+    the next step.  Returns the largest displacement since the last list build
+    (0 when no drift was done).  Clump members are only summed here; their
+    clumps are integrated by :func:`kick_clumps` / :func:`drift_clumps`."""
+    n = pos.shape[0]
+    nthreads = fbuf.shape[0]
+    nblocks = 64
+    block_max = np.zeros(nblocks)
+    for b in prange(nblocks):
+        lo = b * n // nblocks
+        hi = (b + 1) * n // nblocks
+        m = 0.0
+        for i in range(lo, hi):
+            for t in range(1, nthreads):
+                for c in range(3):
+                    fbuf[0, i, c] += fbuf[t, i, c]
+                    tbuf[0, i, c] += tbuf[t, i, c]
+            if clump[i] >= 0:
+                continue
+            a = h / mass[i]
+            bb = h / inertia[i]
+            for c in range(3):
+                vel[i, c] += a * fbuf[0, i, c]
+                omega[i, c] += bb * tbuf[0, i, c]
+            vel[i, 0] += h * gx
+            vel[i, 1] += h * gy
+            vel[i, 2] += h * gz
+            if start_next:
+                for c in range(3):
+                    vel[i, c] += a * fbuf[0, i, c]
+                    omega[i, c] += bb * tbuf[0, i, c]
+                vel[i, 0] += h * gx
+                vel[i, 1] += h * gy
+                vel[i, 2] += h * gz
+                d2 = 0.0
+                for c in range(3):
+                    pos[i, c] += dt * vel[i, c]
+                    dd = pos[i, c] - pos_build[i, c]
+                    d2 += dd * dd
+                if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
+                    if err[0] == 0:
+                        err[0] = 1
+                        err[1] = step + 1
+                        err[2] = i
+                if d2 > m:
+                    m = d2
+        block_max[b] = m
+    return math.sqrt(block_max.max())
+
+
+@njit(parallel=True, cache=True)
+def start_step(pos, vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h, dt, pos_build, err, step):
+    """First half kick and drift of a step for free spheres; returns the largest
+    displacement since the last list build."""
+    n = pos.shape[0]
+    nblocks = 64
+    block_max = np.zeros(nblocks)
+    for b in prange(nblocks):
+        lo = b * n // nblocks
+        hi = (b + 1) * n // nblocks
+        m = 0.0
+        for i in range(lo, hi):
+            if clump[i] >= 0:
+                continue
+            a = h / mass[i]
+            bb = h / inertia[i]
+            for c in range(3):
+                vel[i, c] += a * force[i, c]
+                omega[i, c] += bb * torque[i, c]
+            vel[i, 0] += h * gx
+            vel[i, 1] += h * gy
+            vel[i, 2] += h * gz
+            d2 = 0.0
+            for c in range(3):
+                pos[i, c] += dt * vel[i, c]
+                dd = pos[i, c] - pos_build[i, c]
+                d2 += dd * dd
+            if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
+                if err[0] == 0:
+                    err[0] = 1
+                    err[1] = step + 1
+                    err[2] = i
+            if d2 > m:
+                m = d2
+        block_max[b] = m
+    return math.sqrt(block_max.max())
+
+
+@njit(cache=True)
+def members_max_displacement(pos, pos_build, member_idx):
+    m = 0.0
+    for k in range(member_idx.shape[0]):
+        i = member_idx[k]
+        d2 = 0.0
+        for c in range(3):
+            dd = pos[i, c] - pos_build[i, c]
+            d2 += dd * dd
+        if d2 > m:
+            m = d2
+    return math.sqrt(m)

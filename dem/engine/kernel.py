@@ -284,7 +284,8 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    dt, chunks, fbuf, tbuf, wbuf, err, step):
     """All contact forces and torques at the current positions.
 
-    Leaves the totals in fbuf[0], tbuf[0] and the wall reactions in wbuf[0]."""
+    Chunk t leaves its share in fbuf[t], tbuf[t] and wbuf[t]; the caller sums
+    them in thread order (see :func:`dem.engine.integrator.finish_and_start`)."""
     n = pos.shape[0]
     nthreads = chunks.shape[0] - 1
     nwall = wall_kind.shape[0]
@@ -347,13 +348,3 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                     wall_contact(i, w, ri - dist, bx / dist, by / dist, bz / dist, pos, vel, omega, radius,
                                  mass, inertia, material, wall_mat, wall_vel, wall_ref, wall_hist, E, G, BETA, MU,
                                  MUR, GAM, RMODEL, RDAMP, dt, F, TQ, WF, err, step)
-    if nthreads > 1:
-        for i in prange(n):
-            for t in range(1, nthreads):
-                for c in range(3):
-                    fbuf[0, i, c] += fbuf[t, i, c]
-                    tbuf[0, i, c] += tbuf[t, i, c]
-        for t in range(1, nthreads):
-            for w in range(nwall):
-                for c in range(6):
-                    wbuf[0, w, c] += wbuf[t, w, c]

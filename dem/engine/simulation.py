@@ -21,9 +21,10 @@ from ..geometry.motion import update_walls
 from ..geometry.walls import MESH, TriangleMesh, Wall
 from ..materials import InteractionTable, rayleigh_time
 from ..particles import ClumpTemplate
-from .integrator import drift_clumps, drift_spheres, kick_clumps, kick_spheres, rotation_matrix
+from .integrator import (drift_clumps, finish_and_start, kick_clumps, members_max_displacement, rotation_matrix,
+                         start_step)
 from .kernel import (ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces)
-from .neighbours import balanced_chunks, build_mesh_candidates, build_pair_list, max_displacement
+from .neighbours import balanced_chunks, build_mesh_candidates, build_pair_list
 
 
 class SimulationError(RuntimeError):
@@ -35,7 +36,28 @@ MAX_DT_FRACTION = 0.5
 
 
 @njit(cache=True)
-def advance(nsteps, step0, t0, dt, gx, gy, gz,
+def _walls_moved(wall_off, wall_off_build, wall_vel, dt):
+    """Largest wall displacement since the list build (plus one step of motion)."""
+    m = 0.0
+    for w in range(wall_off.shape[0]):
+        dx = wall_off[w, 0] - wall_off_build[w, 0]
+        dy = wall_off[w, 1] - wall_off_build[w, 1]
+        dz = wall_off[w, 2] - wall_off_build[w, 2]
+        v = math.sqrt(wall_vel[w, 0] ** 2 + wall_vel[w, 1] ** 2 + wall_vel[w, 2] ** 2)
+        m = max(m, math.sqrt(dx * dx + dy * dy + dz * dz) + v * dt)
+    return m
+
+
+@njit(cache=True)
+def _move_walls(motion_t, motion_v, motion_n, t, wall_off, wall_vel, wall_ref0, wall_ref):
+    update_walls(motion_t, motion_v, motion_n, t, wall_off, wall_vel)
+    for w in range(wall_off.shape[0]):
+        for c in range(3):
+            wall_ref[w, c] = wall_ref0[w, c] + wall_off[w, c]
+
+
+@njit(cache=True)
+def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             pos, vel, omega, radius, mass, inertia, material, clump,
             nl_start, nl_nbr, hist, pos_build, skin,
             wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist,
@@ -45,48 +67,61 @@ def advance(nsteps, step0, t0, dt, gx, gy, gz,
             member_start, member_idx, member_offset,
             E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
             chunks, fbuf, tbuf, wbuf, err):
-    """Run up to ``nsteps`` velocity-Verlet steps.
+    """Run up to ``nsteps`` velocity-Verlet steps, two parallel passes each:
+    forces (pairs, walls, meshes), then one fused pass that finishes this step
+    and starts the next (see :func:`finish_and_start`).
 
-    Returns (steps_done, rebuild_needed).  Stops early on a fault (err[0] != 0)
-    or when the neighbour or mesh list would go stale in the next step."""
+    On entry the state is at the end of step ``step0`` (``drifted`` False), or
+    already drifted into step ``step0 + 1`` after a list rebuild (``drifted``
+    True).  Returns (steps_completed, drifted): ``drifted`` True means the run
+    stopped after a drift because the neighbour lists must be rebuilt before
+    the next force pass."""
     h = 0.5 * dt
-    nwall = wall_kind.shape[0]
+    has_clumps = body_pos.shape[0] > 0
+    moving = tri.shape[0] > 0          # meshes need the lists rebuilt when they move
+    if not drifted:
+        disp = start_step(pos, vel, omega, fbuf[0], tbuf[0], mass, inertia, clump, gx, gy, gz, h, dt,
+                          pos_build, err, step0)
+        if has_clumps:
+            kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                        member_start, member_idx, member_offset, pos, vel, omega, fbuf[0], tbuf[0], gx, gy, gz, h)
+            drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
+                         member_start, member_idx, member_offset, pos, vel, omega, dt)
+            disp = max(disp, members_max_displacement(pos, pos_build, member_idx))
+        _move_walls(motion_t, motion_v, motion_n, (step0 + 1) * dt, wall_off, wall_vel, wall_ref0, wall_ref)
+        if err[0] != ERR_NONE:
+            return 0, True
+        if 2.0 * disp > skin or (moving and disp + _walls_moved(wall_off, wall_off_build, wall_vel, 0.0) > skin):
+            return 0, True
     for s in range(nsteps):
-        step = step0 + s
-        force = fbuf[0]
-        torque = tbuf[0]
-        kick_spheres(vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h)
-        kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                    member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h)
-        drift_spheres(pos, vel, clump, dt, err, step + 1)
-        drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
-                     member_start, member_idx, member_offset, pos, vel, omega, dt)
-        update_walls(motion_t, motion_v, motion_n, (step0 + s + 1) * dt, wall_off, wall_vel)
-        for w in range(nwall):
-            for c in range(3):
-                wall_ref[w, c] = wall_ref0[w, c] + wall_off[w, c]
+        step = step0 + s + 1
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
-                       dt, chunks, fbuf, tbuf, wbuf, err, step + 1)
-        kick_spheres(vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h)
-        kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                    member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h)
+                       dt, chunks, fbuf, tbuf, wbuf, err, step)
+        more = s + 1 < nsteps
+        disp = finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
+                                more, pos_build, err, step)
+        for t in range(1, wbuf.shape[0]):
+            for w in range(wbuf.shape[1]):
+                for c in range(6):
+                    wbuf[0, w, c] += wbuf[t, w, c]
+        if has_clumps:
+            kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                        member_start, member_idx, member_offset, pos, vel, omega, fbuf[0], tbuf[0], gx, gy, gz, h)
+            if more:
+                kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                            member_start, member_idx, member_offset, pos, vel, omega, fbuf[0], tbuf[0],
+                            gx, gy, gz, h)
+                drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
+                             member_start, member_idx, member_offset, pos, vel, omega, dt)
+                disp = max(disp, members_max_displacement(pos, pos_build, member_idx))
         if err[0] != ERR_NONE:
-            return s + 1, False
-        disp = max_displacement(pos, pos_build, vel, dt)
-        if 2.0 * disp > skin:
-            return s + 1, True
-        mesh_disp = 0.0
-        for w in range(nwall):
-            if wall_kind[w] == MESH:
-                dx = wall_off[w, 0] - wall_off_build[w, 0]
-                dy = wall_off[w, 1] - wall_off_build[w, 1]
-                dz = wall_off[w, 2] - wall_off_build[w, 2]
-                mesh_disp = max(mesh_disp, math.sqrt(dx * dx + dy * dy + dz * dz) + math.sqrt(
-                    wall_vel[w, 0] ** 2 + wall_vel[w, 1] ** 2 + wall_vel[w, 2] ** 2) * dt)
-        if mesh_disp > 0.0 and disp + mesh_disp > skin:
-            return s + 1, True
+            return s + 1, more
+        if more:
+            _move_walls(motion_t, motion_v, motion_n, (step + 1) * dt, wall_off, wall_vel, wall_ref0, wall_ref)
+            if 2.0 * disp > skin or (moving and disp + _walls_moved(wall_off, wall_off_build, wall_vel, 0.0) > skin):
+                return s + 1, True
     return nsteps, False
 
 
@@ -148,6 +183,7 @@ class Simulation:
         self.wall_force = np.zeros((0, 6))
         self.rebuilds = 0
         self.compute_seconds = 0.0
+        self._drifted = False      # True between a drift and the rebuild it asked for
 
     # ------------------------------------------------------------------ set-up
     @property
@@ -383,6 +419,10 @@ class Simulation:
                        wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
                        self._mc[0], self._mc[1], p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"],
                        p["gamma"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err, self.step)
+        for t in range(1, fb.shape[0]):
+            fb[0] += fb[t]
+            tb[0] += tb[t]
+            wb[0] += wb[t]
         self._raise_fault(err)
         self._sync_forces()
         self._forces_valid = True
@@ -432,8 +472,9 @@ class Simulation:
         numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
         done = 0
         while done < steps:
-            for f in self.factories:
-                f.insert_due(self)
+            if not self._drifted:
+                for f in self.factories:
+                    f.insert_due(self)
             if not self._lists_valid:
                 self._rebuild()
             if not self._forces_valid:
@@ -446,17 +487,18 @@ class Simulation:
             err = np.zeros(4, dtype=np.int64)
             fb, tb, wb = self._buffers()
             t0 = _time.perf_counter()
-            k, rebuild = advance(target, self.step, self.step * self.dt, self.dt, self.gravity[0],
-                                 self.gravity[1], self.gravity[2], *self._kernel_args(),
-                                 self._chunks, fb, tb, wb, err)
+            k, self._drifted = advance(target, self.step, self.dt, self.gravity[0], self.gravity[1],
+                                       self.gravity[2], self._drifted, *self._kernel_args(),
+                                       self._chunks, fb, tb, wb, err)
             self.compute_seconds += _time.perf_counter() - t0
             self.step += k
             done += k
             self.time = self.step * self.dt
             self._sync_forces()
             self._raise_fault(err)
-            if rebuild:
+            if self._drifted:
                 self._lists_valid = False
+                continue
             if (output_every and done % output_every == 0) or done == steps:
                 if on_output is not None:
                     on_output(self)
@@ -514,7 +556,8 @@ class Simulation:
                      mc_start=self._mc[0], mc_tri=self._mc[1], chunks=self._chunks,
                      wall_off_build=self._wall_arrays["wall_off_build"])
         scalars = {"time": self.time, "step": self.step, "dt": self.dt, "skin": self.skin,
-                   "threads": self.threads, "lists_valid": int(self._lists_valid), "rebuilds": self.rebuilds}
+                   "threads": self.threads, "lists_valid": int(self._lists_valid), "rebuilds": self.rebuilds,
+                   "drifted": int(self._drifted)}
         for k, f in enumerate(self.factories):
             scalars[f"factory_{k}"] = f.state_json()
         return state, scalars
@@ -537,6 +580,7 @@ class Simulation:
         self._chunks = state["chunks"].copy()
         self._lists_valid = bool(scalars["lists_valid"])
         self.rebuilds = int(scalars["rebuilds"])
+        self._drifted = bool(scalars.get("drifted", 0))
         self._fbuf = None
         self._buffers()
         self._forces_valid = True
