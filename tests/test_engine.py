@@ -100,7 +100,7 @@ def test_pair_list_matches_brute_force():
     clump = np.full(400, -1)
     skin = 2e-4
     start, nbr, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
-                                    np.zeros((0, 8)))
+                                    np.zeros((0, 8)), np.full(400, -1))
     got = {(i, int(j)) for i in range(400) for j in nbr[start[i]:start[i + 1]]}
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     cut = rad[:, None] + rad[None] + skin
@@ -152,6 +152,20 @@ def test_two_threads_match_one_thread_physics():
     a.run(steps=2000)
     b.run(steps=2000)
     np.testing.assert_allclose(a.a["pos"], b.a["pos"], rtol=0, atol=1e-9)
+
+
+def test_spatial_sorting_keeps_contact_history():
+    # reordering particles at every list build must not change the physics
+    # (only the summation order): compare against a run that never sorts
+    a, b = drop_sim(surface_energy=0.4), drop_sim(surface_energy=0.4)
+    b.sort_every = 0
+    a.run(duration=0.03)
+    b.run(duration=0.03)
+    pa = a.a["pos"][np.argsort(a.a["id"])]
+    pb = b.a["pos"][np.argsort(b.a["id"])]
+    assert a.rebuilds > 3
+    np.testing.assert_allclose(pa, pb, rtol=0, atol=2e-6)
+    assert not np.array_equal(a.a["id"], np.arange(a.n))      # it did reorder
 
 
 def test_checkpoint_restart_equals_uninterrupted():

@@ -97,8 +97,12 @@ def _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_ite
 
 
 @njit(parallel=True, cache=True)
-def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist):
-    """New half list (start, nbr, hist) with the old contact history carried over."""
+def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_index):
+    """New half list (start, nbr, hist) with the old contact history carried over.
+
+    ``old_index[i]`` is particle i's index in the old list (-1 if new), so the
+    particles may have been reordered since.  A pair stored the other way
+    round in the old list has its tangential and rolling springs negated."""
     n = pos.shape[0]
     rmax = 0.0
     for i in range(n):
@@ -112,17 +116,25 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist):
         counts[i + 1] += counts[i]
     nbr = np.empty(counts[n], dtype=np.int64)
     hist = np.zeros((counts[n], HIST))
-    n_old = old_start.shape[0] - 1
     for i in prange(n):
         _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, nbr, counts[i])
-        if i < n_old:
-            for k in range(counts[i], counts[i + 1]):
-                j = nbr[k]
-                for ko in range(old_start[i], old_start[i + 1]):
-                    if old_nbr[ko] == j:
-                        for c in range(HIST):
-                            hist[k, c] = old_hist[ko, c]
-                        break
+        oi = old_index[i]
+        if oi < 0:
+            continue
+        for k in range(counts[i], counts[i + 1]):
+            oj = old_index[nbr[k]]
+            if oj < 0:
+                continue
+            a = min(oi, oj)
+            b = max(oi, oj)
+            sign = 1.0 if oi < oj else -1.0
+            for ko in range(old_start[a], old_start[a + 1]):
+                if old_nbr[ko] == b:
+                    for c in range(HIST):
+                        hist[k, c] = old_hist[ko, c]
+                    for c in range(6):              # shear and rolling springs are directed
+                        hist[k, c] *= sign
+                    break
     return counts, nbr, hist
 
 
@@ -200,6 +212,16 @@ def max_displacement(pos, pos_at_build, vel, dt):
                 m = d
         best[c] = m
     return best.max()
+
+
+def spatial_order(pos: np.ndarray, cell_size: float) -> np.ndarray:
+    """Permutation that sorts particles by cell (z, then y, then x) for cache locality."""
+    if pos.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    c = np.floor((pos - pos.min(axis=0)) / cell_size).astype(np.int64)
+    dims = c.max(axis=0) + 1
+    key = (c[:, 2] * dims[1] + c[:, 1]) * dims[0] + c[:, 0]
+    return np.argsort(key, kind="stable")
 
 
 def balanced_chunks(nl_start: np.ndarray, n_chunks: int) -> np.ndarray:

@@ -24,7 +24,7 @@ from ..particles import ClumpTemplate
 from .integrator import (drift_clumps, finish_and_start, kick_clumps, members_max_displacement, rotation_matrix,
                          start_step)
 from .kernel import (ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces)
-from .neighbours import balanced_chunks, build_mesh_candidates, build_pair_list
+from .neighbours import balanced_chunks, build_mesh_candidates, build_pair_list, spatial_order
 
 
 class SimulationError(RuntimeError):
@@ -128,7 +128,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
 _PARTICLE_FIELDS = {  # name: (trailing shape, dtype)
     "pos": ((3,), np.float64), "vel": ((3,), np.float64), "omega": ((3,), np.float64),
     "radius": ((), np.float64), "mass": ((), np.float64), "inertia": ((), np.float64),
-    "material": ((), np.int64), "clump": ((), np.int64),
+    "material": ((), np.int64), "clump": ((), np.int64), "id": ((), np.int64),
 }
 _BODY_FIELDS = {
     "body_pos": ((3,), np.float64), "body_vel": ((3,), np.float64), "body_angmom": ((3,), np.float64),
@@ -184,6 +184,8 @@ class Simulation:
         self.rebuilds = 0
         self.compute_seconds = 0.0
         self._drifted = False      # True between a drift and the rebuild it asked for
+        self._next_id = 0
+        self.sort_every = 1        # reorder particles in space every k-th list build (0 = never)
 
     # ------------------------------------------------------------------ set-up
     @property
@@ -222,6 +224,11 @@ class Simulation:
         self._lists_valid = False
         self._check_dt()
 
+    def _new_ids(self, k: int) -> np.ndarray:
+        first = self._next_id
+        self._next_id += k
+        return np.arange(first, first + k, dtype=np.int64)
+
     def add_spheres(self, positions, radii, material, velocities=None, angular_velocities=None) -> np.ndarray:
         """Add free spheres; returns their indices."""
         pos = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
@@ -236,7 +243,7 @@ class Simulation:
         self._append({
             "pos": pos, "vel": _vec(velocities, k), "omega": _vec(angular_velocities, k), "radius": rad,
             "mass": mass, "inertia": 0.4 * mass * rad ** 2, "material": np.full(k, mat, dtype=np.int64),
-            "clump": np.full(k, -1, dtype=np.int64)})
+            "clump": np.full(k, -1, dtype=np.int64), "id": self._new_ids(k)})
         return np.arange(first, first + k)
 
     def add_clumps(self, template: ClumpTemplate, positions, material, orientations=None, scales=None,
@@ -288,6 +295,7 @@ class Simulation:
             new["inertia"].append(np.full(m_members, inertia_b.min()))
             new["material"].append(np.full(m_members, mat, dtype=np.int64))
             new["clump"].append(np.full(m_members, first_body + c, dtype=np.int64))
+            new["id"].append(self._new_ids(m_members))
             offsets.append(body_offsets * s)
             idx.append(base + c * m_members + np.arange(m_members))
             starts.append(starts[-1] + m_members)
@@ -371,9 +379,16 @@ class Simulation:
             self._build_wall_arrays()
         skin = self._default_skin()
         old = getattr(self, "_nl", None)
-        if old is None or old[0].size - 1 > self.n:
+        n_old = 0 if old is None else old[0].size - 1
+        if old is None:
             old = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, HIST)))
-        self._nl = build_pair_list(self.a["pos"], self.a["radius"], self.a["clump"], skin, *old)
+        old_index = np.arange(self.n, dtype=np.int64)
+        old_index[n_old:] = -1
+        if self.sort_every and self.rebuilds % self.sort_every == 0 and self.n > 1:
+            order = spatial_order(self.a["pos"], 2.0 * float(self.a["radius"].max()) + skin)
+            self._permute(order)
+            old_index = old_index[order]
+        self._nl = build_pair_list(self.a["pos"], self.a["radius"], self.a["clump"], skin, *old, old_index)
         wa = self._wall_arrays
         wa["wall_off_build"][:] = wa["wall_off"]
         tri_off = wa["wall_off"][wa["tri_wall"]] if wa["tri"].shape[0] else np.zeros((0, 3))
@@ -384,10 +399,27 @@ class Simulation:
         self._lists_valid = True
         self.rebuilds += 1
 
+    def _permute(self, order: np.ndarray):
+        """Reorder every per-particle array by ``order`` (new i = old order[i])."""
+        if np.array_equal(order, np.arange(order.size)):
+            return
+        for k in _PARTICLE_FIELDS:
+            self.a[k] = np.ascontiguousarray(self.a[k][order])
+        self.force = np.ascontiguousarray(self.force[order])
+        self.torque = np.ascontiguousarray(self.torque[order])
+        self._wall_hist = np.ascontiguousarray(self._wall_hist[order])
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(order.size)
+        if self.a["member_idx"].size:
+            self.a["member_idx"] = inverse[self.a["member_idx"]]
+        self._fbuf = None
+
     def _buffers(self):
         T, n, W = self.threads, self.n, len(self.walls)
         fb = getattr(self, "_fbuf", None)
         if fb is None or fb.shape[:2] != (T, n) or self._wbuf.shape[1] != W:
+            if fb is not None and fb.shape[1] == n:
+                self.force, self.torque = fb[0].copy(), self._tbuf[0].copy()
             self._fbuf = np.zeros((T, n, 3))
             self._tbuf = np.zeros((T, n, 3))
             self._wbuf = np.zeros((T, W, 6))
@@ -541,7 +573,7 @@ class Simulation:
     def snapshot(self) -> dict[str, np.ndarray]:
         """Per-particle arrays for output (SI units)."""
         a = self.a
-        return {"position": a["pos"].copy(), "radius": a["radius"].copy(), "velocity": a["vel"].copy(),
+        return {"id": a["id"].copy(), "position": a["pos"].copy(), "radius": a["radius"].copy(), "velocity": a["vel"].copy(),
                 "angular_velocity": a["omega"].copy(), "material": a["material"].copy(),
                 "clump_id": a["clump"].copy(), "coordination": self.coordination()}
 
@@ -555,7 +587,7 @@ class Simulation:
                      nl_start=self._nl[0], nl_nbr=self._nl[1], nl_hist=self._nl[2], pos_build=self._pos_build,
                      mc_start=self._mc[0], mc_tri=self._mc[1], chunks=self._chunks,
                      wall_off_build=self._wall_arrays["wall_off_build"])
-        scalars = {"time": self.time, "step": self.step, "dt": self.dt, "skin": self.skin,
+        scalars = {"next_id": self._next_id, "time": self.time, "step": self.step, "dt": self.dt, "skin": self.skin,
                    "threads": self.threads, "lists_valid": int(self._lists_valid), "rebuilds": self.rebuilds,
                    "drifted": int(self._drifted)}
         for k, f in enumerate(self.factories):
@@ -581,6 +613,7 @@ class Simulation:
         self._lists_valid = bool(scalars["lists_valid"])
         self.rebuilds = int(scalars["rebuilds"])
         self._drifted = bool(scalars.get("drifted", 0))
+        self._next_id = int(scalars["next_id"])
         self._fbuf = None
         self._buffers()
         self._forces_valid = True
