@@ -156,15 +156,21 @@ def test_two_threads_match_one_thread_physics():
 
 def test_spatial_sorting_keeps_contact_history():
     # reordering particles at every list build must not change the physics
-    # (only the summation order): compare against a run that never sorts
-    a, b = drop_sim(surface_energy=0.4), drop_sim(surface_energy=0.4)
-    b.sort_every = 0
+    # beyond summation order: compare with a run that never sorts.  Random
+    # velocities make pairs swap order while in contact (their springs must
+    # be negated; without that the runs differ by ~5e-5 m).
+    def make(sort_every):
+        sim = drop_sim(surface_energy=0.4, n=200, seed=2)
+        sim.a["vel"][:] = np.random.default_rng(5).normal(0, 0.15, (sim.n, 3))
+        sim.sort_every = sort_every
+        return sim
+    a, b = make(1), make(0)
     a.run(duration=0.03)
     b.run(duration=0.03)
     pa = a.a["pos"][np.argsort(a.a["id"])]
     pb = b.a["pos"][np.argsort(b.a["id"])]
-    assert a.rebuilds > 3
-    np.testing.assert_allclose(pa, pb, rtol=0, atol=2e-6)
+    assert a.rebuilds > 20
+    np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-6)
     assert not np.array_equal(a.a["id"], np.arange(a.n))      # it did reorder
 
 
