@@ -20,7 +20,7 @@ from numba import njit, prange
 from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_tangential
 from ..contact.jkr import jkr_break_overlap, jkr_contact_radius, jkr_force, jkr_pull_off_force
 from ..contact.rolling import cdt_torque, epsd_torque
-from ..geometry.stl import closest_point_on_triangle
+from ..geometry.stl import closest_point_on_triangle_xyz
 from ..geometry.walls import MESH, PLANE, REVOLUTION
 
 # layout of one contact-history row
@@ -166,11 +166,13 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
         TQ[j, 2] -= rz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia, material,
                  wall_mat, wall_vel, wall_ref, WH, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
-                 dt, F, TQ, WF, err, step):
-    """Force of wall w on particle i; n points from the wall into the particle."""
+                 dt, F, TQ, WF):
+    """Force of wall w on particle i; n points from the wall into the particle.
+
+    Returns True if the overlap is beyond the fault limit (the caller reports it)."""
     ri = radius[i]
     mi = material[i]
     mw = wall_mat[w]
@@ -180,12 +182,8 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
         if WH[i, w, H_FLAG] == 0.0 or gamma == 0.0 or delta < jkr_break_overlap(e_star, ri, gamma):
             if WH[i, w, H_FLAG] != 0.0:
                 _reset_wall(WH, i, w)
-            return
-    if delta > MAX_OVERLAP_FRACTION * ri and err[0] == ERR_NONE:
-        err[0] = ERR_OVERLAP
-        err[1] = step
-        err[2] = i
-        err[3] = -1 - w
+            return False
+    exploding = delta > MAX_OVERLAP_FRACTION * ri
     WH[i, w, H_FLAG] = 1.0
     m_star = mass[i]
     f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mw], ri, gamma, WH[i], w)
@@ -246,9 +244,10 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
     WF[w, 3] -= cy * fz - cz * fy
     WF[w, 4] -= cz * fx - cx * fz
     WF[w, 5] -= cx * fy - cy * fx
+    return exploding
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def revolution_distance(px, py, pz, g, off):
     """Closest point of a revolved segment g = (cx, cy, r0, z0, r1, z1) (moved by off).
 
@@ -301,6 +300,8 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 pair_contact(i, nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist,
                              E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step)
             ri = radius[i]
+            k = mc_start[i]                 # this particle's candidate triangles, grouped by wall
+            kend = mc_start[i + 1]
             for w in range(nwall):
                 kind = wall_kind[w]
                 if kind == PLANE:
@@ -313,38 +314,47 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 elif kind == REVOLUTION:
                     dist, nx, ny, nz = revolution_distance(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom[w], wall_off[w])
                 else:
-                    continue
-                if dist < ri or wall_hist[i, w, H_FLAG] != 0.0:
-                    if dist > -ri:
-                        wall_contact(i, w, ri - dist, nx, ny, nz, pos, vel, omega, radius, mass, inertia,
-                                     material, wall_mat, wall_vel, wall_ref, wall_hist, E, G, BETA, MU, MUR, GAM,
-                                     RMODEL, RDAMP, dt, F, TQ, WF, err, step)
-            # meshes: one contact per mesh, at the closest candidate triangle
-            k = mc_start[i]
-            kend = mc_start[i + 1]
-            p = pos[i]
-            while k < kend:
-                w = tri_wall[mc_tri[k]]
-                best = 1e300
-                bx = 0.0
-                by = 0.0
-                bz = 0.0
-                while k < kend and tri_wall[mc_tri[k]] == w:
-                    tr = tri[mc_tri[k]]
-                    o = wall_off[w]
-                    q = closest_point_on_triangle(p - o, tr[0], tr[1], tr[2])
-                    ddx = p[0] - o[0] - q[0]
-                    ddy = p[1] - o[1] - q[1]
-                    ddz = p[2] - o[2] - q[2]
-                    dd = ddx * ddx + ddy * ddy + ddz * ddz
-                    if dd < best:
-                        best = dd
-                        bx = ddx
-                        by = ddy
-                        bz = ddz
-                    k += 1
-                dist = math.sqrt(best)
-                if (dist < ri or wall_hist[i, w, H_FLAG] != 0.0) and dist > 0.0:
-                    wall_contact(i, w, ri - dist, bx / dist, by / dist, bz / dist, pos, vel, omega, radius,
-                                 mass, inertia, material, wall_mat, wall_vel, wall_ref, wall_hist, E, G, BETA, MU,
-                                 MUR, GAM, RMODEL, RDAMP, dt, F, TQ, WF, err, step)
+                    # mesh: one contact, at the closest candidate triangle
+                    best = 1e300
+                    bx = 0.0
+                    by = 0.0
+                    bz = 0.0
+                    px = pos[i, 0] - wall_off[w, 0]
+                    py = pos[i, 1] - wall_off[w, 1]
+                    pz = pos[i, 2] - wall_off[w, 2]
+                    while k < kend and tri_wall[mc_tri[k]] == w:
+                        tr = tri[mc_tri[k]]
+                        qx, qy, qz = closest_point_on_triangle_xyz(
+                            px, py, pz, tr[0, 0], tr[0, 1], tr[0, 2], tr[1, 0], tr[1, 1], tr[1, 2],
+                            tr[2, 0], tr[2, 1], tr[2, 2])
+                        ddx = px - qx
+                        ddy = py - qy
+                        ddz = pz - qz
+                        dd = ddx * ddx + ddy * ddy + ddz * ddz
+                        if dd < best:
+                            best = dd
+                            bx = ddx
+                            by = ddy
+                            bz = ddz
+                        k += 1
+                    if best == 1e300:
+                        if wall_hist[i, w, H_FLAG] != 0.0:
+                            for c in range(HIST):
+                                wall_hist[i, w, c] = 0.0
+                        continue
+                    dist = math.sqrt(best)
+                    if dist == 0.0:
+                        continue
+                    nx = bx / dist
+                    ny = by / dist
+                    nz = bz / dist
+                # a contact that was open can only end in the band ri <= dist < 2 ri (a step moves a
+                # particle far less than ri), so the history flag is read only there
+                if (dist < ri or (dist < 2.0 * ri and wall_hist[i, w, H_FLAG] != 0.0)) and dist > -ri:
+                    if wall_contact(i, w, ri - dist, nx, ny, nz, pos, vel, omega, radius, mass, inertia,
+                                    material, wall_mat, wall_vel, wall_ref, wall_hist, E, G, BETA, MU, MUR, GAM,
+                                    RMODEL, RDAMP, dt, F, TQ, WF) and err[0] == ERR_NONE:
+                        err[0] = ERR_OVERLAP
+                        err[1] = step
+                        err[2] = i
+                        err[3] = -1 - w
