@@ -1,0 +1,172 @@
+"""Pressing simulators injected into the diagnosis: ``simulate(condition, params, effect,
+effect_params, seed) -> profile dict``.
+
+* :class:`SurrogateSimulator` — the reduced-order model of :mod:`dem.diagnosis.surrogate`
+  (fast; every profile is labelled ``simulator = "surrogate"``).
+* :class:`DemSimulator` — the DEM pressing experiment (:func:`dem.experiments.pressing.run_press`),
+  imported lazily.  Effects that need more than a parameter set (per-template materials, tray
+  walls, EEPA, bonds, clumped peat) are passed as ``simulation_options=`` when ``run_press``
+  accepts that keyword; otherwise, and for options the kernel cannot run
+  (:func:`dem.diagnosis.options.unsupported_by_engine`), the call raises
+  :class:`SimulatorUnavailable` naming what is missing.  Nothing else is simulated in its place.
+* :class:`CachedSimulator` — memoises any simulator by (condition, parameters, effect, values,
+  seed) and counts the runs.
+
+A profile dict has ``sample_x_mm``, ``sample_depth_mm``, ``mean_depth_mm``, ``centre_depth_mm``,
+``end_depth_mm`` and optionally ``loaded_sample_depth_mm``.
+"""
+from __future__ import annotations
+
+import inspect
+import json
+import tempfile
+from pathlib import Path
+
+from ..parameter_sets import load_parameters
+from . import surrogate
+from .data import Condition
+from .effects import get_effect
+from .options import unsupported_by_engine
+
+__all__ = ["SimulatorUnavailable", "SurrogateSimulator", "DemSimulator", "CachedSimulator", "make_simulator",
+           "SIMULATORS"]
+
+SIMULATORS = ("dem", "surrogate")
+
+
+class SimulatorUnavailable(RuntimeError):
+    """The requested simulator cannot run this effect (or at all) in this installation."""
+
+
+def _cond(condition) -> Condition:
+    if isinstance(condition, Condition):
+        return condition
+    if isinstance(condition, dict):
+        return Condition(float(condition["depth_mm"]), float(condition["speed_mm_s"]))
+    d, v = condition
+    return Condition(float(d), float(v))
+
+
+class SurrogateSimulator:
+    """The documented reduced-order hole model (a SURROGATE, never a DEM result)."""
+
+    name = "surrogate"
+
+    def __init__(self, fidelity: str = "standard"):
+        self.fidelity = fidelity
+
+    def options(self, params, effect, effect_params):
+        return get_effect(effect).apply(params, effect_params)
+
+    def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
+        c = _cond(condition)
+        return surrogate.simulate_profile(c.depth_mm, c.speed_mm_s, self.options(params, effect, effect_params),
+                                          seed)
+
+    def repose_angle_deg(self, params, effect="none", effect_params=None, seed=0) -> float:
+        return surrogate.repose_angle_deg(self.options(params, effect, effect_params))
+
+
+class DemSimulator:
+    """The DEM pressing run at a fidelity preset (module docstring)."""
+
+    name = "dem"
+
+    def __init__(self, fidelity: str = "standard", work_dir=None, cache_dir=None, threads: int = 1,
+                 progress=None, should_stop=None):
+        self.fidelity = fidelity
+        self.work_dir = Path(work_dir or tempfile.mkdtemp(prefix="dibble_diag_"))
+        self.cache_dir = cache_dir
+        self.threads = threads
+        self.progress, self.should_stop = progress, should_stop
+        self._n = 0
+
+    @staticmethod
+    def _pressing():
+        try:
+            from ..experiments import pressing
+        except ImportError as exc:
+            raise SimulatorUnavailable(
+                f"the DEM pressing experiment (dem.experiments.pressing) cannot be imported ({exc}); "
+                f"use --simulator surrogate to run the diagnosis on the reduced-order model") from None
+        if not hasattr(pressing, "run_press"):
+            raise SimulatorUnavailable("dem.experiments.pressing has no run_press yet; "
+                                       "use --simulator surrogate")
+        return pressing
+
+    def check(self, effect, params="xia2025"):
+        """Raise SimulatorUnavailable if this effect cannot be run on the DEM here."""
+        pressing = self._pressing()
+        eff = get_effect(effect)
+        opts = eff.apply(params, eff.strength_to_parameters(1.0) if eff.n_parameters else {})
+        needs = opts.requires()
+        if not needs:
+            return
+        missing = unsupported_by_engine(opts)
+        if missing:
+            raise SimulatorUnavailable(
+                f"effect {effect} needs {', '.join(missing)} in the DEM kernel, which is not wired yet "
+                f"(pure laws in dem.contact.eepa / dem.contact.bonds); refusing to simulate a substitute")
+        if "simulation_options" not in inspect.signature(pressing.run_press).parameters:
+            raise SimulatorUnavailable(
+                f"effect {effect} needs simulator options {', '.join(needs)}, but "
+                f"dem.experiments.pressing.run_press does not accept simulation_options= yet")
+
+    def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
+        c = _cond(condition)
+        pressing = self._pressing()
+        self.check(effect, params)
+        opts = get_effect(effect).apply(params, effect_params)
+        kwargs = {}
+        if opts.requires():
+            kwargs["simulation_options"] = opts
+        self._n += 1
+        out = self.work_dir / f"press_{effect}_{self._n:04d}_d{c.depth_mm:g}_v{c.speed_mm_s:g}.h5"
+        r = pressing.run_press(c.depth_mm, c.speed_mm_s, load_parameters(opts.parameters), self.fidelity,
+                               int(seed), out, should_stop=self.should_stop, cache_dir=self.cache_dir,
+                               threads=self.threads, **kwargs)
+        z = [float(v) for v in r["sample_depth_mm"]]
+        return {"simulator": "dem", "fidelity": self.fidelity, "depth_mm": c.depth_mm,
+                "speed_mm_s": c.speed_mm_s, "sample_x_mm": [float(v) for v in r["sample_x_mm"]],
+                "sample_depth_mm": z, "mean_depth_mm": float(r["mean_depth_mm"]),
+                "centre_depth_mm": float(r.get("centre_depth_mm", z[len(z) // 2])),
+                "end_depth_mm": 0.5 * (z[0] + z[-1]), "h5": str(out), "seed": int(seed)}
+
+
+class CachedSimulator:
+    """Memoise a simulator; ``runs`` counts the underlying calls."""
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.name = getattr(inner, "name", "custom")
+        self.fidelity = getattr(inner, "fidelity", None)
+        self.cache: dict = {}
+        self.runs = 0
+
+    @staticmethod
+    def _key(c, params, effect, effect_params, seed):
+        p = json.dumps(load_parameters(params).to_dict(), sort_keys=True)
+        e = json.dumps({k: round(float(v), 12) for k, v in sorted((effect_params or {}).items())})
+        return (c, p, effect, e, int(seed))
+
+    def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
+        c = _cond(condition)
+        key = self._key(c, params, effect, effect_params, seed)
+        if key not in self.cache:
+            self.cache[key] = self.inner(c, params, effect, effect_params, seed)
+            self.runs += 1
+        return self.cache[key]
+
+    def __getattr__(self, item):
+        if item in ("repose_angle_deg", "check"):
+            return getattr(self.inner, item)
+        raise AttributeError(item)
+
+
+def make_simulator(name: str, fidelity: str = "standard", **kw):
+    """``"surrogate"`` or ``"dem"`` (the DEM one is checked when it first runs)."""
+    if name == "surrogate":
+        return SurrogateSimulator(fidelity)
+    if name == "dem":
+        return DemSimulator(fidelity, **kw)
+    raise ValueError(f"simulator = {name!r} is unknown; allowed: {', '.join(SIMULATORS)}")
