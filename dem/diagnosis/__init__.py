@@ -1,0 +1,77 @@
+"""Sim-to-real gap diagnosis of the pressing test (where the gap lies, which unmodelled effect
+causes it, how far it shrinks), candidate effects, twin experiments and their blind validation.
+
+Entry points: :func:`dem.diagnosis.diagnose.diagnose`, :func:`dem.diagnosis.twin.make_twin`,
+:func:`dem.diagnosis.twin.validate`, :func:`run_diagnosis_job` (service kind ``diagnosis``) and
+the ``dibble diagnose`` commands (:mod:`dem.diagnosis.commands`).  See docs/diagnosis.md.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+__all__ = ["run_diagnosis_job", "diagnose", "make_twin", "validate", "list_effects", "get_effect"]
+
+
+def diagnose(*a, **kw):
+    from .diagnose import diagnose as _d
+    return _d(*a, **kw)
+
+
+def make_twin(*a, **kw):
+    from .twin import make_twin as _m
+    return _m(*a, **kw)
+
+
+def validate(*a, **kw):
+    from .twin import validate as _v
+    return _v(*a, **kw)
+
+
+def list_effects():
+    from .effects import list_effects as _l
+    return _l()
+
+
+def get_effect(name):
+    from .effects import get_effect as _g
+    return _g(name)
+
+
+def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_dir=None) -> dict:
+    """Service runner of the ``diagnosis`` kind.
+
+    spec: ``measured`` ("reference" or rows {depth_mm, speed_mm_s, ZE_mm, ...}), ``params``,
+    ``fidelity``, ``seed``, ``effects`` (None = all), ``holdout_depth_mm`` (None = each depth in
+    turn), optional ``simulator`` ("dem", default, or "surrogate").  Writes ``diagnosis.h5``, its
+    PNGs and ``diagnosis.json`` in ``job_dir``; returns the JSON summary.  Simulator runs are
+    deterministic, so a re-queued job simply recomputes (``checkpoint_dir`` unused).
+    """
+    from .data import from_rows, reference_measured
+    from .diagnose import diagnose as _diagnose
+    from .job import Stopped
+    from .report import write_outputs
+    from .simulators import CachedSimulator, SimulatorUnavailable, make_simulator
+    job_dir = Path(job_dir)
+    measured = spec.get("measured", "reference")
+    data = reference_measured() if measured in (None, "reference") else from_rows(measured)
+    name = spec.get("simulator", "dem")
+    kw = {} if name == "surrogate" else {"work_dir": job_dir / "runs", "threads": int(spec.get("threads", 1)),
+                                        "should_stop": should_stop}
+    sim = CachedSimulator(make_simulator(name, spec.get("fidelity", "standard"), **kw))
+    hd = spec.get("holdout_depth_mm")
+    holdout = None if hd is None else [("depth", float(hd))]
+    try:
+        from .commands import _check_dem
+        effects, skipped = _check_dem(sim, spec.get("effects"), spec.get("params", "xia2025"))
+        result = _diagnose(data, sim, spec.get("params", "xia2025"), effects, holdout,
+                           int(spec.get("seed", 0)), progress=progress, should_stop=should_stop)
+        result["skipped_effects"] = skipped
+    except Stopped:
+        from worker.tasks import Cancelled
+        raise Cancelled() from None
+    except SimulatorUnavailable as exc:
+        raise RuntimeError(str(exc)) from None
+    pub = write_outputs(result, job_dir / "diagnosis.h5")
+    (job_dir / "diagnosis.json").write_text(json.dumps(pub, indent=2))
+    return pub

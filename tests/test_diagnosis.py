@@ -1,0 +1,165 @@
+"""Diagnosis machinery on the surrogate simulator: localisation, ranking, twins, outputs, CLI."""
+import json
+
+import numpy as np
+import pytest
+
+from dem.diagnosis.data import read_measured, reference_measured, write_measured
+from dem.diagnosis.diagnose import build_observations, diagnose, parse_holdout
+from dem.diagnosis.simulators import CachedSimulator, DemSimulator, SimulatorUnavailable, SurrogateSimulator
+from dem.diagnosis.surrogate import simulate_profile
+from dem.diagnosis.effects import get_effect
+from dem.diagnosis.twin import make_twin, validate
+from dem.experiments.hole_measure import ideal_cone_slab_depth_mm, sampling_points_mm
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return CachedSimulator(SurrogateSimulator())
+
+
+def test_surrogate_baseline_follows_cone_and_paper_gap():
+    none = get_effect("none").apply("xia2025", {})
+    p = simulate_profile(10, 6, none, seed=0)
+    assert p["simulator"] == "surrogate"
+    assert p["sample_x_mm"] == list(sampling_points_mm(10))
+    loaded = np.array(p["loaded_sample_depth_mm"])
+    assert np.all(loaded >= ideal_cone_slab_depth_mm(p["sample_x_mm"], 10) - 1e-12)   # compaction deepens
+    assert np.all(np.array(p["sample_depth_mm"]) < loaded + 0.1)                       # rebound lifts
+    dz = p["mean_depth_mm"] - 4.804
+    assert 0.5 < dz < 1.3          # paper: simulated dZ = 0.879 mm at 10 mm, 6 mm/s
+
+
+def test_observations_and_holdout_parsing():
+    obs = build_observations(reference_measured())
+    assert sum(o.kind == "mean" for o in obs) == 9
+    assert sum(o.kind in ("centre", "end") for o in obs) == 6
+    assert all(len(o.conditions) == 3 for o in obs if o.kind != "mean")
+    assert parse_holdout("depth=15") == [("depth", 15.0)] and parse_holdout(None) is None
+    with pytest.raises(ValueError, match="depth="):
+        parse_holdout("height=3")
+
+
+def test_localisation_of_a_centre_gap(sim):
+    data = make_twin("material_stiffness", 1.0, 0.0, 2, sim)
+    r = diagnose(data, sim, effects=["none"])
+    loc = r["localisation"]
+    assert loc["by_zone"]["centre"]["share_of_squared_gap"] > 0.5
+    assert loc["p_depth"] < 0.05 and loc["p_speed"] > 0.05
+    assert "within 4 mm of the axis" in loc["summary"] and "grows with depth" in loc["summary"]
+    assert "speed has no effect" in loc["summary"]
+    assert loc["by_depth"]["15"]["centre_dZ_mm"] > loc["by_depth"]["5"]["centre_dZ_mm"] > 0
+
+
+def test_twin_file_hides_the_effect(tmp_path, sim):
+    data = make_twin("wall_friction", 0.8, 0.1, 4, sim)
+    path = write_measured(data, tmp_path / "m.csv")
+    text = path.read_text()
+    assert text.splitlines()[0].startswith("depth_mm,speed_mm_s,ZE_mm")
+    for word in ("wall", "friction", "tray", "0.69", "effect", "strength"):
+        assert word not in text
+    back = read_measured(path)
+    assert len(back.conditions) == 9 and back.conditions[0].has_profile
+    assert back.conditions[0].ZE_mm == pytest.approx(np.mean(back.conditions[0].sample_depth_mm), abs=1e-3)
+    # noise is what was asked for
+    clean = make_twin("wall_friction", 0.8, 0.0, 4, sim)
+    d = np.concatenate([np.subtract(a.sample_depth_mm, b.sample_depth_mm)
+                        for a, b in zip(data.conditions, clean.conditions)])
+    assert 0.07 < d.std() < 0.13
+
+
+@pytest.mark.parametrize("truth,strength", [("material_stiffness", 1.0), ("bonded_particles", 1.0),
+                                            ("particle_shape", 1.0)])
+def test_blind_diagnosis_finds_the_withheld_effect(sim, truth, strength):
+    data = make_twin(truth, strength, 0.1, 11, sim)
+    r = diagnose(data, sim)
+    assert r["best_effect"] == truth
+    top = r["ranking"][0]
+    assert top["effect"] == truth and top["evidence"]["explains"]
+    assert top["heldout_rmse_after_mm"] < top["heldout_rmse_before_mm"]
+    true = get_effect(truth).strength_to_parameters(strength)
+    for name, f in top["fitted_parameters"].items():
+        lo, hi = f["prior_range"]
+        assert abs(f["value"] - true[name]) < 0.35 * (hi - lo) or f["sd"] is None or \
+            abs(f["value"] - true[name]) < 3 * f["sd"]
+
+
+def test_none_twin_is_not_attributed(sim):
+    data = make_twin("none", None, 0.1, 5, sim)
+    r = diagnose(data, sim)
+    assert r["best_effect"] == "none"
+    assert all(not x["evidence"]["explains"] for x in r["ranking"] if x["effect"] != "none")
+
+
+def test_extra_parameter_must_earn_its_place(sim):
+    """A 1-parameter truth: the 2-parameter candidates may fit as well but not win on AICc."""
+    data = make_twin("wall_friction", 1.0, 0.1, 6, sim)
+    r = diagnose(data, sim)
+    assert r["best_effect"] == "wall_friction"
+    rows = {x["effect"]: x for x in r["ranking"]}
+    assert rows["wall_friction"]["evidence"]["aicc"] < rows["bonded_particles"]["evidence"]["aicc"]
+
+
+def test_repose_constraint_recalibrates(sim):
+    data = make_twin("particle_shape", 1.0, 0.1, 7, sim)
+    r = diagnose(data, sim, effects=["particle_shape"])
+    rep = r["ranking"][0]["evidence"]["repose"]
+    assert rep["recalibrated"] and rep["B_to"] < rep["B_from"]
+    assert abs(rep["angle_after_deg"] - 32.46) < 1e-6
+
+
+def test_validation_meets_the_goals_at_0p1_mm(sim):
+    v = validate(sim, strengths=(0.5, 1.0), noise_levels_mm=(0.1,), seeds=(1,))
+    b = v["by_noise"]["0.1"]
+    assert b["accuracy"] >= 0.9
+    assert b["false_attributions_for_none"] == 0
+    assert b["median_systematic_gap_closed_fraction"] >= 0.7
+    assert sum(v["confusion"]["none"].values()) == 2
+
+
+def test_outputs_and_cli(tmp_path, monkeypatch):
+    from service.cli import main
+    monkeypatch.chdir(tmp_path)
+    assert main(["diagnose", "twin", "--effect", "rolling_model", "--strength", "0.6", "--noise-mm", "0.1",
+                 "--seed", "2", "--fidelity", "quick", "--simulator", "surrogate", "--out", "m.csv"]) == 0
+    assert main(["diagnose", "--measured", "m.csv", "--params", "xia2025", "--fidelity", "quick",
+                 "--effects", "rolling_model,wall_friction", "--holdout", "depth=15", "--simulator", "surrogate",
+                 "--out", "diag.h5", "--json"]) == 0
+    out = json.loads((tmp_path / "diag.json").read_text())
+    assert out["best_effect"] == "rolling_model" and out["folds"] == ["depth=15"]
+    assert {"effect", "fitted_parameters", "heldout_rmse_before_mm", "heldout_rmse_after_mm",
+            "gap_closed_fraction", "evidence"} <= set(out["ranking"][0])
+    for key in ("residuals_png", "gap_closure_png", "profiles_png"):
+        assert (tmp_path / out["files"][key]).stat().st_size > 1000
+    from dem.io import is_complete, read_group
+    assert is_complete(tmp_path / "diag.h5")
+    assert json.loads(read_group(tmp_path / "diag.h5", "diagnosis")["json"])["best_effect"] == "rolling_model"
+    assert main(["diagnose", "twin", "--effect", "nope", "--strength", "1", "--simulator", "surrogate",
+                 "--out", "x.csv"]) == 2
+
+
+def test_dem_path_refuses_unwired_effects_clearly():
+    dem = DemSimulator("quick")
+    with pytest.raises(SimulatorUnavailable, match="bonds"):
+        dem.check("bonded_particles")
+    with pytest.raises(SimulatorUnavailable, match="contact_law"):
+        dem.check("elastoplastic_adhesion")
+
+
+def test_service_runner_on_the_surrogate(tmp_path):
+    from dem.diagnosis import run_diagnosis_job
+    seen = []
+    out = run_diagnosis_job({"measured": "reference", "params": "xia2025", "fidelity": "quick", "seed": 0,
+                             "effects": ["material_stiffness", "rolling_model"], "holdout_depth_mm": 15,
+                             "simulator": "surrogate"}, tmp_path, lambda f, s: seen.append(f), lambda: False)
+    assert out["simulator"] == "surrogate" and out["folds"] == ["depth=15"]
+    assert (tmp_path / "diagnosis.h5").exists() and (tmp_path / "diagnosis.json").exists()
+    assert seen and seen[-1] == 1.0
+
+
+@pytest.mark.slow
+def test_validation_study_all_strengths_and_noise(sim, tmp_path):
+    v = validate(sim, strengths=(0.25, 0.5, 1.0), noise_levels_mm=(0.1, 0.3), seeds=(1, 2))
+    (tmp_path / "validation.json").write_text(json.dumps({k: v[k] for k in ("confusion", "by_noise")}))
+    assert v["by_noise"]["0.1"]["accuracy"] >= 0.9
+    assert v["false_attributions_for_none"] == 0
