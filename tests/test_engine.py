@@ -99,8 +99,8 @@ def test_pair_list_matches_brute_force():
     rad = rng.uniform(1e-4, 3e-4, 400)
     clump = np.full(400, -1)
     skin = 2e-4
-    start, nbr, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
-                                    np.zeros((0, 8)), np.full(400, -1))
+    start, nbr, _, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
+                                    np.zeros((0, 8)), np.zeros(0, np.uint8), np.full(400, -1))
     got = {(i, int(j)) for i in range(400) for j in nbr[start[i]:start[i + 1]]}
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     cut = rad[:, None] + rad[None] + skin

@@ -23,9 +23,15 @@ from ..contact.rolling import cdt_torque, epsd_torque
 from ..geometry.stl import closest_point_on_triangle_xyz
 from ..geometry.walls import MESH, PLANE, REVOLUTION
 
-# layout of one contact-history row
+# layout of one contact-history row (pairs keep their "touching" flag in a
+# separate uint8 array so that pairs in the list but apart cost one byte)
 H_SX, H_SY, H_SZ, H_MX, H_MY, H_MZ, H_A, H_FLAG = 0, 1, 2, 3, 4, 5, 6, 7
 HIST = 8
+
+#: LLVM fast-math flags of the force pass: contraction into FMA, reciprocal and
+#: fast library approximations; no "no-NaN"/"no-inf" assumptions, so faults
+#: still propagate to the NaN check of the integrator
+FASTMATH = {"contract", "arcp", "afn", "reassoc"}
 
 # error codes written to err[0]
 ERR_NONE, ERR_NAN, ERR_OVERLAP, ERR_LIST_FULL = 0, 1, 2, 3
@@ -63,7 +69,7 @@ def normal_law(delta, e_star, g_star, r_star, gamma, H, k):
 
 
 @njit(cache=True, inline="always")
-def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist,
+def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
                  E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step):
     """Forces between particles i and j (neighbour entry k), added to F and TQ."""
     dx = pos[i, 0] - pos[j, 0]
@@ -77,9 +83,11 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     mj = material[j]
     gamma = GAM[mi, mj]
     if d2 >= rsum * rsum:
-        if hist[k, H_FLAG] == 0.0 or gamma == 0.0:
-            if hist[k, H_FLAG] != 0.0:
-                _reset(hist, k)
+        if touch[k] == 0:
+            return
+        if gamma == 0.0:
+            _reset(hist, k)
+            touch[k] = 0
             return
     d = math.sqrt(d2)
     delta = rsum - d
@@ -87,13 +95,14 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     e_star = E[mi, mj]
     if delta < 0.0 and delta < jkr_break_overlap(e_star, r_star, gamma):
         _reset(hist, k)                       # adhesive neck broken
+        touch[k] = 0
         return
     if delta > MAX_OVERLAP_FRACTION * min(ri, rj) and err[0] == ERR_NONE:
         err[0] = ERR_OVERLAP
         err[1] = step
         err[2] = i
         err[3] = j
-    hist[k, H_FLAG] = 1.0
+    touch[k] = 1
     nx = dx / d
     ny = dy / d
     nz = dz / d
@@ -274,9 +283,9 @@ def revolution_distance(px, py, pz, g, off):
     return 0.0, ux, uy, 0.0
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath=FASTMATH)
 def compute_forces(pos, vel, omega, radius, mass, inertia, material,
-                   nl_start, nl_nbr, hist,
+                   nl_start, nl_nbr, hist, touch,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri,
                    E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
@@ -297,7 +306,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         WF[:, :] = 0.0
         for i in range(chunks[t], chunks[t + 1]):
             for k in range(nl_start[i], nl_start[i + 1]):
-                pair_contact(i, nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist,
+                pair_contact(i, nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
                              E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step)
             ri = radius[i]
             k = mc_start[i]                 # this particle's candidate triangles, grouped by wall

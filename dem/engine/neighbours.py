@@ -97,8 +97,8 @@ def _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_ite
 
 
 @njit(parallel=True, cache=True)
-def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_index):
-    """New half list (start, nbr, hist) with the old contact history carried over.
+def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_touch, old_index):
+    """New half list (start, nbr, hist, touch) with the old contact history carried over.
 
     ``old_index[i]`` is particle i's index in the old list (-1 if new), so the
     particles may have been reordered since.  A pair stored the other way
@@ -116,6 +116,7 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
         counts[i + 1] += counts[i]
     nbr = np.empty(counts[n], dtype=np.int64)
     hist = np.zeros((counts[n], HIST))
+    touch = np.zeros(counts[n], dtype=np.uint8)
     for i in prange(n):
         _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, nbr, counts[i])
         oi = old_index[i]
@@ -130,12 +131,13 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
             sign = 1.0 if oi < oj else -1.0
             for ko in range(old_start[a], old_start[a + 1]):
                 if old_nbr[ko] == b:
+                    touch[k] = old_touch[ko]
                     for c in range(HIST):
                         hist[k, c] = old_hist[ko, c]
                     for c in range(6):              # shear and rolling springs are directed
                         hist[k, c] *= sign
                     break
-    return counts, nbr, hist
+    return counts, nbr, hist, touch
 
 
 @njit(parallel=True, cache=True)

@@ -59,7 +59,7 @@ def _move_walls(motion_t, motion_v, motion_n, t, wall_off, wall_vel, wall_ref0, 
 @njit(cache=True)
 def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             pos, vel, omega, radius, mass, inertia, material, clump,
-            nl_start, nl_nbr, hist, pos_build, skin,
+            nl_start, nl_nbr, hist, touch, pos_build, skin,
             wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist,
             motion_t, motion_v, motion_n, wall_off_build,
             tri, tri_wall, mc_start, mc_tri,
@@ -95,7 +95,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             return 0, True
     for s in range(nsteps):
         step = step0 + s + 1
-        compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist,
+        compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
                        dt, chunks, fbuf, tbuf, wbuf, err, step)
@@ -381,7 +381,8 @@ class Simulation:
         old = getattr(self, "_nl", None)
         n_old = 0 if old is None else old[0].size - 1
         if old is None:
-            old = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, HIST)))
+            old = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, HIST)),
+                   np.zeros(0, dtype=np.uint8))
         old_index = np.arange(self.n, dtype=np.int64)
         old_index[n_old:] = -1
         if self.sort_every and self.rebuilds % self.sort_every == 0 and self.n > 1:
@@ -432,7 +433,7 @@ class Simulation:
     def _kernel_args(self):
         a, wa, p = self.a, self._wall_arrays, self.pair
         return (a["pos"], a["vel"], a["omega"], a["radius"], a["mass"], a["inertia"], a["material"], a["clump"],
-                self._nl[0], self._nl[1], self._nl[2], self._pos_build, self.skin,
+                self._nl[0], self._nl[1], self._nl[2], self._nl[3], self._pos_build, self.skin,
                 wa["wall_kind"], wa["wall_geom"], wa["wall_mat"], wa["wall_off"], wa["wall_vel"], wa["wall_ref0"],
                 wa["wall_ref"], self._wall_hist, wa["motion_t"], wa["motion_v"], wa["motion_n"],
                 wa["wall_off_build"], wa["tri"], wa["tri_wall"], self._mc[0], self._mc[1],
@@ -447,7 +448,7 @@ class Simulation:
         a, wa, p = self.a, self._wall_arrays, self.pair
         err = np.zeros(4, dtype=np.int64)
         compute_forces(a["pos"], a["vel"], a["omega"], a["radius"], a["mass"], a["inertia"], a["material"],
-                       self._nl[0], self._nl[1], self._nl[2], wa["wall_kind"], wa["wall_geom"], wa["wall_mat"],
+                       self._nl[0], self._nl[1], self._nl[2], self._nl[3], wa["wall_kind"], wa["wall_geom"], wa["wall_mat"],
                        wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
                        self._mc[0], self._mc[1], p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"],
                        p["gamma"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err, self.step)
@@ -561,8 +562,8 @@ class Simulation:
         """Number of touching partners (particles and walls) per particle."""
         if not self._lists_valid and getattr(self, "_nl", None) is None:
             return np.zeros(self.n, dtype=np.int64)
-        start, nbr, hist = self._nl
-        touching = hist[:, 7] != 0.0
+        start, nbr, hist, touch = self._nl
+        touching = touch != 0
         counts = np.zeros(self.n, dtype=np.int64)
         owner = np.repeat(np.arange(start.size - 1), np.diff(start))
         np.add.at(counts, owner[touching], 1)
@@ -584,7 +585,7 @@ class Simulation:
             self._rebuild()
         state = {k: v for k, v in self.a.items()}
         state.update(force=self.force, torque=self.torque, wall_force=self.wall_force, wall_hist=self._wall_hist,
-                     nl_start=self._nl[0], nl_nbr=self._nl[1], nl_hist=self._nl[2], pos_build=self._pos_build,
+                     nl_start=self._nl[0], nl_nbr=self._nl[1], nl_hist=self._nl[2], nl_touch=self._nl[3], pos_build=self._pos_build,
                      mc_start=self._mc[0], mc_tri=self._mc[1], chunks=self._chunks,
                      wall_off_build=self._wall_arrays["wall_off_build"])
         scalars = {"next_id": self._next_id, "time": self.time, "step": self.step, "dt": self.dt, "skin": self.skin,
@@ -606,7 +607,8 @@ class Simulation:
         self.threads = int(scalars["threads"])
         self._build_wall_arrays()
         self._wall_arrays["wall_off_build"][:] = state["wall_off_build"]
-        self._nl = (state["nl_start"].copy(), state["nl_nbr"].copy(), state["nl_hist"].copy())
+        self._nl = (state["nl_start"].copy(), state["nl_nbr"].copy(), state["nl_hist"].copy(),
+                    state["nl_touch"].copy())
         self._mc = (state["mc_start"].copy(), state["mc_tri"].copy())
         self._pos_build = state["pos_build"].copy()
         self._chunks = state["chunks"].copy()
