@@ -1,0 +1,140 @@
+"""CLI sub-commands of the virtual experiments (Xia et al. 2025, Agronomy 15:971):
+``aor``, ``press``, ``press-grid`` and ``measure``.
+
+Bad input raises ValueError with one line naming the field and its allowed range; the
+``dibble`` entry point prints it and exits with status 2.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .fidelity import PRESETS
+
+
+def _common(p, out_default):
+    p.add_argument("--params", default="xia2025", help="parameter-set name or JSON parameter file (default xia2025)")
+    p.add_argument("--fidelity", default="standard", help=f"one of {', '.join(PRESETS)} (default standard)")
+    p.add_argument("--seed", type=int, default=0, help="random seed, an integer in [0, 4294967295]")
+    p.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
+    p.add_argument("--out", default=out_default, help=f"result file or folder (default {out_default})")
+    p.add_argument("--json", action="store_true", help="print the JSON result")
+
+
+def register(sub):
+    p = sub.add_parser("aor", help="angle of repose by the funnel method (HDF5 + XDMF + PNG)")
+    _common(p, "runs/aor.h5")
+    p.set_defaults(func=_aor)
+
+    p = sub.add_parser("press", help="press one hole in the plug-tray cell (HDF5 + XDMF + PNGs)")
+    p.add_argument("--depth-mm", type=float, required=True, help="pressing depth below the surface [mm]")
+    p.add_argument("--speed-mm-s", type=float, required=True, help="head speed, in (0, 100] mm/s")
+    p.add_argument("--head-angle-deg", type=float, default=100.0, help="cone included angle (default 100)")
+    p.add_argument("--head-stl", default=None, help="STL file of the head (metres), tip down")
+    p.add_argument("--cache-dir", default=None, help="where settled beds are kept (default ~/.cache/dibble)")
+    _common(p, "runs/press.h5")
+    p.set_defaults(func=_press)
+
+    p = sub.add_parser("press-grid", help="the speed x depth grid of Table 2 with two-way ANOVA")
+    p.add_argument("--depths-mm", type=float, nargs="+", default=[5.0, 10.0, 15.0])
+    p.add_argument("--speeds-mm-s", type=float, nargs="+", default=[4.0, 6.0, 8.0])
+    p.add_argument("--cache-dir", default=None)
+    _common(p, "runs/press_grid")
+    p.set_defaults(func=_press_grid)
+
+    p = sub.add_parser("measure", help="re-measure a result file (aor or press) without re-simulating")
+    p.add_argument("h5", help="result file written by dibble aor / press")
+    p.add_argument("--png", default=None, help="PNG to write (default <file>.remeasured.png)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_measure)
+
+
+def _check_fidelity(name):
+    if name not in PRESETS:
+        raise ValueError(f"fidelity = {name!r} is unknown; allowed: {', '.join(PRESETS)}")
+
+
+def _emit(result, as_json, what):
+    if as_json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(what(result))
+    return 0
+
+
+def _bar():
+    from ..commands import _bar as bar
+    return bar()
+
+
+def _aor(args):
+    from .angle_of_repose import run_aor
+    from .common import scaled_parameters
+    _check_fidelity(args.fidelity)
+    scaled_parameters(args.params, 1.0)  # validate the set before any work
+    r = run_aor(args.params, args.fidelity, args.seed, args.out, progress=None if args.json else _bar(),
+                threads=args.threads)
+    return _emit(r, args.json, lambda r: f"angle of repose {r['angle_of_repose_deg']:.2f} deg (left "
+                 f"{r['left_deg']:.2f}, right {r['right_deg']:.2f}); {r['particles']} particles, "
+                 f"{r['sim_time_s']:.3f} s simulated in {r['wall_time_s']:.0f} s; {args.out}, {r['png']}")
+
+
+def _press(args):
+    from .fidelity import get_fidelity
+    from .pressing import run_press, validate_press_input
+    from .common import scaled_parameters
+    _check_fidelity(args.fidelity)
+    validate_press_input(args.depth_mm, args.speed_mm_s, get_fidelity(args.fidelity))
+    scaled_parameters(args.params, 1.0)
+    r = run_press(args.depth_mm, args.speed_mm_s, args.params, args.fidelity, args.seed, args.out,
+                  progress=None if args.json else _bar(), threads=args.threads, cache_dir=args.cache_dir,
+                  head_angle_deg=args.head_angle_deg, head_stl=args.head_stl)
+    return _emit(r, args.json, lambda r: f"Z_S {r['mean_depth_mm']:.3f} mm (centre {r['centre_depth_mm']:.3f} mm"
+                 + (f", Z_E {r['measured_mean_depth_mm']:.3f} mm, dZ {r['deviation_mm']:+.3f} mm"
+                    if r['measured_mean_depth_mm'] is not None else "")
+                 + f"); max force {r['max_force_N']:.3g} N; {args.out}, {r['png']}")
+
+
+def _press_grid(args):
+    from .pressing import run_press_grid
+    from .common import scaled_parameters
+    _check_fidelity(args.fidelity)
+    scaled_parameters(args.params, 1.0)
+    r = run_press_grid(args.params, args.fidelity, args.seed, args.out, progress=None if args.json else _bar(),
+                       threads=args.threads, cache_dir=args.cache_dir, depths_mm=args.depths_mm,
+                       speeds_mm_s=args.speeds_mm_s)
+
+    def text(r):
+        lines = [f"{x['depth_mm']:>5g} mm {x['speed_mm_s']:>4g} mm/s  Z_S {x['mean_depth_mm']:.3f} mm"
+                 + (f"  Z_E {x['measured_mean_depth_mm']:.3f}  dZ {x['deviation_mm']:+.3f}"
+                    if x["measured_mean_depth_mm"] is not None else "") for x in r["results"]]
+        if r["anova"]:
+            for k, s in r["anova"]["sources"].items():
+                if s["p"] is not None:
+                    lines.append(f"ANOVA {k}: F = {s['F']:.3g}, p = {s['p']:.3g}")
+        lines.append(r["png"])
+        return "\n".join(lines)
+    return _emit(r, args.json, text)
+
+
+def _measure(args):
+    from ..io import is_complete, read_metadata
+    path = Path(args.h5)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such result file")
+    try:
+        meta = read_metadata(path)
+    except OSError:
+        raise ValueError(f"{path}: not an HDF5 result file") from None
+    if not is_complete(path):
+        raise ValueError(f"{path}: result file is incomplete")
+    kind = meta.get("kind")
+    if kind == "aor":
+        from .angle_of_repose import measure_aor_file
+        r = measure_aor_file(path, args.png)
+    elif kind == "press":
+        from .pressing import measure_press_file
+        r = measure_press_file(path, args.png)
+    else:
+        raise ValueError(f"{path}: kind = {kind!r} cannot be measured; allowed kinds: aor, press")
+    return _emit(r, args.json, lambda r: json.dumps(r))

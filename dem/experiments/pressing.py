@@ -1,0 +1,420 @@
+"""The pressed-hole test in a plug-tray cell (Xia et al. 2025, Agronomy 15:971, Section 3,
+Table 2, Figures 12-14).
+
+Cell: a truncated square pyramid of four inclined stainless-steel planes and a flat bottom, the
+axis vertical through (0, 0), bottom at z = 0.  Default (``standard`` and ``paper``): a 50-cell
+tray cell, 47 x 47 mm at the top, 23 x 23 mm at the bottom, 45 mm deep (the paper gives no
+numbers; holes reach +-16 mm at 15 mm depth, so the cell must be wider than 40 mm).  ``quick``
+uses a 24/14 x 10 mm cell and allows at most 5 mm depth.
+
+Bed: substrate (6 : 3 : 1 by mass) is generated at random, non-overlapping positions inside the
+cell and the space above it (the planes extend upwards), rains down and settles until the rms
+speed sqrt(2 KE / M) is below the preset's rest speed.  The settled bed is saved as a checkpoint
+in ``<cache_dir>/beds/bed_<key>.h5``, ``key`` a hash of the preset, the simulated parameter set
+and the seed; every pressing run at that fidelity, parameter set and seed starts from it.
+
+Head: a 100 deg cone (``cone_head_triangles``, base radius ``head_radius_m``) or an STL mesh,
+tip ``head_gap_m`` above the undisturbed surface (higher if a particle stands proud of it under
+the head), driven down at the set speed (times the
+preset's ``press_speedup``) to the set depth below the surface and back to its start; the run
+continues until the bed is at rest after the head has left (or ``rest_max_s``).  The vertical
+force on the head (``sim.wall_force``) is recorded against the tip depth.
+
+Measurement: :func:`dem.experiments.hole_measure.measure_hole` on the final bed, the undisturbed
+surface taken from the bed before pressing: 2 mm slice on the XOZ plane, sampling points every
+2 mm, Z_S, and Z_E / dZ from the paper's Table 2 where measured.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import substrate
+from ..engine.simulation import Simulation
+from ..factory import Factory
+from ..geometry.motion import VelocityProfile
+from ..geometry.stl import cone_head_triangles, read_stl
+from ..geometry.walls import Plane, TriangleMesh
+from ..io import ResultWriter, is_complete, read_checkpoint, read_group, read_metadata, read_snapshot
+from .common import (Collector, Stopped, cache_key, default_cache_dir, load_checkpoint, particle_count,
+                     run_stage, save_checkpoint, scaled_parameters, to_jsonable)
+from .fidelity import get_fidelity
+from .angle_of_repose import _seed
+from .hole_measure import (DEFAULT_HEAD_ANGLE_DEG, measure_hole, plot_force_displacement,
+                           plot_hole_profiles, surface_height, two_way_anova)
+
+__all__ = ["PyramidRegion", "cell_walls", "settled_bed", "run_press", "run_press_grid", "run_press_job",
+           "run_press_grid_job", "measure_press_file", "PRESS_FIELDS", "validate_press_input"]
+
+PRESS_FIELDS = ("sample_x_mm", "sample_depth_mm", "mean_depth_mm", "centre_depth_mm",
+                "measured_mean_depth_mm", "deviation_mm", "max_force_N", "particles", "wall_time_s", "png")
+GRID_DEPTHS_MM = (5.0, 10.0, 15.0)
+GRID_SPEEDS_MM_S = (4.0, 6.0, 8.0)
+SOLID_FRACTION_GUESS = 0.45     # bulk solid fraction assumed to size the fill (result measured)
+BED_OUTPUT_DT_S = 0.01
+
+
+@dataclass
+class PyramidRegion:
+    """Random points inside the (upward-extended) truncated pyramid between z_lo and z_hi."""
+
+    bottom_half_m: float
+    slope: float                 # half-width growth per metre of height
+    z_lo: float
+    z_hi: float
+
+    def sample(self, rng, margin):
+        if self.z_hi - self.z_lo <= 2 * margin:
+            return None
+        z = rng.uniform(self.z_lo + margin, self.z_hi - margin)
+        # distance to an inclined face = (half(z) - |x|) cos(alpha); keep it above margin
+        cos_a = 1.0 / math.sqrt(1.0 + self.slope ** 2)
+        half = self.bottom_half_m + self.slope * z - margin / cos_a
+        if z < margin or half <= 0:
+            return None
+        return np.array([rng.uniform(-half, half), rng.uniform(-half, half), z])
+
+
+def cell_walls(p) -> list:
+    """Bottom plane and the four inclined planes of the cell (normals point inwards)."""
+    a, b, D = p.cell_top_m / 2, p.cell_bottom_m / 2, p.cell_depth_m
+    walls = [Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), name="cell_bottom")]
+    for axis in (0, 1):
+        for side in (-1, 1):
+            point = [0.0, 0.0, 0.0]
+            point[axis] = side * b
+            n = [0.0, 0.0, a - b]
+            n[axis] = -side * D
+            walls.append(Plane(point=tuple(point), normal=tuple(n),
+                               name=f"cell_{'xy'[axis]}{'lo' if side < 0 else 'hi'}"))
+    return walls
+
+
+def _pyramid_volume(p, height):
+    b = p.cell_bottom_m
+    top = b + (p.cell_top_m - b) * height / p.cell_depth_m
+    return height / 3.0 * (b * b + top * top + b * top)
+
+
+def _new_sim(sim_ps, p, threads):
+    sim = Simulation(substrate.interaction_table(sim_ps), threads=threads)
+    sim.add_walls(cell_walls(p))
+    return sim
+
+
+def validate_press_input(depth_mm, speed_mm_s, fid):
+    """One-line ValueErrors naming the field and its allowed range."""
+    p = fid.press
+    cell_mm = p.cell_depth_m * 1e3
+    lim = min(p.max_depth_mm, cell_mm)
+    if not (isinstance(depth_mm, (int, float)) and math.isfinite(depth_mm) and 0 < depth_mm <= lim):
+        raise ValueError(f"depth_mm = {depth_mm!r} is outside the allowed range (0, {lim:g}] mm for fidelity "
+                         f"{fid.name} (its cell is {p.cell_top_m * 1e3:g} mm wide, {cell_mm:g} mm deep)")
+    if not (isinstance(speed_mm_s, (int, float)) and math.isfinite(speed_mm_s) and 0 < speed_mm_s <= 100):
+        raise ValueError(f"speed_mm_s = {speed_mm_s!r} is outside the allowed range (0, 100] mm/s")
+
+
+def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=None, threads: int = 1,
+                progress=None, should_stop=None) -> tuple[Path, dict]:
+    """The settled bed for (preset, parameter set, seed): build it once, then reuse the cached
+    checkpoint.  Returns (checkpoint path, bed info)."""
+    fid = get_fidelity(fidelity)
+    p = fid.press
+    ps, sim_ps = scaled_parameters(params, p.size_scale, fid.cohesion_scaling)
+    key = cache_key("bed-v1", fid.press, fid.cohesion_scaling, sim_ps.to_dict(), int(seed))
+    beds = Path(cache_dir or default_cache_dir()) / "beds"
+    path = beds / f"bed_{fid.name}_{key}.h5"
+    if path.exists():
+        _, scalars = read_checkpoint(path)
+        return path, json.loads(scalars["extra"])
+    t0 = time.perf_counter()
+    sim = _new_sim(sim_ps, p, threads)
+    fill_h = p.fill_fraction * p.cell_depth_m
+    mass = SOLID_FRACTION_GUESS * _pyramid_volume(p, fill_h) * sim.pair["density"][0]
+    slope = (p.cell_top_m - p.cell_bottom_m) / (2 * p.cell_depth_m)
+    region = PyramidRegion(p.cell_bottom_m / 2, slope, 0.0, 2.2 * fill_h)
+    # one factory per template (largest first), so the 6 : 3 : 1 mass ratio holds exactly
+    tpls = substrate.templates("mass", size_scale=p.size_scale)
+    wsum = sum(t.fraction for t in tpls)
+    facs = []
+    for k, tpl in enumerate(sorted(tpls, key=lambda t: -t.bounding_radius(1.0))):
+        m = mass * tpl.fraction / wsum
+        facs.append(Factory([tpl], region, total=m, by="mass", rate_per_s=m / 0.03, interval_s=0.01,
+                            seed=_seed(seed, k)))
+        sim.add_factory(facs[-1])
+    col = Collector()
+    partial = beds / f"bed_{fid.name}_{key}.filling.h5"
+    if partial.exists():
+        load_checkpoint(partial, sim, col)
+    for f in facs:
+        f.prime(sim)
+    sim._check_dt()
+    every = max(1, int(round(BED_OUTPUT_DT_S / sim.dt)))
+    fall = math.sqrt(2 * 2.2 * fill_h / 9.81)
+    run_stage(sim, p.settle_max_s - sim.time, every, progress=progress, stage="fill cell", frac0=0.0,
+              frac1=1.0, should_stop=should_stop, rest_speed=p.rest_speed_m_s, rest_after_s=0.04 + fall,
+              rest_checks=3, checkpoint=lambda: save_checkpoint(partial, sim, col, "fill"))
+    pos, rad = sim.a["pos"], sim.a["radius"]
+    surf = surface_height(pos, rad, (0.0, 0.0))
+    info = {"surface_z_m": surf, "particles": particle_count(sim), "spheres": sim.n, "clumps": sim.n_clumps,
+            "fill_sim_time_s": sim.time, "fill_wall_time_s": time.perf_counter() - t0, "dt_s": sim.dt,
+            "rms_speed_m_s": math.sqrt(2 * sim.kinetic_energy() / max(1e-30, _total_mass(sim))),
+            "inserted": {f.templates[0].name: f.inserted_count for f in facs},
+            "inserted_mass_kg": {f.templates[0].name: f.inserted_mass for f in facs},
+            "params": ps.name, "fidelity": fid.name, "seed": int(seed)}
+    got = sum(f.inserted_mass for f in facs)
+    if got < 0.99 * mass:
+        raise RuntimeError(f"bed: only {got / mass:.0%} of the fill mass fitted into the insertion region")
+    if surf > p.cell_depth_m:
+        raise RuntimeError(f"bed: surface {surf * 1e3:.1f} mm is above the cell rim "
+                           f"({p.cell_depth_m * 1e3:g} mm); lower fill_fraction")
+    save_checkpoint(path, sim, Collector(), "bed", info)
+    if partial.exists():
+        partial.unlink()
+    return path, info
+
+
+def _total_mass(sim):
+    a = sim.a
+    return float(a["mass"][a["clump"] < 0].sum() + a["body_mass"].sum())
+
+
+def _clear_tip_z(pos, rad, angle_deg, head_radius):
+    """Lowest tip height at which the cone (half-angle a) touches no particle: a sphere at
+    horizontal distance rho is clear when rho cos a - (z - z_tip) sin a >= r."""
+    a = math.radians(angle_deg) / 2
+    rho = np.hypot(pos[:, 0], pos[:, 1])
+    near = rho < head_radius + rad
+    if not near.any():
+        return -math.inf
+    return float(np.max(pos[near, 2] - (rho[near] * math.cos(a) - rad[near]) / math.sin(a)))
+
+
+def _head_triangles(p, angle_deg, head_stl, tip_z):
+    if head_stl:
+        tri = read_stl(head_stl)
+        lo = tri.reshape(-1, 3).min(0)
+        hi = tri.reshape(-1, 3).max(0)
+        shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, tip_z - lo[2]])
+        return tri + shift
+    return cone_head_triangles(angle_deg, radius_m=p.head_radius_m, n_segments=48) + np.array([0, 0, tip_z])
+
+
+def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="standard", seed: int = 0,
+              out="press.h5", progress=None, should_stop=None, checkpoint_dir=None, threads: int = 1,
+              cache_dir=None, head_angle_deg: float = DEFAULT_HEAD_ANGLE_DEG, head_stl=None) -> dict:
+    """Press one hole; writes ``out`` (.h5 + .xdmf), a profile PNG and a force PNG.
+
+    Returns exactly the fields of :data:`PRESS_FIELDS`; everything else is in the HDF5 file.
+    """
+    t_wall = time.perf_counter()
+    fid = get_fidelity(fidelity)
+    validate_press_input(depth_mm, speed_mm_s, fid)
+    if not 0 < head_angle_deg < 180:
+        raise ValueError(f"head_angle_deg = {head_angle_deg!r} is outside the allowed range (0, 180) deg")
+    p = fid.press
+    ps, sim_ps = scaled_parameters(params, p.size_scale, fid.cohesion_scaling)
+    out = Path(out)
+    if out.suffix.lower() == ".xdmf":
+        raise ValueError(f"out = {out}: must be an .h5 file (the .xdmf sidecar is written beside it)")
+
+    def sub(a, b):
+        return (lambda f, s: progress(a + (b - a) * f, s)) if progress else None
+
+    bed_path, bed = settled_bed(ps, fid, seed, cache_dir, threads, sub(0.0, 0.4), should_stop)
+    sim = _new_sim(sim_ps, p, threads)
+    state, scalars = read_checkpoint(bed_path)
+    load_checkpoint(bed_path, sim, Collector())
+    sim.threads = int(threads)
+    t_bed = sim.time
+    bed_pos, bed_rad = sim.a["pos"].copy(), sim.a["radius"].copy()
+    surf = bed["surface_z_m"]
+    tip0 = max(surf + p.head_gap_m, _clear_tip_z(bed_pos, bed_rad, head_angle_deg, p.head_radius_m) + 1e-4)
+    v = speed_mm_s * 1e-3 * p.press_speedup
+    travel = tip0 - (surf - depth_mm * 1e-3)
+    T = travel / v
+    motion = VelocityProfile.steps([(T, (0.0, 0.0, -v)), (T, (0.0, 0.0, v))], start_s=t_bed)
+    tri = _head_triangles(p, head_angle_deg, head_stl, tip0)
+    if tri.reshape(-1, 3)[:, 2].max() - tip0 < depth_mm * 1e-3:
+        raise ValueError(f"depth_mm = {depth_mm:g} is deeper than the head is tall "
+                         f"({(tri.reshape(-1, 3)[:, 2].max() - tip0) * 1e3:.1f} mm)")
+    head = sim.add_wall(TriangleMesh(triangles=tri, motion=motion, name="head"))
+    col = Collector()
+    ck = Path(checkpoint_dir) / "press_checkpoint.h5" if checkpoint_dir else None
+    if ck is not None and ck.exists():
+        load_checkpoint(ck, sim, col)
+    else:
+        col.snapshot(sim, "bed before pressing")
+    every = max(1, int(round(2 * T / 400 / sim.dt)))
+    at_depth = {"done": any(lbl == "head at depth" for _, _, lbl, _ in col.snapshots)}
+
+    def on_output(s):
+        off = s._wall_arrays["wall_off"][head, 2]
+        col.row("head", time_s=s.time, offset_m=off, tip_depth_mm=(surf - (tip0 + off)) * 1e3,
+                force_N=s.wall_force[head, :3])
+        col.row("energy", time_s=s.time, kinetic_energy_J=s.kinetic_energy())
+        if not at_depth["done"] and s.time >= t_bed + T:
+            col.snapshot(s, "head at depth")
+            at_depth["done"] = True
+
+    def checkpoint():
+        if ck is not None:
+            save_checkpoint(ck, sim, col, "press")
+
+    t_back = t_bed + 2 * T
+    if sim.time < t_back:
+        run_stage(sim, t_back - sim.time, every, on_output, progress=sub(0.4, 0.9), stage="press",
+                  should_stop=should_stop, checkpoint=checkpoint)
+    rest_every = max(1, int(round(0.005 / sim.dt)))
+    rest = run_stage(sim, max(0.0, t_back + p.rest_max_s - sim.time), rest_every, on_output,
+                     progress=sub(0.9, 0.97), stage="rest after pressing", should_stop=should_stop,
+                     rest_speed=p.rest_speed_m_s, rest_after_s=t_back + 0.01, rest_checks=2,
+                     checkpoint=checkpoint)
+    col.snapshot(sim, "final")
+    if progress:
+        progress(0.97, "measure")
+    hole = measure_hole(sim.a["pos"], sim.a["radius"], depth_mm, (0.0, 0.0), speed_mm_s=speed_mm_s,
+                        positions_before=bed_pos, radii_before=bed_rad, head_angle_deg=head_angle_deg,
+                        label=f"{speed_mm_s:g} mm/s (simulated {speed_mm_s * p.press_speedup:g} mm/s)")
+    fz = col.column("head", "force_N")[:, 2]
+    tipd = col.column("head", "tip_depth_mm")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    png = out.with_suffix(".png")
+    force_png = out.with_name(out.stem + "_force.png")
+    plot_hole_profiles([hole], png, title=f"{ps.name}, fidelity {fid.name}: {depth_mm:g} mm at {speed_mm_s:g} mm/s")
+    plot_force_displacement(tipd, fz, force_png, label=f"{depth_mm:g} mm, {speed_mm_s:g} mm/s",
+                            title="force on the head vs tip depth below the surface")
+    summary = {"sample_x_mm": hole.sample_x_mm, "sample_depth_mm": hole.sample_depth_mm,
+               "mean_depth_mm": hole.mean_depth_mm, "centre_depth_mm": hole.centre_depth_mm,
+               "measured_mean_depth_mm": hole.measured_mean_depth_mm, "deviation_mm": hole.deviation_mm,
+               "max_force_N": float(np.max(fz)) if fz.size else None, "particles": particle_count(sim),
+               "wall_time_s": time.perf_counter() - t_wall, "png": str(png)}
+    details = {"at_rest": bool(rest["at_rest"]), "rms_speed_m_s": rest["rms_speed_m_s"], "bed": bed,
+               "bed_checkpoint": str(bed_path), "simulated_speed_mm_s": speed_mm_s * p.press_speedup,
+               "stroke_s": 2 * T, "sim_time_s": sim.time - t_bed, "dt_s": sim.dt,
+               "compute_s": sim.compute_seconds, "force_png": str(force_png),
+               "head": {"kind": "stl" if head_stl else "cone", "stl": str(head_stl) if head_stl else None,
+                        "angle_deg": head_angle_deg, "radius_m": p.head_radius_m, "tip_start_z_m": tip0,
+                        "gap_m": p.head_gap_m}}
+    meta = {"kind": "press", "spec": {"depth_mm": depth_mm, "speed_mm_s": speed_mm_s, "params": ps.to_dict(),
+                                      "fidelity": fid.name, "seed": int(seed)},
+            "seed": int(seed), "threads": int(threads), "fidelity": fid.to_dict(),
+            "simulated_params": sim_ps.to_dict()}
+    with ResultWriter(out, meta) as w:
+        col.write(w)
+        w.set_group("measurement", {"json": json.dumps(to_jsonable(hole.to_dict())),
+                                    "mean_depth_mm": hole.mean_depth_mm})
+        w.set_group("summary", {"json": json.dumps(to_jsonable(summary)),
+                                "details_json": json.dumps(to_jsonable(details))})
+    if ck is not None and ck.exists():
+        ck.unlink()
+    return to_jsonable(summary)
+
+
+def _labelled(path, label):
+    from ..io import list_snapshots
+    labels = list(read_group(path, "snapshot_labels")["labels"])
+    idx = [i for i, lbl in enumerate(labels) if str(lbl) == label]
+    if not idx:
+        raise ValueError(f"{path}: no snapshot labelled {label!r}")
+    return read_snapshot(path, idx[-1])[2]
+
+
+def measure_press_file(path, png=None) -> dict:
+    """Re-measure a pressing result file from its stored snapshots (no simulation)."""
+    meta = read_metadata(path)
+    if meta.get("kind") != "press":
+        raise ValueError(f"{path}: not a pressing result (kind = {meta.get('kind')!r})")
+    spec = meta["spec"]
+    details = json.loads(read_group(path, "summary")["details_json"])
+    before = _labelled(path, "bed before pressing")
+    final = _labelled(path, "final")
+    hole = measure_hole(final["position"], final["radius"], spec["depth_mm"], (0.0, 0.0),
+                        speed_mm_s=spec["speed_mm_s"], positions_before=before["position"],
+                        radii_before=before["radius"], head_angle_deg=details["head"]["angle_deg"])
+    png = Path(png) if png else Path(path).with_suffix(".remeasured.png")
+    plot_hole_profiles([hole], png, title="re-measured from " + Path(path).name)
+    out = json.loads(read_group(path, "summary")["json"])
+    out.update(sample_x_mm=hole.sample_x_mm, sample_depth_mm=hole.sample_depth_mm,
+               mean_depth_mm=hole.mean_depth_mm, centre_depth_mm=hole.centre_depth_mm,
+               measured_mean_depth_mm=hole.measured_mean_depth_mm, deviation_mm=hole.deviation_mm,
+               png=str(png))
+    return to_jsonable(out)
+
+
+def run_press_grid(params="xia2025", fidelity="standard", seed: int = 0, out_dir="press_grid", progress=None,
+                   should_stop=None, threads: int = 1, cache_dir=None, depths_mm=GRID_DEPTHS_MM,
+                   speeds_mm_s=GRID_SPEEDS_MM_S, checkpoint_dir=None) -> dict:
+    """The speed x depth grid of the paper's Table 2 (default 3 x 3), one run each from the same
+    settled bed, with the two-way ANOVA of speed and depth on Z_S and the profile PNG.
+
+    A run whose result file is already complete in ``out_dir`` is not repeated (resume)."""
+    fid = get_fidelity(fidelity)
+    depths, speeds = [float(d) for d in depths_mm], [float(v) for v in speeds_mm_s]
+    for d in depths:
+        for v in speeds:
+            validate_press_input(d, v, fid)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    results, holes = [], []
+    n = len(depths) * len(speeds)
+    k = 0
+    for d in depths:
+        for v in speeds:
+            path = out_dir / f"press_d{d:g}_v{v:g}.h5"
+            if path.exists() and is_complete(path):
+                r = json.loads(read_group(path, "summary")["json"])
+            else:
+                sp = (lambda f, s, k=k: progress((k + f) / n, f"{d:g} mm, {v:g} mm/s: {s}")) if progress else None
+                r = run_press(d, v, params, fid, seed, path, sp, should_stop, checkpoint_dir, threads, cache_dir)
+            holes.append(json.loads(read_group(path, "measurement")["json"]))
+            results.append({"depth_mm": d, "speed_mm_s": v, "h5": str(path), **r})
+            k += 1
+    anova = two_way_anova(results) if len(depths) > 1 and len(speeds) > 1 else None
+    png = out_dir / "press_grid_profiles.png"
+    plot_hole_profiles(holes, png, title=f"fidelity {fid.name}: simulated vs measured hole profiles")
+    summary = {"results": results, "anova": anova, "png": str(png), "wall_time_s": time.perf_counter() - t0}
+    (out_dir / "press_grid.json").write_text(json.dumps(to_jsonable(summary), indent=2))
+    return to_jsonable(summary)
+
+
+def _cancel():
+    from worker.tasks import Cancelled
+    return Cancelled()
+
+
+def run_press_job(spec: dict, job_dir: Path, progress, should_stop, *, checkpoint_dir: Path = None) -> dict:
+    """Service runner of the ``press`` kind (spec: depth_mm, speed_mm_s, params, fidelity, seed)."""
+    try:
+        return run_press(float(spec["depth_mm"]), float(spec["speed_mm_s"]), spec.get("params", "xia2025"),
+                         spec.get("fidelity", "standard"), int(spec.get("seed", 0)), Path(job_dir) / "press.h5",
+                         progress=progress, should_stop=should_stop, checkpoint_dir=checkpoint_dir,
+                         threads=int(spec.get("threads", 1)))
+    except Stopped:
+        raise _cancel() from None
+
+
+def run_press_grid_job(spec: dict, job_dir: Path, progress, should_stop, *, checkpoint_dir: Path = None) -> dict:
+    """Service runner of the ``press-grid`` kind; finished runs are kept in ``checkpoint_dir``."""
+    work = Path(checkpoint_dir) / "grid" if checkpoint_dir else Path(job_dir)
+    try:
+        s = run_press_grid(spec.get("params", "xia2025"), spec.get("fidelity", "standard"),
+                           int(spec.get("seed", 0)), work, progress=progress, should_stop=should_stop,
+                           threads=int(spec.get("threads", 1)),
+                           depths_mm=spec.get("depths_mm", GRID_DEPTHS_MM),
+                           speeds_mm_s=spec.get("speeds_mm_s", GRID_SPEEDS_MM_S))
+    except Stopped:
+        raise _cancel() from None
+    if work != Path(job_dir):
+        import shutil
+        for f in work.iterdir():
+            if f.is_file():
+                shutil.copy2(f, Path(job_dir) / f.name)
+        s = json.loads(json.dumps(s).replace(str(work), str(job_dir)))
+    return s

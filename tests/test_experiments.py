@@ -1,0 +1,187 @@
+"""Virtual experiments at the quick fidelity: funnel repose test and pressed hole
+(Xia et al. 2025, Agronomy 15:971).  Each quick run takes well under a minute on one core."""
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dem.experiments.angle_of_repose import AOR_FIELDS, run_aor, run_aor_job
+from dem.experiments.fidelity import PRESETS, get_fidelity
+from dem.experiments.pressing import PRESS_FIELDS, cell_walls, run_press, run_press_grid
+from dem.io import read_group, read_series
+from service.cli import main as cli
+
+
+def _cli_json(capsys, argv):
+    capsys.readouterr()
+    assert cli(argv) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+# ----------------------------------------------------------------------------- input errors
+@pytest.mark.parametrize("argv, field", [
+    (["press", "--depth-mm", "-1", "--speed-mm-s", "6", "--fidelity", "quick"], "depth_mm"),
+    (["press", "--depth-mm", "30", "--speed-mm-s", "6", "--fidelity", "quick"], "depth_mm"),
+    (["press", "--depth-mm", "50", "--speed-mm-s", "6", "--fidelity", "standard"], "depth_mm"),
+    (["press", "--depth-mm", "5", "--speed-mm-s", "0", "--fidelity", "quick"], "speed_mm_s"),
+    (["aor", "--params", "no-such-set", "--fidelity", "quick"], "params"),
+    (["aor", "--fidelity", "ultra"], "fidelity"),
+    (["aor", "--params", "cui", "--fidelity", "quick"], "hertz_mindlin_bonding"),
+])
+def test_bad_input_names_the_field(capsys, argv, field):
+    assert cli(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err
+    assert "allowed" in err or "known" in err or "implement" in err
+
+
+def test_bad_parameter_files(tmp_path, capsys):
+    bad_e = tmp_path / "e.json"
+    bad_e.write_text(json.dumps({"factors": {"C": 1.5}}))
+    zero_e = tmp_path / "z.json"
+    zero_e.write_text(json.dumps({"factors": {"F": 0.0}}))
+    junk = tmp_path / "junk.json"
+    junk.write_text("not json")
+    for path, words in ((bad_e, ("factors.C", "(0, 1]")), (zero_e, ("factors.F", "(0, 1]")),
+                        (junk, ("not a parameter set",))):
+        assert cli(["press", "--depth-mm", "3", "--speed-mm-s", "6", "--fidelity", "quick",
+                    "--params", str(path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and all(w in err for w in words), err
+    assert cli(["measure", str(junk)]) == 2
+    assert "not an HDF5 result file" in capsys.readouterr().err
+
+
+def test_presets_are_documented():
+    for name, f in PRESETS.items():
+        assert f.cost and f.changes and f.aor.size_scale >= 1 and f.press.press_speedup >= 1
+    assert get_fidelity("paper").aor.n_particles == 90_000
+    assert get_fidelity("paper").press.press_speedup == 1.0
+    with pytest.raises(ValueError, match="fidelity"):
+        get_fidelity("ultra")
+
+
+def test_cell_is_a_truncated_pyramid():
+    p = get_fidelity("standard").press
+    walls = cell_walls(p)
+    assert len(walls) == 5
+    # each corner of the top and bottom squares lies on (or inside) every wall
+    for z, half in ((0.0, p.cell_bottom_m / 2), (p.cell_depth_m, p.cell_top_m / 2)):
+        for sx in (-1, 1):
+            for sy in (-1, 1):
+                x = np.array([sx * half, sy * half, z])
+                for w in walls:
+                    g = w.geometry()
+                    assert np.dot(x - g[:3], g[3:]) > -1e-12
+
+
+# ------------------------------------------------------------------------------- repose test
+@pytest.fixture(scope="module")
+def aor_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("aor") / "run.h5"
+    stages = []
+    r = run_aor("xia2025", "quick", 0, out, progress=lambda f, s: stages.append((f, s)), threads=1)
+    return out, r, stages
+
+
+def test_aor_pile_comes_to_rest_with_two_flanks(aor_run):
+    out, r, stages = aor_run
+    assert tuple(r) == AOR_FIELDS
+    details = json.loads(read_group(out, "summary")["details_json"])
+    assert details["at_rest"] and details["rms_speed_m_s"] < get_fidelity("quick").aor.rest_speed_m_s
+    assert r["sim_time_s"] < get_fidelity("quick").aor.max_sim_s
+    for key in ("angle_of_repose_deg", "left_deg", "right_deg"):
+        assert math.isfinite(r[key]) and 0 < r[key] < 90
+    m = json.loads(read_group(out, "measurement")["json"])
+    assert m["left_fit"]["n_points"] >= 3 and m["right_fit"]["n_points"] >= 3
+    assert len(m["view_angles_deg"]) == 8
+    assert r["particles"] == get_fidelity("quick").aor.n_particles
+    assert out.with_suffix(".png").stat().st_size > 1000 and out.with_suffix(".xdmf").exists()
+    e = read_series(out, "energy")
+    assert e["kinetic_energy_J"][-1] < 0.01 * e["kinetic_energy_J"].max()
+    assert stages and all(0 <= f <= 1 for f, _ in stages)
+
+
+def test_aor_is_remeasured_from_the_file(aor_run, capsys, tmp_path):
+    out, r, _ = aor_run
+    m = _cli_json(capsys, ["measure", str(out), "--json", "--png", str(tmp_path / "m.png")])
+    assert m["angle_of_repose_deg"] == pytest.approx(r["angle_of_repose_deg"], abs=1e-9)
+    assert m["left_deg"] == pytest.approx(r["left_deg"], abs=1e-9)
+    assert (tmp_path / "m.png").exists()
+
+
+def test_aor_job_stops_on_request(tmp_path):
+    from worker.tasks import Cancelled
+    ck = tmp_path / "ck"
+    ck.mkdir()
+    with pytest.raises(Cancelled):
+        run_aor_job({"params": "xia2025", "fidelity": "quick", "seed": 0}, tmp_path, lambda f, s: None,
+                    lambda: True, checkpoint_dir=ck)
+    assert (ck / "aor_checkpoint.h5").exists()
+
+
+# ----------------------------------------------------------------------------- pressed hole
+@pytest.fixture(scope="module")
+def press_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("press")
+    cache = d / "cache"
+    runs = {}
+    for depth in (2.0, 5.0):
+        out = d / f"press_{depth:g}.h5"
+        runs[depth] = (out, run_press(depth, 6.0, "xia2025", "quick", 0, out, threads=1, cache_dir=cache))
+    return runs, cache
+
+
+def test_press_fields_and_force_curve(press_runs):
+    runs, cache = press_runs
+    out, r = runs[5.0]
+    assert tuple(r) == PRESS_FIELDS
+    assert len(r["sample_x_mm"]) == len(r["sample_depth_mm"]) == 5      # m = 5 at 5 mm
+    assert r["measured_mean_depth_mm"] == pytest.approx(2.365)          # Table 2: 5 mm, 6 mm/s
+    assert r["deviation_mm"] == pytest.approx(r["mean_depth_mm"] - 2.365)
+    head = read_series(out, "head")
+    assert head["time_s"].size > 100
+    assert r["max_force_N"] > 0 and r["max_force_N"] == pytest.approx(head["force_N"][:, 2].max())
+    deepest = np.argmax(head["tip_depth_mm"])
+    assert head["tip_depth_mm"][deepest] == pytest.approx(5.0, abs=0.05)
+    assert head["force_N"][deepest, 2] > 0
+    assert head["tip_depth_mm"][-1] < 0                                 # back above the surface
+    details = json.loads(read_group(out, "summary")["details_json"])
+    assert details["at_rest"] and out.with_name(out.stem + "_force.png").exists()
+
+
+def test_press_reuses_the_settled_bed(press_runs):
+    runs, cache = press_runs
+    beds = list((cache / "beds").glob("bed_quick_*.h5"))
+    assert len(beds) == 1
+    d2 = json.loads(read_group(runs[2.0][0], "summary")["details_json"])
+    d5 = json.loads(read_group(runs[5.0][0], "summary")["details_json"])
+    assert d2["bed_checkpoint"] == d5["bed_checkpoint"] == str(beds[0])
+    assert d2["bed"] == d5["bed"]
+
+
+def test_hole_centre_depth_grows_with_pressing_depth(press_runs):
+    runs, _ = press_runs
+    c2, c5 = runs[2.0][1]["centre_depth_mm"], runs[5.0][1]["centre_depth_mm"]
+    assert 0 < c2 < c5
+    assert runs[2.0][1]["mean_depth_mm"] < runs[5.0][1]["mean_depth_mm"]
+
+
+def test_press_is_remeasured_from_the_file(press_runs, capsys, tmp_path):
+    out, r = press_runs[0][5.0]
+    m = _cli_json(capsys, ["measure", str(out), "--json", "--png", str(tmp_path / "p.png")])
+    assert m["mean_depth_mm"] == pytest.approx(r["mean_depth_mm"], abs=1e-9)
+    assert m["sample_depth_mm"] == pytest.approx(r["sample_depth_mm"], abs=1e-9)
+
+
+@pytest.mark.slow
+def test_press_grid_quick(tmp_path):
+    s = run_press_grid("xia2025", "quick", 0, tmp_path / "grid", cache_dir=tmp_path / "cache",
+                       depths_mm=(2.0, 4.0), speeds_mm_s=(4.0, 8.0))
+    assert len(s["results"]) == 4 and set(s["anova"]["sources"]) >= {"speed_mm_s", "depth_mm"}
+    again = run_press_grid("xia2025", "quick", 0, tmp_path / "grid", cache_dir=tmp_path / "cache",
+                           depths_mm=(2.0, 4.0), speeds_mm_s=(4.0, 8.0))
+    assert [x["mean_depth_mm"] for x in again["results"]] == [x["mean_depth_mm"] for x in s["results"]]
