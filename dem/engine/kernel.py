@@ -287,7 +287,7 @@ def revolution_distance(px, py, pz, g, off):
 def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    nl_start, nl_nbr, hist, touch,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
-                   tri, tri_wall, mc_start, mc_tri,
+                   tri, tri_wall, mc_start, mc_tri, wall_mask,
                    E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
                    dt, chunks, fbuf, tbuf, wbuf, err, step):
     """All contact forces and torques at the current positions.
@@ -311,7 +311,12 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
             ri = radius[i]
             k = mc_start[i]                 # this particle's candidate triangles, grouped by wall
             kend = mc_start[i + 1]
+            mask = wall_mask[i]
+            if mask == 0:
+                continue
             for w in range(nwall):
+                if not (mask >> w) & 1:
+                    continue
                 kind = wall_kind[w]
                 if kind == PLANE:
                     g = wall_geom[w]

@@ -13,7 +13,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .kernel import HIST
+from ..geometry.walls import PLANE, REVOLUTION
+from .kernel import HIST, revolution_distance
 
 
 @njit(cache=True)
@@ -138,6 +139,41 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
                         hist[k, c] *= sign
                     break
     return counts, nbr, hist, touch
+
+
+@njit(parallel=True, cache=True)
+def build_wall_mask(pos, radius, skin, wall_kind, wall_geom, wall_off, wall_hist):
+    """Bit w of mask[i] is set if analytic wall w lies within r_i + skin of particle i.
+
+    Meshes have their own candidate lists and are always set.  History of a wall
+    out of reach is cleared (the contact cannot still be open).  With more than
+    63 walls every bit is set."""
+    n = pos.shape[0]
+    nwall = wall_kind.shape[0]
+    mask = np.zeros(n, dtype=np.int64)
+    if nwall > 63:
+        mask[:] = -1
+        return mask
+    for i in prange(n):
+        m = 0
+        reach = radius[i] + skin
+        for w in range(nwall):
+            kind = wall_kind[w]
+            if kind == PLANE:
+                g = wall_geom[w]
+                dist = ((pos[i, 0] - g[0] - wall_off[w, 0]) * g[3] + (pos[i, 1] - g[1] - wall_off[w, 1]) * g[4]
+                        + (pos[i, 2] - g[2] - wall_off[w, 2]) * g[5])
+            elif kind == REVOLUTION:
+                dist, nx, ny, nz = revolution_distance(pos[i, 0], pos[i, 1], pos[i, 2], wall_geom[w], wall_off[w])
+            else:
+                dist = 0.0
+            if dist < reach:
+                m |= 1 << w
+            else:
+                for c in range(HIST):
+                    wall_hist[i, w, c] = 0.0
+        mask[i] = m
+    return mask
 
 
 @njit(parallel=True, cache=True)

@@ -24,7 +24,8 @@ from ..particles import ClumpTemplate
 from .integrator import (drift_clumps, finish_and_start, kick_clumps, members_max_displacement, rotation_matrix,
                          start_step)
 from .kernel import (ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces)
-from .neighbours import balanced_chunks, build_mesh_candidates, build_pair_list, spatial_order
+from .neighbours import (balanced_chunks, build_mesh_candidates, build_pair_list, build_wall_mask,
+                         spatial_order)
 
 
 class SimulationError(RuntimeError):
@@ -62,7 +63,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             nl_start, nl_nbr, hist, touch, pos_build, skin,
             wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist,
             motion_t, motion_v, motion_n, wall_off_build,
-            tri, tri_wall, mc_start, mc_tri,
+            tri, tri_wall, mc_start, mc_tri, wall_mask,
             body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
             member_start, member_idx, member_offset,
             E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
@@ -78,7 +79,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
     the next force pass."""
     h = 0.5 * dt
     has_clumps = body_pos.shape[0] > 0
-    moving = tri.shape[0] > 0          # meshes need the lists rebuilt when they move
+    moving = wall_kind.shape[0] > 0    # moving walls and meshes: lists are rebuilt when they move
     if not drifted:
         disp = start_step(pos, vel, omega, fbuf[0], tbuf[0], mass, inertia, clump, gx, gy, gz, h, dt,
                           pos_build, err, step0)
@@ -97,7 +98,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
         step = step0 + s + 1
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
-                       tri, tri_wall, mc_start, mc_tri, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
                        dt, chunks, fbuf, tbuf, wbuf, err, step)
         more = s + 1 < nsteps
         disp = finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
@@ -395,6 +396,8 @@ class Simulation:
         tri_off = wa["wall_off"][wa["tri_wall"]] if wa["tri"].shape[0] else np.zeros((0, 3))
         self._mc = build_mesh_candidates(self.a["pos"], self.a["radius"], skin, wa["tri"],
                                          np.ascontiguousarray(tri_off))
+        self._wall_mask = build_wall_mask(self.a["pos"], self.a["radius"], skin, wa["wall_kind"], wa["wall_geom"],
+                                          wa["wall_off"], self._wall_hist)
         self._pos_build = self.a["pos"].copy()
         self._chunks = balanced_chunks(self._nl[0], self.threads)
         self._lists_valid = True
@@ -436,7 +439,7 @@ class Simulation:
                 self._nl[0], self._nl[1], self._nl[2], self._nl[3], self._pos_build, self.skin,
                 wa["wall_kind"], wa["wall_geom"], wa["wall_mat"], wa["wall_off"], wa["wall_vel"], wa["wall_ref0"],
                 wa["wall_ref"], self._wall_hist, wa["motion_t"], wa["motion_v"], wa["motion_n"],
-                wa["wall_off_build"], wa["tri"], wa["tri_wall"], self._mc[0], self._mc[1],
+                wa["wall_off_build"], wa["tri"], wa["tri_wall"], self._mc[0], self._mc[1], self._wall_mask,
                 a["body_pos"], a["body_vel"], a["body_angmom"], a["body_quat"], a["body_omega"], a["body_mass"],
                 a["body_inertia"], a["member_start"], a["member_idx"], a["member_offset"],
                 p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["roll_model"],
@@ -450,7 +453,7 @@ class Simulation:
         compute_forces(a["pos"], a["vel"], a["omega"], a["radius"], a["mass"], a["inertia"], a["material"],
                        self._nl[0], self._nl[1], self._nl[2], self._nl[3], wa["wall_kind"], wa["wall_geom"], wa["wall_mat"],
                        wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
-                       self._mc[0], self._mc[1], p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"],
+                       self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"],
                        p["gamma"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err, self.step)
         for t in range(1, fb.shape[0]):
             fb[0] += fb[t]
@@ -586,7 +589,7 @@ class Simulation:
         state = {k: v for k, v in self.a.items()}
         state.update(force=self.force, torque=self.torque, wall_force=self.wall_force, wall_hist=self._wall_hist,
                      nl_start=self._nl[0], nl_nbr=self._nl[1], nl_hist=self._nl[2], nl_touch=self._nl[3], pos_build=self._pos_build,
-                     mc_start=self._mc[0], mc_tri=self._mc[1], chunks=self._chunks,
+                     mc_start=self._mc[0], mc_tri=self._mc[1], wall_mask=self._wall_mask, chunks=self._chunks,
                      wall_off_build=self._wall_arrays["wall_off_build"])
         scalars = {"next_id": self._next_id, "time": self.time, "step": self.step, "dt": self.dt, "skin": self.skin,
                    "threads": self.threads, "lists_valid": int(self._lists_valid), "rebuilds": self.rebuilds,
@@ -610,6 +613,7 @@ class Simulation:
         self._nl = (state["nl_start"].copy(), state["nl_nbr"].copy(), state["nl_hist"].copy(),
                     state["nl_touch"].copy())
         self._mc = (state["mc_start"].copy(), state["mc_tri"].copy())
+        self._wall_mask = state["wall_mask"].copy()
         self._pos_build = state["pos_build"].copy()
         self._chunks = state["chunks"].copy()
         self._lists_valid = bool(scalars["lists_valid"])
