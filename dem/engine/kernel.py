@@ -304,10 +304,34 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         F[:, :] = 0.0
         TQ[:, :] = 0.0
         WF[:, :] = 0.0
-        for i in range(chunks[t], chunks[t + 1]):
+        # pass 1 (branch-free): the list entries that touch now or touched last step
+        lo = chunks[t]
+        hi = chunks[t + 1]
+        base = nl_start[lo]
+        cand_k = np.empty(nl_start[hi] - base, dtype=np.int64)
+        cand_i = np.empty(nl_start[hi] - base, dtype=np.int64)
+        nc = 0
+        for i in range(lo, hi):
+            xi = pos[i, 0]
+            yi = pos[i, 1]
+            zi = pos[i, 2]
+            ri = radius[i]
             for k in range(nl_start[i], nl_start[i + 1]):
-                pair_contact(i, nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                             E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step)
+                j = nl_nbr[k]
+                dx = xi - pos[j, 0]
+                dy = yi - pos[j, 1]
+                dz = zi - pos[j, 2]
+                rs = ri + radius[j]
+                cand_k[nc] = k
+                cand_i[nc] = i
+                nc += (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
+        # pass 2: contact forces of those pairs
+        for c in range(nc):
+            k = cand_k[c]
+            pair_contact(cand_i[c], nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
+                         E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step)
+        # walls and meshes
+        for i in range(lo, hi):
             ri = radius[i]
             k = mc_start[i]                 # this particle's candidate triangles, grouped by wall
             kend = mc_start[i + 1]
