@@ -154,6 +154,8 @@ class InteractionTable:
                 out["gamma"][i, j] = it.surface_energy
                 out["roll_damp"][i, j] = it.rolling_damping
                 out["roll_model"][i, j] = ROLLING_MODELS[it.rolling_model] if it.rolling_friction > 0 else 0
+        # sqrt(S_t / S_n) = sqrt(4 G* / E*): the kernel's tangential stiffness and damping
+        out["tangential_ratio"] = np.sqrt(4.0 * out["G_star"] / out["E_star"])
         out["density"] = np.array([mt.density for mt in self.materials])
         out["shear_modulus"] = np.array([mt.shear_modulus for mt in self.materials])
         out["poisson_ratio"] = np.array([mt.poisson_ratio for mt in self.materials])

@@ -57,16 +57,15 @@ def mindlin_tangential(sx, sy, sz, vtx, vty, vtz, nx, ny, nz, dt, kt, gamma_t, f
     fx = -kt * sx
     fy = -kt * sy
     fz = -kt * sz
-    f_spring = kt * math.sqrt(sx * sx + sy * sy + sz * sz)
-    if f_spring > force_limit:
-        if f_spring > 0.0:
-            ratio = force_limit / f_spring
-            fx *= ratio
-            fy *= ratio
-            fz *= ratio
-            sx = -fx / kt
-            sy = -fy / kt
-            sz = -fz / kt
+    f2 = kt * kt * (sx * sx + sy * sy + sz * sz)
+    if f2 > force_limit * force_limit:       # squared test: no square root while sticking
+        ratio = force_limit / math.sqrt(f2)
+        fx *= ratio
+        fy *= ratio
+        fz *= ratio
+        sx *= ratio
+        sy *= ratio
+        sz *= ratio
     else:
         fx -= gamma_t * vtx
         fy -= gamma_t * vty

@@ -31,10 +31,8 @@ def cdt_torque(wx, wy, wz, nx, ny, nz, mu_r, fn, r_roll, i_red, dt):
     if wmag <= 0.0 or fn <= 0.0:
         return 0.0, 0.0, 0.0
     tmag = mu_r * fn * r_roll
-    if dt > 0.0:
-        cap = i_red * wmag / dt
-        if tmag > cap:
-            tmag = cap
+    if tmag * dt > i_red * wmag:             # cap I_r |w| / dt, tested without a division
+        tmag = i_red * wmag / dt
     s = -tmag / wmag
     return s * wx, s * wy, s * wz
 

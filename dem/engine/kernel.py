@@ -52,25 +52,26 @@ def _reset_wall(WH, i, w):
 
 
 @njit(cache=True, inline="always")
-def normal_law(delta, e_star, g_star, r_star, gamma, H, k):
+def normal_law(delta, e_star, r_star, gamma, H, k):
     """Normal elastic force, load for friction/rolling and stiffnesses.
 
     Hertz when ``gamma`` = 0, else JKR (see :mod:`dem.contact.jkr`); ``h`` is the
     contact's history row H[k] (stores the JKR contact radius as a warm start).
-    Returns (F_elastic, F_load, S_n, S_t, friction_base)."""
+    Returns (F_elastic, F_load, S_n, friction_base).  The tangential stiffness
+    is S_t = S_n 4G*/E* for both laws (S_n = 2E* a, S_t = 8G* a)."""
     if gamma > 0.0:
         a = jkr_contact_radius(delta, e_star, r_star, gamma, H[k, H_A])
         H[k, H_A] = a
         f_el = jkr_force(a, e_star, r_star, gamma)
         f_load = 4.0 * e_star * a * a * a / (3.0 * r_star)
-        return f_el, f_load, 2.0 * e_star * a, 8.0 * g_star * a, f_el + 2.0 * jkr_pull_off_force(r_star, gamma)
+        return f_el, f_load, 2.0 * e_star * a, f_el + 2.0 * jkr_pull_off_force(r_star, gamma)
     f_el, sn, a = hertz_normal(delta, e_star, r_star)
-    return f_el, f_el, sn, 8.0 * g_star * a, -1.0
+    return f_el, f_el, sn, -1.0
 
 
 @njit(cache=True, inline="always")
 def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                 E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step):
+                 E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step):
     """Forces between particles i and j (neighbour entry k), added to F and TQ."""
     dx = pos[i, 0] - pos[j, 0]
     dy = pos[i, 1] - pos[j, 1]
@@ -107,7 +108,8 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     ny = dy / d
     nz = dz / d
     m_star = mass[i] * mass[j] / (mass[i] + mass[j])
-    f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mj], r_star, gamma, hist, k)
+    f_el, f_load, sn, f_base = normal_law(delta, e_star, r_star, gamma, hist, k)
+    tr = TR[mi, mj]
 
     # relative velocity of the contact point (i relative to j)
     cri = ri - 0.5 * delta
@@ -124,11 +126,12 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     vtz = vrz - vn * nz
 
     beta = BETA[mi, mj]
-    fn = f_el - damping_coefficient(beta, sn, m_star) * vn
+    gamma_n = damping_coefficient(beta, sn, m_star)
+    fn = f_el - gamma_n * vn
     limit = MU[mi, mj] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
     sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-        hist[k, H_SX], hist[k, H_SY], hist[k, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, st,
-        damping_coefficient(beta, st, m_star), limit)
+        hist[k, H_SX], hist[k, H_SY], hist[k, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, sn * tr * tr,
+        gamma_n * tr, limit)
     hist[k, H_SX] = sx
     hist[k, H_SY] = sy
     hist[k, H_SZ] = sz
@@ -177,7 +180,7 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
 
 @njit(cache=True, inline="always")
 def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia, material,
-                 wall_mat, wall_vel, wall_ref, WH, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                 wall_mat, wall_vel, wall_ref, WH, E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
                  dt, F, TQ, WF):
     """Force of wall w on particle i; n points from the wall into the particle.
 
@@ -195,7 +198,8 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
     exploding = delta > MAX_OVERLAP_FRACTION * ri
     WH[i, w, H_FLAG] = 1.0
     m_star = mass[i]
-    f_el, f_load, sn, st, f_base = normal_law(delta, e_star, G[mi, mw], ri, gamma, WH[i], w)
+    f_el, f_load, sn, f_base = normal_law(delta, e_star, ri, gamma, WH[i], w)
+    tr = TR[mi, mw]
     cri = ri - delta
     wsx = cri * omega[i, 0]
     wsy = cri * omega[i, 1]
@@ -208,11 +212,12 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
     vty = vry - vn * ny
     vtz = vrz - vn * nz
     beta = BETA[mi, mw]
-    fn = f_el - damping_coefficient(beta, sn, m_star) * vn
+    gamma_n = damping_coefficient(beta, sn, m_star)
+    fn = f_el - gamma_n * vn
     limit = MU[mi, mw] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
     sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-        WH[i, w, H_SX], WH[i, w, H_SY], WH[i, w, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, st,
-        damping_coefficient(beta, st, m_star), limit)
+        WH[i, w, H_SX], WH[i, w, H_SY], WH[i, w, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, sn * tr * tr,
+        gamma_n * tr, limit)
     WH[i, w, H_SX] = sx
     WH[i, w, H_SY] = sy
     WH[i, w, H_SZ] = sz
@@ -288,7 +293,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    nl_start, nl_nbr, hist, touch,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
-                   E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                   E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
                    dt, chunks, fbuf, tbuf, wbuf, err, step):
     """All contact forces and torques at the current positions.
 
@@ -329,7 +334,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         for c in range(nc):
             k = cand_k[c]
             pair_contact(cand_i[c], nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                         E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step)
+                         E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step)
         # walls and meshes
         for i in range(lo, hi):
             ri = radius[i]
@@ -390,7 +395,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 # particle far less than ri), so the history flag is read only there
                 if (dist < ri or (dist < 2.0 * ri and wall_hist[i, w, H_FLAG] != 0.0)) and dist > -ri:
                     if wall_contact(i, w, ri - dist, nx, ny, nz, pos, vel, omega, radius, mass, inertia,
-                                    material, wall_mat, wall_vel, wall_ref, wall_hist, E, G, BETA, MU, MUR, GAM,
+                                    material, wall_mat, wall_vel, wall_ref, wall_hist, E, TR, BETA, MU, MUR, GAM,
                                     RMODEL, RDAMP, dt, F, TQ, WF) and err[0] == ERR_NONE:
                         err[0] = ERR_OVERLAP
                         err[1] = step

@@ -66,7 +66,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             tri, tri_wall, mc_start, mc_tri, wall_mask,
             body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
             member_start, member_idx, member_offset,
-            E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+            E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
             chunks, fbuf, tbuf, wbuf, err):
     """Run up to ``nsteps`` velocity-Verlet steps, two parallel passes each:
     forces (pairs, walls, meshes), then one fused pass that finishes this step
@@ -98,7 +98,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
         step = step0 + s + 1
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
-                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, G, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
                        dt, chunks, fbuf, tbuf, wbuf, err, step)
         more = s + 1 < nsteps
         disp = finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
@@ -442,7 +442,7 @@ class Simulation:
                 wa["wall_off_build"], wa["tri"], wa["tri_wall"], self._mc[0], self._mc[1], self._wall_mask,
                 a["body_pos"], a["body_vel"], a["body_angmom"], a["body_quat"], a["body_omega"], a["body_mass"],
                 a["body_inertia"], a["member_start"], a["member_idx"], a["member_offset"],
-                p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["roll_model"],
+                p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["roll_model"],
                 p["roll_damp"])
 
     def _initial_forces(self):
@@ -453,7 +453,7 @@ class Simulation:
         compute_forces(a["pos"], a["vel"], a["omega"], a["radius"], a["mass"], a["inertia"], a["material"],
                        self._nl[0], self._nl[1], self._nl[2], self._nl[3], wa["wall_kind"], wa["wall_geom"], wa["wall_mat"],
                        wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
-                       self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["G_star"], p["beta"], p["mu"], p["mu_roll"],
+                       self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"],
                        p["gamma"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err, self.step)
         for t in range(1, fb.shape[0]):
             fb[0] += fb[t]
