@@ -313,8 +313,8 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         lo = chunks[t]
         hi = chunks[t + 1]
         base = nl_start[lo]
-        cand_k = np.empty(nl_start[hi] - base, dtype=np.int64)
-        cand_i = np.empty(nl_start[hi] - base, dtype=np.int64)
+        cand_k = np.empty(nl_start[hi] - base, dtype=np.int32)
+        cand_i = np.empty(nl_start[hi] - base, dtype=np.int32)
         nc = 0
         for i in range(lo, hi):
             xi = pos[i, 0]

@@ -110,12 +110,12 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
         rmax = max(rmax, radius[i])
     lo, cell_size, dims, cell_start, cell_items = bin_particles(pos, 2.0 * rmax + skin, 4 * n + 64)
     counts = np.zeros(n + 1, dtype=np.int64)
-    empty = np.empty(0, dtype=np.int64)
+    empty = np.empty(0, dtype=np.int32)
     for i in prange(n):
         counts[i + 1] = _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, empty, 0)
     for i in range(n):
         counts[i + 1] += counts[i]
-    nbr = np.empty(counts[n], dtype=np.int64)
+    nbr = np.empty(counts[n], dtype=np.int32)
     hist = np.zeros((counts[n], HIST))
     touch = np.zeros(counts[n], dtype=np.uint8)
     for i in prange(n):
@@ -253,13 +253,25 @@ def max_displacement(pos, pos_at_build, vel, dt):
 
 
 def spatial_order(pos: np.ndarray, cell_size: float) -> np.ndarray:
-    """Permutation that sorts particles by cell (z, then y, then x) for cache locality."""
+    """Permutation that sorts particles along a Morton (Z-order) curve of cells,
+    so that neighbours in every direction lie close in memory."""
     if pos.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
-    c = np.floor((pos - pos.min(axis=0)) / cell_size).astype(np.int64)
-    dims = c.max(axis=0) + 1
-    key = (c[:, 2] * dims[1] + c[:, 1]) * dims[0] + c[:, 0]
+    c = np.floor((pos - pos.min(axis=0)) / cell_size).astype(np.uint64)
+    c = np.minimum(c, np.uint64((1 << 21) - 1))
+    key = _spread_bits(c[:, 0]) | (_spread_bits(c[:, 1]) << np.uint64(1)) | (_spread_bits(c[:, 2]) << np.uint64(2))
     return np.argsort(key, kind="stable")
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """Insert two zero bits between each of the low 21 bits of v (Morton encoding)."""
+    v = v & np.uint64(0x1FFFFF)
+    v = (v | (v << np.uint64(32))) & np.uint64(0x1F00000000FFFF)
+    v = (v | (v << np.uint64(16))) & np.uint64(0x1F0000FF0000FF)
+    v = (v | (v << np.uint64(8))) & np.uint64(0x100F00F00F00F00F)
+    v = (v | (v << np.uint64(4))) & np.uint64(0x10C30C30C30C30C3)
+    v = (v | (v << np.uint64(2))) & np.uint64(0x1249249249249249)
+    return v
 
 
 def balanced_chunks(nl_start: np.ndarray, n_chunks: int) -> np.ndarray:

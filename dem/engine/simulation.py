@@ -32,6 +32,10 @@ class SimulationError(RuntimeError):
     """A fault that stopped the run (NaN, exploding overlap, unsafe time step)."""
 
 
+#: particle-wall contact history is kept in single precision (it is stored for
+#: every particle and wall; 1e-7 relative precision is far below the physics)
+WALL_HIST_DTYPE = np.float32
+
 #: a user-given time step may be at most this fraction of the Rayleigh time
 MAX_DT_FRACTION = 0.5
 
@@ -180,7 +184,7 @@ class Simulation:
         self.torque = np.zeros((0, 3))
         self._lists_valid = False
         self._forces_valid = False
-        self._wall_hist = np.zeros((0, 0, HIST))
+        self._wall_hist = np.zeros((0, 0, HIST), dtype=WALL_HIST_DTYPE)
         self.wall_force = np.zeros((0, 6))
         self.rebuilds = 0
         self.compute_seconds = 0.0
@@ -208,7 +212,7 @@ class Simulation:
         self._wall_arrays = None
         self._lists_valid = False
         old = self._wall_hist
-        self._wall_hist = np.zeros((self.n, len(self.walls), HIST))
+        self._wall_hist = np.zeros((self.n, len(self.walls), HIST), dtype=WALL_HIST_DTYPE)
         self._wall_hist[:, : old.shape[1]] = old[: self.n]
         return len(self.walls) - 1
 
@@ -221,7 +225,7 @@ class Simulation:
             self.a[k] = np.ascontiguousarray(np.concatenate([self.a[k], fields[k]]))
         self.force = np.concatenate([self.force, np.zeros((n_new, 3))])
         self.torque = np.concatenate([self.torque, np.zeros((n_new, 3))])
-        self._wall_hist = np.concatenate([self._wall_hist, np.zeros((n_new, len(self.walls), HIST))])
+        self._wall_hist = np.concatenate([self._wall_hist, np.zeros((n_new, len(self.walls), HIST), dtype=WALL_HIST_DTYPE)])
         self._lists_valid = False
         self._check_dt()
 
@@ -382,7 +386,7 @@ class Simulation:
         old = getattr(self, "_nl", None)
         n_old = 0 if old is None else old[0].size - 1
         if old is None:
-            old = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros((0, HIST)),
+            old = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32), np.zeros((0, HIST)),
                    np.zeros(0, dtype=np.uint8))
         old_index = np.arange(self.n, dtype=np.int64)
         old_index[n_old:] = -1
