@@ -15,36 +15,6 @@ import numpy as np
 from numba import njit, prange
 
 
-@njit(parallel=True, cache=True)
-def kick_spheres(vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h):
-    for i in prange(vel.shape[0]):
-        if clump[i] >= 0:
-            continue
-        a = h / mass[i]
-        b = h / inertia[i]
-        vel[i, 0] += a * force[i, 0] + h * gx
-        vel[i, 1] += a * force[i, 1] + h * gy
-        vel[i, 2] += a * force[i, 2] + h * gz
-        omega[i, 0] += b * torque[i, 0]
-        omega[i, 1] += b * torque[i, 1]
-        omega[i, 2] += b * torque[i, 2]
-
-
-@njit(parallel=True, cache=True)
-def drift_spheres(pos, vel, clump, dt, err, step):
-    for i in prange(pos.shape[0]):
-        if clump[i] >= 0:
-            continue
-        pos[i, 0] += dt * vel[i, 0]
-        pos[i, 1] += dt * vel[i, 1]
-        pos[i, 2] += dt * vel[i, 2]
-        if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
-            if err[0] == 0:
-                err[0] = 1
-                err[1] = step
-                err[2] = i
-
-
 @njit(cache=True)
 def rotation_matrix(q, R):
     """R(q) for the unit quaternion q = (w, x, y, z)."""
@@ -154,6 +124,35 @@ def drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_in
                        pos, vel, omega, True)
 
 
+@njit(cache=True, inline="always")
+def _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h):
+    """v += h (F/m + g), omega += h T / I for particle i."""
+    a = h / mass[i]
+    b = h / inertia[i]
+    for c in range(3):
+        vel[i, c] += a * force[i, c]
+        omega[i, c] += b * torque[i, c]
+    vel[i, 0] += h * gx
+    vel[i, 1] += h * gy
+    vel[i, 2] += h * gz
+
+
+@njit(cache=True, inline="always")
+def _drift(i, pos, vel, pos_build, dt, err, step):
+    """x += dt v for particle i; flags a non-finite position; returns |x - x_build|^2."""
+    d2 = 0.0
+    for c in range(3):
+        pos[i, c] += dt * vel[i, c]
+        dd = pos[i, c] - pos_build[i, c]
+        d2 += dd * dd
+    if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
+        if err[0] == 0:
+            err[0] = 1
+            err[1] = step + 1
+            err[2] = i
+    return d2
+
+
 @njit(parallel=True, cache=True)
 def finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
                      start_next, pos_build, err, step):
@@ -168,44 +167,21 @@ def finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, 
     nthreads = fbuf.shape[0]
     nblocks = 64
     block_max = np.zeros(nblocks)
+    force = fbuf[0]
+    torque = tbuf[0]
     for b in prange(nblocks):
-        lo = b * n // nblocks
-        hi = (b + 1) * n // nblocks
         m = 0.0
-        for i in range(lo, hi):
+        for i in range(b * n // nblocks, (b + 1) * n // nblocks):
             for t in range(1, nthreads):
                 for c in range(3):
-                    fbuf[0, i, c] += fbuf[t, i, c]
-                    tbuf[0, i, c] += tbuf[t, i, c]
+                    force[i, c] += fbuf[t, i, c]
+                    torque[i, c] += tbuf[t, i, c]
             if clump[i] >= 0:
                 continue
-            a = h / mass[i]
-            bb = h / inertia[i]
-            for c in range(3):
-                vel[i, c] += a * fbuf[0, i, c]
-                omega[i, c] += bb * tbuf[0, i, c]
-            vel[i, 0] += h * gx
-            vel[i, 1] += h * gy
-            vel[i, 2] += h * gz
+            _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h)
             if start_next:
-                for c in range(3):
-                    vel[i, c] += a * fbuf[0, i, c]
-                    omega[i, c] += bb * tbuf[0, i, c]
-                vel[i, 0] += h * gx
-                vel[i, 1] += h * gy
-                vel[i, 2] += h * gz
-                d2 = 0.0
-                for c in range(3):
-                    pos[i, c] += dt * vel[i, c]
-                    dd = pos[i, c] - pos_build[i, c]
-                    d2 += dd * dd
-                if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
-                    if err[0] == 0:
-                        err[0] = 1
-                        err[1] = step + 1
-                        err[2] = i
-                if d2 > m:
-                    m = d2
+                _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h)
+                m = max(m, _drift(i, pos, vel, pos_build, dt, err, step))
         block_max[b] = m
     return math.sqrt(block_max.max())
 
@@ -218,32 +194,12 @@ def start_step(pos, vel, omega, force, torque, mass, inertia, clump, gx, gy, gz,
     nblocks = 64
     block_max = np.zeros(nblocks)
     for b in prange(nblocks):
-        lo = b * n // nblocks
-        hi = (b + 1) * n // nblocks
         m = 0.0
-        for i in range(lo, hi):
+        for i in range(b * n // nblocks, (b + 1) * n // nblocks):
             if clump[i] >= 0:
                 continue
-            a = h / mass[i]
-            bb = h / inertia[i]
-            for c in range(3):
-                vel[i, c] += a * force[i, c]
-                omega[i, c] += bb * torque[i, c]
-            vel[i, 0] += h * gx
-            vel[i, 1] += h * gy
-            vel[i, 2] += h * gz
-            d2 = 0.0
-            for c in range(3):
-                pos[i, c] += dt * vel[i, c]
-                dd = pos[i, c] - pos_build[i, c]
-                d2 += dd * dd
-            if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
-                if err[0] == 0:
-                    err[0] = 1
-                    err[1] = step + 1
-                    err[2] = i
-            if d2 > m:
-                m = d2
+            _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h)
+            m = max(m, _drift(i, pos, vel, pos_build, dt, err, step))
         block_max[b] = m
     return math.sqrt(block_max.max())
 

@@ -229,29 +229,6 @@ def build_mesh_candidates(pos, radius, skin, tri, tri_off):
     return counts, out
 
 
-@njit(parallel=True, cache=True)
-def max_displacement(pos, pos_at_build, vel, dt):
-    """Upper bound of any particle's displacement since the last build one step
-    from now: max |x - x_build| + |v| dt."""
-    n = pos.shape[0]
-    nchunk = 64
-    best = np.zeros(nchunk)
-    for c in prange(nchunk):
-        lo = c * n // nchunk
-        hi = (c + 1) * n // nchunk
-        m = 0.0
-        for i in range(lo, hi):
-            dx = pos[i, 0] - pos_at_build[i, 0]
-            dy = pos[i, 1] - pos_at_build[i, 1]
-            dz = pos[i, 2] - pos_at_build[i, 2]
-            v2 = vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] + vel[i, 2] * vel[i, 2]
-            d = math.sqrt(dx * dx + dy * dy + dz * dz) + math.sqrt(v2) * dt
-            if d > m:
-                m = d
-        best[c] = m
-    return best.max()
-
-
 def spatial_order(pos: np.ndarray, cell_size: float) -> np.ndarray:
     """Permutation that sorts particles along a Morton (Z-order) curve of cells,
     so that neighbours in every direction lie close in memory."""
