@@ -119,6 +119,17 @@ def validate_press_input(depth_mm, speed_mm_s, fid):
         raise ValueError(f"speed_mm_s = {speed_mm_s!r} is outside the allowed range (0, 100] mm/s")
 
 
+BED_FIELDS = ("size_scale", "cell_top_m", "cell_bottom_m", "cell_depth_m", "fill_fraction", "rest_speed_m_s",
+              "settle_max_s")
+
+
+def bed_key(fid, sim_ps, seed) -> str:
+    """Cache key of a settled bed: the preset's bed fields, the simulated set and the seed
+    (not the head or press settings, so e.g. another press speed-up reuses the bed)."""
+    bed = {k: getattr(fid.press, k) for k in BED_FIELDS}
+    return cache_key("bed-v1", bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed))
+
+
 def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=None, threads: int = 1,
                 progress=None, should_stop=None) -> tuple[Path, dict]:
     """The settled bed for (preset, parameter set, seed): build it once, then reuse the cached
@@ -126,7 +137,7 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
     fid = get_fidelity(fidelity)
     p = fid.press
     ps, sim_ps = scaled_parameters(params, p.size_scale, fid.cohesion_scaling)
-    key = cache_key("bed-v1", fid.press, fid.cohesion_scaling, sim_ps.to_dict(), int(seed))
+    key = bed_key(fid, sim_ps, seed)
     beds = Path(cache_dir or default_cache_dir()) / "beds"
     path = beds / f"bed_{fid.name}_{key}.h5"
     if path.exists():
