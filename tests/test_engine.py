@@ -158,19 +158,20 @@ def test_spatial_sorting_keeps_contact_history():
     # reordering particles at every list build must not change the physics
     # beyond summation order: compare with a run that never sorts.  Random
     # velocities make pairs swap order while in contact (their springs must
-    # be negated; without that the runs differ by ~5e-5 m).
+    # be negated; without that the runs differ by ~2e-5 m after 0.02 s, with
+    # it by ~1e-10 m: rounding, amplified by the chaos of the flow).
     def make(sort_every):
         sim = drop_sim(surface_energy=0.4, n=200, seed=2)
         sim.a["vel"][:] = np.random.default_rng(5).normal(0, 0.15, (sim.n, 3))
         sim.sort_every = sort_every
         return sim
     a, b = make(1), make(0)
-    a.run(duration=0.03)
-    b.run(duration=0.03)
+    a.run(duration=0.02)
+    b.run(duration=0.02)
     pa = a.a["pos"][np.argsort(a.a["id"])]
     pb = b.a["pos"][np.argsort(b.a["id"])]
     assert a.rebuilds > 20
-    np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-8)
     assert not np.array_equal(a.a["id"], np.arange(a.n))      # it did reorder
 
 

@@ -70,6 +70,41 @@ def normal_law(delta, e_star, r_star, gamma, H, k):
 
 
 @njit(cache=True, inline="always")
+def contact_law(delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, e_star, tr, beta, mu, mu_r, gamma, rmodel, rdamp,
+                r_star, m_star, i_red, dt, H, k):
+    """The contact law of one contact, the same for pairs and walls.
+
+    Inputs: overlap, unit normal (towards this body), relative velocity of the
+    contact point and relative spin, the pair's constants, and the history row
+    H[k] (shear spring, rolling spring, JKR contact radius), updated in place.
+    Returns the force on this body (fx, fy, fz), its tangential part
+    (ftx, fty, ftz) and the rolling torque on this body (rx, ry, rz)."""
+    f_el, f_load, sn, f_base = normal_law(delta, e_star, r_star, gamma, H, k)
+    vn = vrx * nx + vry * ny + vrz * nz
+    vtx = vrx - vn * nx
+    vty = vry - vn * ny
+    vtz = vrz - vn * nz
+    gamma_n = damping_coefficient(beta, sn, m_star)
+    fn = f_el - gamma_n * vn
+    limit = mu * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
+    sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
+        H[k, H_SX], H[k, H_SY], H[k, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, sn * tr * tr, gamma_n * tr, limit)
+    H[k, H_SX] = sx
+    H[k, H_SY] = sy
+    H[k, H_SZ] = sz
+    rx = ry = rz = 0.0
+    if rmodel == 1:
+        rx, ry, rz = cdt_torque(wx, wy, wz, nx, ny, nz, mu_r, f_load, r_star, i_red, dt)
+    elif rmodel == 2:
+        mx, my, mz, rx, ry, rz = epsd_torque(H[k, H_MX], H[k, H_MY], H[k, H_MZ], wx, wy, wz, nx, ny, nz,
+                                             mu_r, f_load, sn, r_star, i_red, rdamp, dt)
+        H[k, H_MX] = mx
+        H[k, H_MY] = my
+        H[k, H_MZ] = mz
+    return fn * nx + ftx, fn * ny + fty, fn * nz + ftz, ftx, fty, ftz, rx, ry, rz
+
+
+@njit(cache=True, inline="always")
 def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
                  E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step):
     """Forces between particles i and j (neighbour entry k), added to F and TQ."""
@@ -107,11 +142,7 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     nx = dx / d
     ny = dy / d
     nz = dz / d
-    m_star = mass[i] * mass[j] / (mass[i] + mass[j])
-    f_el, f_load, sn, f_base = normal_law(delta, e_star, r_star, gamma, hist, k)
-    tr = TR[mi, mj]
-
-    # relative velocity of the contact point (i relative to j)
+    # relative velocity of the contact point (i relative to j) and relative spin
     cri = ri - 0.5 * delta
     crj = rj - 0.5 * delta
     wsx = cri * omega[i, 0] + crj * omega[j, 0]
@@ -120,62 +151,27 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     vrx = vel[i, 0] - vel[j, 0] - (wsy * nz - wsz * ny)
     vry = vel[i, 1] - vel[j, 1] - (wsz * nx - wsx * nz)
     vrz = vel[i, 2] - vel[j, 2] - (wsx * ny - wsy * nx)
-    vn = vrx * nx + vry * ny + vrz * nz
-    vtx = vrx - vn * nx
-    vty = vry - vn * ny
-    vtz = vrz - vn * nz
-
-    beta = BETA[mi, mj]
-    gamma_n = damping_coefficient(beta, sn, m_star)
-    fn = f_el - gamma_n * vn
-    limit = MU[mi, mj] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
-    sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-        hist[k, H_SX], hist[k, H_SY], hist[k, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, sn * tr * tr,
-        gamma_n * tr, limit)
-    hist[k, H_SX] = sx
-    hist[k, H_SY] = sy
-    hist[k, H_SZ] = sz
-
-    fx = fn * nx + ftx
-    fy = fn * ny + fty
-    fz = fn * nz + ftz
+    fx, fy, fz, ftx, fty, ftz, rx, ry, rz = contact_law(
+        delta, nx, ny, nz, vrx, vry, vrz, omega[i, 0] - omega[j, 0], omega[i, 1] - omega[j, 1],
+        omega[i, 2] - omega[j, 2], e_star, TR[mi, mj], BETA[mi, mj], MU[mi, mj], MUR[mi, mj], gamma,
+        RMODEL[mi, mj], RDAMP[mi, mj], r_star, mass[i] * mass[j] / (mass[i] + mass[j]),
+        inertia[i] * inertia[j] / (inertia[i] + inertia[j]), dt, hist, k)
     F[i, 0] += fx
     F[i, 1] += fy
     F[i, 2] += fz
     F[j, 0] -= fx
     F[j, 1] -= fy
     F[j, 2] -= fz
-    # torque of the tangential force: tau = -cr (n x Ft) on both bodies
+    # torque of the tangential force: tau = -cr (n x Ft) on both bodies; rolling +/- r
     tx = ny * ftz - nz * fty
     ty = nz * ftx - nx * ftz
     tz = nx * fty - ny * ftx
-    TQ[i, 0] -= cri * tx
-    TQ[i, 1] -= cri * ty
-    TQ[i, 2] -= cri * tz
-    TQ[j, 0] -= crj * tx
-    TQ[j, 1] -= crj * ty
-    TQ[j, 2] -= crj * tz
-
-    model = RMODEL[mi, mj]
-    if model != 0:
-        wx = omega[i, 0] - omega[j, 0]
-        wy = omega[i, 1] - omega[j, 1]
-        wz = omega[i, 2] - omega[j, 2]
-        i_red = inertia[i] * inertia[j] / (inertia[i] + inertia[j])
-        if model == 1:
-            rx, ry, rz = cdt_torque(wx, wy, wz, nx, ny, nz, MUR[mi, mj], f_load, r_star, i_red, dt)
-        else:
-            mx, my, mz, rx, ry, rz = epsd_torque(hist[k, H_MX], hist[k, H_MY], hist[k, H_MZ], wx, wy, wz, nx, ny, nz,
-                                                 MUR[mi, mj], f_load, sn, r_star, i_red, RDAMP[mi, mj], dt)
-            hist[k, H_MX] = mx
-            hist[k, H_MY] = my
-            hist[k, H_MZ] = mz
-        TQ[i, 0] += rx
-        TQ[i, 1] += ry
-        TQ[i, 2] += rz
-        TQ[j, 0] -= rx
-        TQ[j, 1] -= ry
-        TQ[j, 2] -= rz
+    TQ[i, 0] += rx - cri * tx
+    TQ[i, 1] += ry - cri * ty
+    TQ[i, 2] += rz - cri * tz
+    TQ[j, 0] -= rx + crj * tx
+    TQ[j, 1] -= ry + crj * ty
+    TQ[j, 2] -= rz + crj * tz
 
 
 @njit(cache=True, inline="always")
@@ -197,9 +193,6 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
             return False
     exploding = delta > MAX_OVERLAP_FRACTION * ri
     WH[i, w, H_FLAG] = 1.0
-    m_star = mass[i]
-    f_el, f_load, sn, f_base = normal_law(delta, e_star, ri, gamma, WH[i], w)
-    tr = TR[mi, mw]
     cri = ri - delta
     wsx = cri * omega[i, 0]
     wsy = cri * omega[i, 1]
@@ -207,44 +200,16 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
     vrx = vel[i, 0] - wall_vel[w, 0] - (wsy * nz - wsz * ny)
     vry = vel[i, 1] - wall_vel[w, 1] - (wsz * nx - wsx * nz)
     vrz = vel[i, 2] - wall_vel[w, 2] - (wsx * ny - wsy * nx)
-    vn = vrx * nx + vry * ny + vrz * nz
-    vtx = vrx - vn * nx
-    vty = vry - vn * ny
-    vtz = vrz - vn * nz
-    beta = BETA[mi, mw]
-    gamma_n = damping_coefficient(beta, sn, m_star)
-    fn = f_el - gamma_n * vn
-    limit = MU[mi, mw] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
-    sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-        WH[i, w, H_SX], WH[i, w, H_SY], WH[i, w, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, sn * tr * tr,
-        gamma_n * tr, limit)
-    WH[i, w, H_SX] = sx
-    WH[i, w, H_SY] = sy
-    WH[i, w, H_SZ] = sz
-    fx = fn * nx + ftx
-    fy = fn * ny + fty
-    fz = fn * nz + ftz
+    fx, fy, fz, ftx, fty, ftz, rx, ry, rz = contact_law(
+        delta, nx, ny, nz, vrx, vry, vrz, omega[i, 0], omega[i, 1], omega[i, 2], e_star, TR[mi, mw],
+        BETA[mi, mw], MU[mi, mw], MUR[mi, mw], gamma, RMODEL[mi, mw], RDAMP[mi, mw], ri, mass[i], inertia[i],
+        dt, WH[i], w)
     F[i, 0] += fx
     F[i, 1] += fy
     F[i, 2] += fz
-    tx = -cri * (ny * ftz - nz * fty)
-    ty = -cri * (nz * ftx - nx * ftz)
-    tz = -cri * (nx * fty - ny * ftx)
-    model = RMODEL[mi, mw]
-    if model != 0:
-        if model == 1:
-            rx, ry, rz = cdt_torque(omega[i, 0], omega[i, 1], omega[i, 2], nx, ny, nz,
-                                    MUR[mi, mw], f_load, ri, inertia[i], dt)
-        else:
-            mx, my, mz, rx, ry, rz = epsd_torque(WH[i, w, H_MX], WH[i, w, H_MY], WH[i, w, H_MZ], omega[i, 0], omega[i, 1],
-                                                 omega[i, 2], nx, ny, nz, MUR[mi, mw], f_load, sn, ri,
-                                                 inertia[i], RDAMP[mi, mw], dt)
-            WH[i, w, H_MX] = mx
-            WH[i, w, H_MY] = my
-            WH[i, w, H_MZ] = mz
-        tx += rx
-        ty += ry
-        tz += rz
+    tx = rx - cri * (ny * ftz - nz * fty)
+    ty = ry - cri * (nz * ftx - nx * ftz)
+    tz = rz - cri * (nx * fty - ny * ftx)
     TQ[i, 0] += tx
     TQ[i, 1] += ty
     TQ[i, 2] += tz
