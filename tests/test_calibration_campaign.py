@@ -286,11 +286,11 @@ def test_pool_executor_runs_in_worker_processes():
 def test_calibrate_and_report_cli(tmp_path, capsys):
     out = tmp_path / "cli.h5"
     rc = dibble(["calibrate", "--fidelity", "quick", "--out", str(out), "--workers", "0",
-                 "--quiet", "--json", "--seed", "1"])
+                 "--quiet", "--json", "--seed", "1", "--response", "synthetic"])
     assert rc == 0
     final = json.loads(capsys.readouterr().out)
     assert final["target"] == 32.86 and set(final["factors"]) == set("ABCDEFG")
-    assert dibble(["calibrate", "--out", str(out), "--workers", "0"]) == 2
+    assert dibble(["calibrate", "--out", str(out), "--workers", "0", "--response", "synthetic"]) == 2
     assert "--resume" in capsys.readouterr().err
     assert dibble(["calibrate", "--out", str(out), "--resume", "--target", "30",
                    "--workers", "0"]) == 2

@@ -15,8 +15,14 @@ Runs go through an executor (:class:`InProcessExecutor`, :class:`PoolExecutor`):
 run specs, plain dicts ``{"run_id", "stage", "run", "replicate", "factors", "seed"}``,
 and yields one result dict ``{"run_id", "value", "error", "elapsed_s"}`` per run as runs
 complete. The response is any picklable callable ``response(factors: dict, seed: int) ->
-float`` (the angle-of-repose DEM experiment in production, :class:`SyntheticResponse` in
-tests).
+float`` (:class:`dem.calibration.responses.AorResponse`, the DEM angle of repose, in
+production; :class:`SyntheticResponse` in tests). Two optional hooks: a response with
+``accepts_run_id = True`` is called with ``run_id=`` as well, and one with a
+``for_campaign(path)`` method is replaced by what that returns (e.g. bound to a folder
+beside the campaign file for its run files).
+
+The service runner of the ``calibration`` job kind, :func:`run_calibration_job`, lives in
+:mod:`dem.calibration.job`.
 """
 from __future__ import annotations
 
@@ -94,7 +100,10 @@ def execute_run(response: Response, spec: Mapping) -> dict:
     """Run one spec, never raising: a failure comes back as ``error`` text."""
     start = time.perf_counter()
     try:
-        value = float(response(dict(spec["factors"]), int(spec["seed"])))
+        if getattr(response, "accepts_run_id", False):
+            value = float(response(dict(spec["factors"]), int(spec["seed"]), run_id=spec["run_id"]))
+        else:
+            value = float(response(dict(spec["factors"]), int(spec["seed"])))
         if not math.isfinite(value):
             raise ValueError(f"response returned a non-finite value {value!r}")
         return {"run_id": spec["run_id"], "value": value, "error": None,
@@ -452,7 +461,8 @@ class Campaign:
         if response is None:
             raise ValueError("a campaign needs a response(factors, seed) callable")
         self.store = CampaignStore(path)
-        self.response = response
+        bind = getattr(response, "for_campaign", None)
+        self.response = bind(self.store.path) if callable(bind) else response
         self.executor = executor if executor is not None else PoolExecutor()
         self.progress = progress or (lambda stage, done, total, eta_s: None)
         self.resume = resume
@@ -877,3 +887,14 @@ def load_summary(path) -> dict:
             summary["stages"][name] = entry
         summary["runs_done"], summary["runs_total"] = n_done, n_total
     return summary
+
+
+# --------------------------------------------------------------------------- service runner
+
+def run_calibration_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_dir=None,
+                        executor=None) -> dict:
+    """The ``calibration`` job kind's runner (see :func:`dem.calibration.job.run_calibration_job`)."""
+    from .job import run_calibration_job as run
+
+    return run(spec, job_dir, progress, should_stop, checkpoint_dir=checkpoint_dir,
+               executor=executor)

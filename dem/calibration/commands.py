@@ -18,6 +18,7 @@ import numpy as np
 
 from .campaign import FIDELITY_PRESETS, SyntheticResponse, _jsonable
 from .factors import FactorSpace, parse_factor_spec, reference_factors
+from .responses import dem_available
 
 # Columns that describe a run rather than a factor; never treated as factors by default.
 BOOKKEEPING_COLUMNS = ("run", "replicate", "seed", "level")
@@ -28,14 +29,30 @@ def _synthetic_response(fidelity: str):
     return SyntheticResponse()
 
 
+def _aor_response(fidelity: str):
+    """The DEM funnel angle of repose at ``fidelity`` (see ``responses.AorResponse``)."""
+    from .responses import AorResponse
+
+    return AorResponse(fidelity=fidelity)
+
+
 # Responses `dibble calibrate --response NAME` can drive: name -> factory(fidelity) returning
-# a picklable ``response(factors: dict, seed: int) -> float``. The DEM angle-of-repose
-# experiment is to be registered here as "aor" (``register_response("aor", factory)`` from
-# a module the CLI imports before this one, e.g. dem.experiments.commands, or an entry
-# added to this dict).
+# a picklable ``response(factors: dict, seed: int) -> float``. "aor" (the DEM angle of
+# repose) is present when the DEM is installed and is then the default; "synthetic" is an
+# analytic test response. ``register_response`` adds more.
 RESPONSES: dict[str, Callable[[str], Callable[[dict, int], float]]] = {
     "synthetic": _synthetic_response,
 }
+if dem_available():
+    RESPONSES["aor"] = _aor_response
+
+#: Labels shown in --help.
+RESPONSE_LABELS = {"aor": "DEM funnel angle of repose", "synthetic": "analytic test response, not a DEM model"}
+
+
+def default_response() -> str:
+    """``aor`` when the DEM is installed, else ``synthetic``."""
+    return "aor" if "aor" in RESPONSES else "synthetic"
 
 
 def register_response(name: str, factory: Callable[[str], Callable[[dict, int], float]]) -> None:
@@ -290,7 +307,7 @@ def cmd_calibrate(args) -> int:
         response_name = stored.response_name or args.response or "synthetic"
         fidelity = stored.fidelity
     else:
-        response_name = args.response or "synthetic"
+        response_name = args.response or default_response()
         fidelity = args.fidelity
         target = 32.86 if args.target is None else args.target
         if response_name not in RESPONSES:
@@ -493,8 +510,10 @@ def register(subparsers) -> None:
     cal = subparsers.add_parser(
         "calibrate", help="run a whole calibration campaign into one HDF5 file",
         description="PB -> steepest ascent -> BBD -> MLP surrogate -> GA -> verification. "
-                    "--response synthetic is an analytic test response, not a DEM model; the "
-                    "DEM angle-of-repose response registers as 'aor' when available.")
+                    "--response aor (the default when the DEM is installed) runs the DEM funnel "
+                    "angle-of-repose test at --fidelity for every run and keeps each run's HDF5 "
+                    "in <out stem>.runs/; --response synthetic is an analytic test response, "
+                    "not a DEM model.")
     cal.add_argument("--target", type=float, default=None,
                      help="target response (default 32.86, the measured angle of repose, deg)")
     cal.add_argument("--fidelity", choices=sorted(FIDELITY_PRESETS), default="standard",
@@ -503,8 +522,10 @@ def register(subparsers) -> None:
     cal.add_argument("--out", required=True, help="campaign HDF5 file")
     cal.add_argument("--resume", action="store_true", help="continue the campaign in --out")
     cal.add_argument("--response", default=None,
-                     help=f"response to calibrate: {', '.join(RESPONSES)} (default synthetic, "
-                          "an analytic test response; a resumed campaign keeps its own)")
+                     help="response to calibrate: " + "; ".join(
+                         f"{n} ({RESPONSE_LABELS[n]})" if n in RESPONSE_LABELS else n
+                         for n in RESPONSES) + f". Default {default_response()}; a resumed "
+                         "campaign keeps its own")
     cal.add_argument("--workers", type=int, default=None,
                      help="worker processes (default: CPUs - 1; 0 = run in this process)")
     cal.add_argument("--seed", type=int, default=0)
