@@ -1,0 +1,260 @@
+"""The DEM angle-of-repose response of the calibration campaign and the service runner of
+the ``calibration`` job kind (worker.tasks contract): files, progress, cancel, resume."""
+import json
+import math
+import pickle
+from pathlib import Path
+from typing import ClassVar
+
+import h5py
+import numpy as np
+import pytest
+
+from dem.calibration import commands
+from dem.calibration.campaign import (BudgetExceeded, Campaign, InProcessExecutor,
+                                      SyntheticResponse, config_for_fidelity, execute_run,
+                                      run_calibration_job)
+from dem.calibration.job import estimated_runs, job_config
+from dem.calibration.responses import AorResponse, dem_available, run_file_name, runs_dir_for
+from dem.parameter_sets import get_parameter_set
+from worker.tasks import Cancelled, call_runner
+
+PAPER_FACTORS = {"A": 0.62, "B": 0.0349, "C": 0.5448, "D": 0.25, "E": 0.0233, "F": 0.16,
+                 "G": 0.4279}
+PLOTS = {"pb_pareto.png", "steepest_path.png", "surrogate_fit.png", "ga_convergence.png",
+         "parameters.png"}
+
+
+# ---------------------------------------------------------------- the aor response
+
+def test_aor_is_registered_and_the_default():
+    assert dem_available()
+    assert {"aor", "synthetic"} <= set(commands.RESPONSES)
+    assert commands.default_response() == "aor"
+    response = commands.RESPONSES["aor"]("quick")
+    assert isinstance(response, AorResponse) and response.fidelity == "quick"
+
+
+def test_aor_response_pickles_without_its_stop_callback(tmp_path):
+    response = AorResponse("quick", should_stop=lambda: False).for_campaign(tmp_path / "c.h5")
+    assert response.runs_dir == str(tmp_path / "c.runs")
+    assert runs_dir_for(tmp_path / "c.h5") == tmp_path / "c.runs"
+    clone = pickle.loads(pickle.dumps(response))
+    assert clone.fidelity == "quick" and clone.runs_dir == response.runs_dir
+    assert clone.should_stop is None and response.should_stop is not None
+    assert run_file_name("pb:003-r0") == "pb_003-r0"
+    assert AorResponse.parameters({"G": np.float64(0.5)}) == {"factors": {"G": 0.5}}
+
+
+def _fake_run_aor(angle):
+    """A stand-in for run_aor writing the files run_aor writes (h5, xdmf, png)."""
+    calls = []
+
+    def run_aor(params, fidelity, seed, out, progress=None, should_stop=None,
+                checkpoint_dir=None, threads=1):
+        calls.append({"params": params, "fidelity": fidelity, "seed": seed, "out": Path(out),
+                      "checkpoint_dir": checkpoint_dir})
+        out = Path(out)
+        for suffix in (".h5", ".xdmf", ".png"):
+            out.with_suffix(suffix).write_text(suffix)
+        return {"angle_of_repose_deg": angle, "png": str(out.with_suffix(".png"))}
+
+    return run_aor, calls
+
+
+def test_aor_response_keeps_each_run_file_and_raises_on_nan(tmp_path, monkeypatch):
+    import dem.experiments.angle_of_repose as aor
+
+    fake, calls = _fake_run_aor(31.5)
+    monkeypatch.setattr(aor, "run_aor", fake)
+    response = AorResponse("quick").for_campaign(tmp_path / "camp.h5")
+    spec = {"run_id": "pb:004-r1", "factors": dict(PAPER_FACTORS), "seed": 7}
+    result = execute_run(response, spec)
+    assert result["error"] is None and result["value"] == 31.5
+    runs = tmp_path / "camp.runs"
+    assert sorted(p.name for p in runs.iterdir()) == ["pb_004-r1.h5", "pb_004-r1.png",
+                                                      "pb_004-r1.xdmf"]
+    assert calls[0]["params"] == {"factors": PAPER_FACTORS}
+    assert calls[0]["fidelity"] == "quick" and calls[0]["seed"] == 7
+
+    nan_run, _ = _fake_run_aor(float("nan"))
+    monkeypatch.setattr(aor, "run_aor", nan_run)
+    failed = execute_run(response, dict(spec, run_id="pb:005-r0"))
+    assert failed["value"] is None and "no finite angle" in failed["error"]
+    assert not list(runs.glob("pb_005*")) and not list(runs.glob(".*"))  # nothing half-kept
+
+
+@pytest.mark.slow
+def test_aor_response_quick_dem_run(tmp_path):
+    """One real quick-fidelity funnel run: 38 s on one core with the JIT compilation, 28 s
+    without, up to 110 s when the machine is shared (measured)."""
+    assert get_parameter_set("xia2025").factors["G"] == pytest.approx(PAPER_FACTORS["G"])
+    response = AorResponse("quick").for_campaign(tmp_path / "camp.h5")
+    result = execute_run(response, {"run_id": "verify:000-r0", "factors": PAPER_FACTORS,
+                                    "seed": 0})
+    assert result["error"] is None, result["error"]
+    assert math.isfinite(result["value"]) and 5.0 < result["value"] < 80.0
+    run_file = tmp_path / "camp.runs" / "verify_000-r0.h5"
+    assert run_file.exists() and run_file.with_suffix(".xdmf").exists()
+    with h5py.File(run_file, "r") as h5:
+        assert h5["measurement"].attrs["angle_deg"] == pytest.approx(result["value"])
+    assert not list((tmp_path / "camp.runs").glob(".*"))  # staging and checkpoint removed
+
+
+# ---------------------------------------------------------------- the job runner
+
+class CountingResponse:
+    """Synthetic response counting its calls in a class attribute (in-process runs)."""
+
+    calls: list = []
+    kill_after: int | None = None
+
+    def __call__(self, factors, seed):
+        if CountingResponse.kill_after is not None and len(CountingResponse.calls) >= \
+                CountingResponse.kill_after:
+            raise SystemExit("simulated kill of the worker process")  # not a run failure
+        CountingResponse.calls.append((tuple(sorted(factors.items())), seed))
+        return SyntheticResponse()(factors, seed)
+
+
+@pytest.fixture
+def counting_response():
+    CountingResponse.calls = []
+    CountingResponse.kill_after = None
+    commands.register_response("counting-test", lambda fidelity: CountingResponse())
+    yield CountingResponse
+    commands.RESPONSES.pop("counting-test", None)
+
+
+SPEC = {"kind": "calibration", "target": 32.86, "fidelity": "quick", "seed": 1}
+
+
+def test_job_config_and_run_estimate():
+    config = job_config(dict(SPEC, max_runs=80), "synthetic")
+    assert config.pb_replicates == 1 and config.max_runs == 80 and config.fidelity == "quick"
+    assert estimated_runs(config) == {"pb": 12, "steepest": 6, "bbd": 27, "verify": 1}
+    paper = job_config({"fidelity": "paper"}, "aor")
+    assert paper.fidelity == "paper" and paper.pb_replicates == 3  # the standard budget
+
+
+def test_calibration_job_through_the_runner_contract(tmp_path):
+    job_dir, ck = tmp_path / "job", tmp_path / "job" / "checkpoint"
+    events = []
+    result = call_runner(run_calibration_job, dict(SPEC, response="synthetic"), job_dir,
+                         lambda f, s: events.append((f, s)), lambda: False,
+                         checkpoint_dir=ck, executor=None)
+    assert abs(result["verified_angle_deg"] - 32.86) < 2.0
+    assert set(result["optimum_factors"]) == set("ABCDEFG")
+    for key in ("predicted_deg", "prediction_spread_deg", "runs_done", "wall_time_s",
+                "job_wall_time_s", "target_deg"):
+        assert result[key] is not None
+    assert result["runs_done"] == result["runs_total"] and result["runs_failed"] == 0
+    assert result["response"] == "synthetic" and result["fidelity"] == "quick"
+    names = {p.name for p in job_dir.iterdir() if p.is_file()}
+    assert names == PLOTS | {"campaign.h5", "summary.json"}
+    assert set(result["files"]) == names
+    assert json.loads((job_dir / "summary.json").read_text()) == json.loads(json.dumps(result))
+    assert (ck / "campaign.h5").exists()
+    fractions = [f for f, _ in events]
+    assert all(0.0 <= f <= 1.0 for f in fractions) and fractions[-1] == 1.0
+    assert all(b >= a for a, b in zip(fractions[1:], fractions[2:]))
+    assert any(s.startswith("bbd ") and "runs" in s for _, s in events)
+
+
+def test_calibration_job_resumes_after_a_kill_without_recomputing(tmp_path, counting_response):
+    spec = dict(SPEC, response="counting-test")
+    job_dir, ck = tmp_path / "job", tmp_path / "job" / "checkpoint"
+    counting_response.kill_after = 15  # dies mid-way through the steepest-ascent stage
+    with pytest.raises(SystemExit):
+        run_calibration_job(spec, job_dir, lambda f, s: None, lambda: False, checkpoint_dir=ck)
+    first = list(counting_response.calls)
+    assert len(first) == 15
+    with h5py.File(ck / "campaign.h5", "r") as h5:
+        assert h5.attrs["status"] == "running"
+    # The re-queued job: same folders, a fresh worker.
+    counting_response.kill_after = None
+    result = run_calibration_job(spec, job_dir, lambda f, s: None, lambda: False,
+                                 checkpoint_dir=ck)
+    second = counting_response.calls[15:]
+    assert len(first) + len(second) == result["runs_total"] == result["runs_done"]
+    assert not set(first) & set(second)  # no finished run computed twice
+    assert (job_dir / "summary.json").exists()
+
+
+def test_calibration_job_cancel_between_runs_and_resume(tmp_path, counting_response):
+    from worker.executors import InlineExecutor
+
+    spec = dict(SPEC, response="counting-test")
+    job_dir = tmp_path / "job"
+    stop = {"now": False}
+
+    def progress(fraction, stage):
+        if stage.startswith("pb 5/"):
+            stop["now"] = True
+
+    with pytest.raises(Cancelled):
+        run_calibration_job(spec, job_dir, progress, lambda: stop["now"],
+                            executor=InlineExecutor())
+    assert len(counting_response.calls) == 5
+    assert not (job_dir / "summary.json").exists()
+    assert (job_dir / ".campaign" / "campaign.h5").exists()  # no checkpoint_dir: hidden folder
+    stop["now"] = False
+    result = run_calibration_job(spec, job_dir, lambda f, s: None, lambda: False,
+                                 executor=InlineExecutor())
+    assert result["runs_done"] == len(counting_response.calls)
+    assert len(set(counting_response.calls)) == len(counting_response.calls)
+
+
+def test_calibration_job_rejects_an_unknown_response(tmp_path):
+    with pytest.raises(ValueError, match="response must be one of"):
+        run_calibration_job(dict(SPEC, response="nope"), tmp_path, lambda f, s: None,
+                            lambda: False)
+
+
+# ---------------------------------------------------------------- DEM campaigns (slow)
+
+class CountingAor(AorResponse):
+    """The DEM response, counting its calls (in-process runs only)."""
+
+    calls: ClassVar[list] = []
+
+    def __call__(self, factors, seed, run_id=None):
+        CountingAor.calls.append(run_id)
+        return super().__call__(factors, seed, run_id=run_id)
+
+
+@pytest.mark.slow
+def test_dem_campaign_tiny_budget_keeps_every_run(tmp_path):
+    """The PB stage of a quick DEM campaign (12 funnel runs, about 10 min on one core),
+    stopped by its run budget; every run's file is kept and a resume recomputes nothing.
+    G is kept to the paper's Box-Behnken range (0.1-1.46 J/m2): at quick fidelity some
+    runs at G = 3.5 with B = 0.1 give a pile the measurement cannot fit."""
+    from dem.calibration.factors import reference_factors
+
+    space = reference_factors().with_ranges({"G": (0.1, 1.46)})
+    config = config_for_fidelity("quick", seed=0, max_runs=12, response_name="aor",
+                                 factors=space.to_list())
+    path = tmp_path / "dem.h5"
+    CountingAor.calls = []
+    with pytest.raises(BudgetExceeded):
+        Campaign(path, config, CountingAor("quick"), InProcessExecutor()).run()
+    assert len(CountingAor.calls) == 12
+    with h5py.File(path, "r") as h5:
+        runs = h5["stages/pb/runs"]
+        values = [float(runs[k].attrs["value"]) for k in runs if runs[k].attrs["status"] == "done"]
+        assert len(values) == 12 and h5["stages/pb"].attrs["complete"]
+    assert all(math.isfinite(v) and 0.0 < v < 90.0 for v in values)
+    files = {p.stem for p in (tmp_path / "dem.runs").glob("*.h5")}
+    assert files == {f"pb_{i:03d}-r0" for i in range(12)}
+    with pytest.raises(BudgetExceeded):
+        Campaign(path, None, CountingAor("quick"), InProcessExecutor(), resume=True).run()
+    assert len(CountingAor.calls) == 12  # nothing recomputed
+
+def test_calibration_job_fans_runs_out_over_the_service_pool(tmp_path):
+    from worker.executors import ProcessExecutor
+
+    with ProcessExecutor(max_workers=2) as pool:
+        result = run_calibration_job(dict(SPEC, response="synthetic"), tmp_path / "job",
+                                     lambda f, s: None, lambda: False,
+                                     checkpoint_dir=tmp_path / "ck", executor=pool)
+    assert result["runs_done"] == result["runs_total"] and abs(result["abs_error_deg"]) < 2.0
