@@ -25,7 +25,8 @@ class UsageError(Exception):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dibble", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="dibble", description="Dibble: DEM calibration and validation for granular agricultural materials")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         try:

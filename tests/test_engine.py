@@ -175,13 +175,15 @@ def test_spatial_sorting_keeps_contact_history():
     assert not np.array_equal(a.a["id"], np.arange(a.n))      # it did reorder
 
 
-def test_checkpoint_restart_equals_uninterrupted():
+def test_checkpoint_restart_equals_uninterrupted(tmp_path):
+    from dem.io import read_checkpoint, write_checkpoint
     ref = drop_sim(surface_energy=0.4)
     ref.run(steps=4000)
     first = drop_sim(surface_energy=0.4)
     first.run(steps=1700, output_every=500, on_output=lambda s: None)
-    state, scalars = first.checkpoint_state()
-    state = {k: np.array(v, copy=True) for k, v in state.items()}
+    write_checkpoint(tmp_path / "ck.h5", *first.checkpoint_state())
+    del first
+    state, scalars = read_checkpoint(tmp_path / "ck.h5")
     second = drop_sim(surface_energy=0.4)
     second.restore_state(state, scalars)
     second.run(steps=2300, output_every=700, on_output=lambda s: None)
