@@ -258,3 +258,21 @@ def test_calibration_job_fans_runs_out_over_the_service_pool(tmp_path):
                                      lambda f, s: None, lambda: False,
                                      checkpoint_dir=tmp_path / "ck", executor=pool)
     assert result["runs_done"] == result["runs_total"] and abs(result["abs_error_deg"]) < 2.0
+
+
+def test_calibration_job_in_a_service_worker(tmp_path):
+    """A worker claims a calibration job, runs it through the registry and keeps its files."""
+    from service.store import JobStore
+    from worker.pool import JobWorker, WorkerConfig
+
+    store = JobStore(tmp_path / "data")
+    job_id = store.submit("calibration", dict(SPEC, response="synthetic"))
+    worker = JobWorker(WorkerConfig(data_dir=str(tmp_path / "data"), executor="inline",
+                                 heartbeat_s=0.2))
+    assert worker.run_one()
+    job = store.get(job_id)
+    assert job["state"] == "done", job.get("error")
+    assert job["progress"] == 1.0 and abs(job["result"]["abs_error_deg"]) < 2.0
+    job_dir = store.job_dir(job_id)
+    assert {"summary.json", "campaign.h5"} | PLOTS <= {p.name for p in job_dir.iterdir()}
+    assert not (job_dir / "checkpoint").exists()  # removed once the job is done
