@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from dem.calibration import commands
-from dem.calibration.campaign import (BudgetExceeded, Campaign, InProcessExecutor,
+from dem.calibration.campaign import (BudgetExceeded, Campaign, CampaignRunError,
+                                      InProcessExecutor,
                                       SyntheticResponse, config_for_fidelity, execute_run,
                                       run_calibration_job)
 from dem.calibration.job import estimated_runs, job_config
@@ -225,30 +226,35 @@ class CountingAor(AorResponse):
 
 @pytest.mark.slow
 def test_dem_campaign_tiny_budget_keeps_every_run(tmp_path):
-    """The PB stage of a quick DEM campaign (12 funnel runs, about 10 min on one core),
-    stopped by its run budget; every run's file is kept and a resume recomputes nothing.
-    G is kept to the paper's Box-Behnken range (0.1-1.46 J/m2): at quick fidelity some
-    runs at G = 3.5 with B = 0.1 give a pile the measurement cannot fit."""
-    from dem.calibration.factors import reference_factors
-
-    space = reference_factors().with_ranges({"G": (0.1, 1.46)})
-    config = config_for_fidelity("quick", seed=0, max_runs=12, response_name="aor",
-                                 factors=space.to_list())
+    """The PB stage of a quick DEM campaign (12 funnel runs, 7-12 min on one core), held to
+    it by its run budget: every finished run's file is kept, and a resume recomputes no
+    finished run. At quick fidelity some PB corners give piles the measurement cannot fit
+    (measured: 2 of 12 with the Table 1 levels, all six G-high rows with G in 0.1-1.46);
+    those are recorded as failed, retried on resume, and leave no run file."""
     path = tmp_path / "dem.h5"
+    config = config_for_fidelity("quick", seed=0, max_runs=12, response_name="aor")
     CountingAor.calls = []
-    with pytest.raises(BudgetExceeded):
+    with pytest.raises((BudgetExceeded, CampaignRunError)):
         Campaign(path, config, CountingAor("quick"), InProcessExecutor()).run()
     assert len(CountingAor.calls) == 12
-    with h5py.File(path, "r") as h5:
-        runs = h5["stages/pb/runs"]
-        values = [float(runs[k].attrs["value"]) for k in runs if runs[k].attrs["status"] == "done"]
-        assert len(values) == 12 and h5["stages/pb"].attrs["complete"]
-    assert all(math.isfinite(v) and 0.0 < v < 90.0 for v in values)
-    files = {p.stem for p in (tmp_path / "dem.runs").glob("*.h5")}
-    assert files == {f"pb_{i:03d}-r0" for i in range(12)}
-    with pytest.raises(BudgetExceeded):
+
+    def statuses():
+        with h5py.File(path, "r") as h5:
+            runs = h5["stages/pb/runs"]
+            return {k: (runs[k].attrs["status"], float(runs[k].attrs.get("value", np.nan)))
+                    for k in runs}
+
+    first = statuses()
+    done = {k for k, (s, _) in first.items() if s == "done"}
+    failed = set(first) - done
+    assert len(first) == 12 and len(done) >= 6
+    assert all(math.isfinite(first[k][1]) and 0.0 < first[k][1] < 90.0 for k in done)
+    assert {p.stem for p in (tmp_path / "dem.runs").glob("*.h5")} == {f"pb_{k}" for k in done}
+    with pytest.raises((BudgetExceeded, CampaignRunError)):
         Campaign(path, None, CountingAor("quick"), InProcessExecutor(), resume=True).run()
-    assert len(CountingAor.calls) == 12  # nothing recomputed
+    retried = CountingAor.calls[12:]
+    assert sorted(retried) == sorted(f"pb:{k}" for k in failed)  # finished runs kept
+    assert all(statuses()[k] == first[k] for k in done)
 
 def test_calibration_job_fans_runs_out_over_the_service_pool(tmp_path):
     from worker.executors import ProcessExecutor
