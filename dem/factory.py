@@ -177,19 +177,23 @@ class Factory:
         rho = {t.material: sim.pair["density"][sim.table.index(t.material)] for t in self.templates}
         new_centres, new_radii, spheres, clumps = [], [], [], []
         placed = failures = 0
-        while self.inserted < target * (1 - 1e-12) and failures < self.attempts_per_particle * 50:
+        while self.inserted < target * (1 - 1e-12):
+            # draw the template first and keep it until it is placed, so that a
+            # crowded region does not bias the mix towards small particles
             k = int(rng.choice(len(self.templates), p=probs))
             tpl = self.templates[k]
-            scale = rng.uniform(*tpl.scale_range)
-            centre = self.region.sample(rng, tpl.bounding_radius(scale))
-            if centre is None:
-                raise ValueError(f"factory: region too small for template {tpl.name} at scale {scale:.3g}")
-            quat = _random_quaternion(rng)
-            sc, sr = _sphere_set(tpl, scale, centre, quat)
-            if not _free(sc, sr, tree, r_exist, r_exist_max, new_centres, new_radii):
+            for _ in range(self.attempts_per_particle):
+                scale = rng.uniform(*tpl.scale_range)
+                centre = self.region.sample(rng, tpl.bounding_radius(scale))
+                if centre is None:
+                    raise ValueError(f"factory: region too small for template {tpl.name} at scale {scale:.3g}")
+                quat = _random_quaternion(rng)
+                sc, sr = _sphere_set(tpl, scale, centre, quat)
+                if _free(sc, sr, tree, r_exist, r_exist_max, new_centres, new_radii):
+                    break
                 failures += 1
-                continue
-            failures = 0
+            else:
+                break                   # the region is full for now; the rest waits for the next batch
             if tpl.clump is None:
                 spheres.append((k, centre, sr[0]))
                 mass = rho[tpl.material] * math.pi / 6.0 * (2.0 * sr[0]) ** 3

@@ -307,3 +307,17 @@ def test_factory_count_rate_over_time():
     assert f.inserted_count == 150 and sim.n == 150
     sim.run(duration=0.01)
     assert sim.n == 200
+
+
+def test_factory_mix_is_not_biased_in_a_crowded_region():
+    # a small region filled densely: big particles must not be crowded out
+    sim = Simulation(table(), threads=1)
+    small = Template("small", "substrate", diameter=0.6e-3, fraction=1.0)
+    big = Template("big", "substrate", diameter=1.6e-3, fraction=1.0)
+    f = Factory([small, big], BoxRegion((0, 0, 0), (8e-3, 8e-3, 8e-3)), total=1.2e-4, by="mass",
+                rate_per_s=1.0, interval_s=1.0, seed=2, attempts_per_particle=200)
+    f.insert_due(sim)
+    r = sim.a["radius"]
+    m = sim.a["mass"]
+    m_big = m[r > 0.5e-3].sum()
+    assert 0.35 < m_big / m.sum() < 0.65

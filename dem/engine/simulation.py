@@ -36,6 +36,9 @@ class SimulationError(RuntimeError):
 #: every particle and wall; 1e-7 relative precision is far below the physics)
 WALL_HIST_DTYPE = np.float32
 
+#: below this many particles per thread the chunks run on fewer threads
+MIN_PARTICLES_PER_THREAD = 4000
+
 #: a user-given time step may be at most this fraction of the Rayleigh time
 MAX_DT_FRACTION = 0.5
 
@@ -488,6 +491,15 @@ class Simulation:
                                   f"{other} (more than {MAX_OVERLAP_FRACTION:g} x the smaller radius)")
         raise SimulationError(f"step {step}: fault code {code} at particle {i}")
 
+    def _os_threads(self) -> int:
+        """Threads that execute the ``self.threads`` fixed work chunks.
+
+        Results depend only on the chunk count, so small systems (where a
+        parallel region costs more than it saves, badly so on a loaded
+        machine) run their chunks on fewer OS threads without changing a bit."""
+        by_size = max(1, self.n // MIN_PARTICLES_PER_THREAD)
+        return max(1, min(self.threads, numba.config.NUMBA_NUM_THREADS, by_size))
+
     # -------------------------------------------------------------------- run
     def run(self, duration: float | None = None, steps: int | None = None, output_every: int | None = None,
             on_output=None, stop_when=None):
@@ -509,7 +521,7 @@ class Simulation:
             steps = int(round(duration / self.dt))
         if steps < 0:
             raise ValueError(f"steps = {steps} must be >= 0")
-        numba.set_num_threads(min(self.threads, numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(self._os_threads())
         done = 0
         while done < steps:
             if not self._drifted:
