@@ -48,7 +48,8 @@ def test_campaign_protocol():
 
 def test_dask_executor_on_a_local_cluster():
     distributed = pytest.importorskip("distributed")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                                  host="127.0.0.1",
                                   dashboard_address=None) as cluster:
         with make_executor("dask://" + cluster.scheduler_address.removeprefix("tcp://")) as ex:
             assert ex.map(kit.square, [2.0, 3.0]) == [4.0, 9.0]
