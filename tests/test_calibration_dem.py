@@ -85,10 +85,9 @@ def test_aor_response_keeps_each_run_file_and_raises_on_nan(tmp_path, monkeypatc
     assert not list(runs.glob("pb_005*")) and not list(runs.glob(".*"))  # nothing half-kept
 
 
-@pytest.mark.slow
 def test_aor_response_quick_dem_run(tmp_path):
-    """One real quick-fidelity funnel run: 38 s on one core with the JIT compilation, 28 s
-    without, up to 110 s when the machine is shared (measured)."""
+    """One real quick-fidelity funnel run (measured on one core: 23 s with the compiled
+    kernels cached, 43 s when it compiles them; up to 110 s on a shared, loaded machine)."""
     assert get_parameter_set("xia2025").factors["G"] == pytest.approx(PAPER_FACTORS["G"])
     response = AorResponse("quick").for_campaign(tmp_path / "camp.h5")
     result = execute_run(response, {"run_id": "verify:000-r0", "factors": PAPER_FACTORS,
