@@ -249,13 +249,20 @@ def measure_repose(positions, radii, z_table: float = 0.0, pixel_size: float = 0
         az = [azimuth_deg + 180.0 * k / n_views for k in range(n_views)]
         angles = []
         for a in az:
-            *_, lf_k, rf_k, _, _ = _measure_view(pos, rad, z_table, pixel_size,
-                                                 math.radians(a), axis, band)
+            # a cross-check view whose flanks cannot be fitted is recorded as NaN
+            # (the front view above still has to succeed)
+            try:
+                *_, lf_k, rf_k, _, _ = _measure_view(pos, rad, z_table, pixel_size,
+                                                     math.radians(a), axis, band)
+            except ValueError:
+                angles.append(math.nan)
+                continue
             angles.append(math.degrees(math.atan(0.5 * (abs(lf_k.slope) + abs(rf_k.slope)))))
         result.view_azimuths_deg = [float(a) for a in az]
         result.view_angles_deg = [float(a) for a in angles]
-        result.angle_mean_over_views_deg = float(np.mean(angles))
-        result.angle_sd_over_views_deg = float(np.std(angles, ddof=1)) if n_views > 1 else 0.0
+        good = np.array([a for a in angles if math.isfinite(a)])
+        result.angle_mean_over_views_deg = float(good.mean()) if good.size else math.nan
+        result.angle_sd_over_views_deg = float(good.std(ddof=1)) if good.size > 1 else 0.0
     return result
 
 
