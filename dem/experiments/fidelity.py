@@ -85,7 +85,7 @@ PRESETS: dict[str, Fidelity] = {
         name="quick",
         aor=AorPreset(size_scale=3.0, n_particles=600, drop_height_m=0.08, outlet_radius_m=12e-3,
                       funnel_height_m=50e-3, funnel_half_angle_deg=30.0, generation_s=0.08,
-                      rest_speed_m_s=0.01, max_sim_s=0.6, pixel_size_m=0.5e-3),
+                      rest_speed_m_s=0.01, max_sim_s=1.0, pixel_size_m=0.5e-3),
         press=PressPreset(size_scale=2.0, cell_top_m=24e-3, cell_bottom_m=14e-3, cell_depth_m=10e-3,
                           fill_fraction=0.9, head_radius_m=9e-3, head_gap_m=1.0e-3, press_speedup=20.0,
                           max_depth_mm=5.0, rest_speed_m_s=0.02, settle_max_s=0.3, rest_max_s=0.03),
