@@ -21,7 +21,7 @@ from numba import njit
 SQRT_5_6 = math.sqrt(5.0 / 6.0)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def hertz_normal(delta, e_star, r_star):
     """Elastic Hertz force and normal stiffness S_n for overlap ``delta`` >= 0.
 
@@ -30,13 +30,13 @@ def hertz_normal(delta, e_star, r_star):
     return 4.0 / 3.0 * e_star * a * delta, 2.0 * e_star * a, a
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def damping_coefficient(beta, stiffness, m_star):
     """gamma = -2 sqrt(5/6) beta sqrt(S m*) >= 0; the damping force is -gamma v."""
     return -2.0 * SQRT_5_6 * beta * math.sqrt(stiffness * m_star)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def mindlin_tangential(sx, sy, sz, vtx, vty, vtz, nx, ny, nz, dt, kt, gamma_t, force_limit):
     """One step of the Mindlin no-slip tangential spring with a Coulomb cap.
 

@@ -20,7 +20,7 @@ import math
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cdt_torque(wx, wy, wz, nx, ny, nz, mu_r, fn, r_roll, i_red, dt):
     """CDT torque on particle i (the partner gets the opposite).  Returns (tx, ty, tz)."""
     wn = wx * nx + wy * ny + wz * nz
@@ -37,7 +37,7 @@ def cdt_torque(wx, wy, wz, nx, ny, nz, mu_r, fn, r_roll, i_red, dt):
     return s * wx, s * wy, s * wz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def epsd_torque(mx, my, mz, wx, wy, wz, nx, ny, nz, mu_r, fn, kn, r_roll, i_red, eta_r, dt):
     """EPSD: update the spring torque history m and return (mx, my, mz, tx, ty, tz)."""
     wn = wx * nx + wy * ny + wz * nz
