@@ -103,32 +103,51 @@ def run_liggghts(state_path, steps: int, threads: int = 1, warmup: int = 1000, d
             "bed_height_m": float(last[4])}
 
 
-def compare(states, steps_for, threads_list=(1, 2), repeats: int = 1) -> list[dict]:
-    """Dibble and LIGGGHTS side by side, one row per (state, threads, repeat)."""
+#: timed steps per anchor state in the side-by-side table (the dense beds are where time
+#: is spent in contacts; the gas states time only the start of the gas-to-bed segment)
+DEFAULT_COMPARE_STEPS = {"bed100ms_10000.txt": 20000, "bed100ms_40000.txt": 5000,
+                         "init_10000.txt": 20000, "init_40000.txt": 5000}
+
+
+def default_compare_steps(state) -> int:
+    return DEFAULT_COMPARE_STEPS.get(Path(state).name, 5000)
+
+
+def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeats: int = 1) -> list[dict]:
+    """Dibble and LIGGGHTS side by side, one row per (state, threads).
+
+    The two engines alternate, ``repeats`` times each; a row reports the median
+    of each engine's repeats and keeps every measurement."""
+    if repeats < 1:
+        raise ValueError(f"repeats = {repeats} must be >= 1")
     rows = []
     for state in states:
         steps = steps_for(state)
         for t in threads_list:
+            ours, theirs = [], []
             for _ in range(repeats):
-                ours = run_bench(state, steps, threads=t)
-                theirs = run_liggghts(state, steps, threads=t)
-                rows.append({"state": Path(state).name, "threads": t, "steps": steps,
-                             "dibble_psps": ours["particle_steps_per_s"],
-                             "liggghts_psps": theirs["particle_steps_per_s"],
-                             "speed_ratio": ours["particle_steps_per_s"] / theirs["particle_steps_per_s"],
-                             "dibble_bed_height_m": ours["bed_height_m"],
-                             "liggghts_bed_height_m": theirs["bed_height_m"],
-                             "dibble_ke_J": ours["kinetic_energy_J"], "liggghts_ke_J": theirs["kinetic_energy_J"]})
+                ours.append(run_bench(state, steps, threads=t))
+                theirs.append(run_liggghts(state, steps, threads=t))
+            o = [r["particle_steps_per_s"] for r in ours]
+            g = [r["particle_steps_per_s"] for r in theirs]
+            rows.append({"state": Path(state).name, "threads": t, "steps": steps, "repeats": repeats,
+                         "dibble_psps": float(np.median(o)), "liggghts_psps": float(np.median(g)),
+                         "speed_ratio": float(np.median(o) / np.median(g)),
+                         "dibble_psps_all": o, "liggghts_psps_all": g,
+                         "dibble_bed_height_m": ours[-1]["bed_height_m"],
+                         "liggghts_bed_height_m": theirs[-1]["bed_height_m"],
+                         "dibble_ke_J": ours[-1]["kinetic_energy_J"], "liggghts_ke_J": theirs[-1]["kinetic_energy_J"]})
     return rows
 
 
 def markdown_table(rows) -> str:
-    lines = ["| state | threads | steps | Dibble M p-steps/s | LIGGGHTS M p-steps/s | ratio | bed height Dibble / LIGGGHTS [mm] |",
-             "|---|---|---|---|---|---|---|"]
+    lines = ["| state (steps timed) | threads | Dibble M p-steps/s | LIGGGHTS M p-steps/s | Dibble / LIGGGHTS "
+             "| bed height Dibble / LIGGGHTS [mm] |",
+             "|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['state']} | {r['threads']} | {r['steps']} | {r['dibble_psps'] / 1e6:.2f} | "
-                     f"{r['liggghts_psps'] / 1e6:.2f} | {r['speed_ratio']:.2f} | "
-                     f"{r['dibble_bed_height_m'] * 1e3:.3f} / {r['liggghts_bed_height_m'] * 1e3:.3f} |")
+        lines.append(f"| {r['state'].removesuffix('.txt')} ({r['steps']}) | {r['threads']} | "
+                     f"{r['dibble_psps'] / 1e6:.2f} | {r['liggghts_psps'] / 1e6:.2f} | **{r['speed_ratio']:.2f}** | "
+                     f"{r['dibble_bed_height_m'] * 1e3:.4f} / {r['liggghts_bed_height_m'] * 1e3:.4f} |")
     return "\n".join(lines)
 
 

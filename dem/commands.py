@@ -21,13 +21,17 @@ def register(sub):
 
     p = sub.add_parser("bench", help="the 'settle' benchmark on an anchor state file")
     p.add_argument("--state", required=False, help="state file, e.g. ../shared/anchors/bed100ms_10000.txt")
-    p.add_argument("--steps", type=int, default=20000)
+    p.add_argument("--steps", type=int, default=None,
+                   help="timed steps (default 20000; with --compare-liggghts: 20000 for the 10k states, "
+                        "5000 for the 40k states)")
     p.add_argument("--warmup", type=int, default=1000)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--json", action="store_true")
     p.add_argument("--compare-liggghts", action="store_true",
                    help="also run LIGGGHTS on the same states (1 and 2 cores) and print the side-by-side table")
     p.add_argument("--states", nargs="*", help="with --compare-liggghts: state files (default: the 4 anchors)")
+    p.add_argument("--repeats", type=int, default=1,
+                   help="with --compare-liggghts: alternating runs per engine; rows give the medians")
     p.set_defaults(func=_bench)
 
 
@@ -73,12 +77,13 @@ def _bench(args):
         anchors = Path(__file__).resolve().parents[2] / "shared" / "anchors"
         states = args.states or [str(Path("../shared/anchors") / f) for f in
                                  ("bed100ms_10000.txt", "bed100ms_40000.txt", "init_10000.txt", "init_40000.txt")]
-        rows = bench.compare(states, lambda s: args.steps)
+        steps_for = (lambda s: args.steps) if args.steps else bench.default_compare_steps
+        rows = bench.compare(states, steps_for, repeats=args.repeats)
         print(bench.dumps(rows) if args.json else bench.markdown_table(rows))
         return 0
     if not args.state:
         raise ValueError("--state is required (or use --compare-liggghts)")
-    r = bench.run_bench(args.state, args.steps, threads=args.threads, warmup=args.warmup)
+    r = bench.run_bench(args.state, args.steps or 20000, threads=args.threads, warmup=args.warmup)
     print(json.dumps(r, indent=2) if args.json else
           f"{r['particles']} particles, {r['steps']} steps, {r['threads']} thread(s): "
           f"{r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, bed height {r['bed_height_m'] * 1e3:.3f} mm")

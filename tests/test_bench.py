@@ -1,0 +1,39 @@
+"""The side-by-side benchmark table: medians of alternating runs, per-state steps."""
+import pytest
+
+from dem import bench
+
+
+def test_compare_reports_medians_of_alternating_runs(monkeypatch):
+    calls = []
+    ours = iter([7e6, 9e6, 8e6])
+    theirs = iter([5e6, 4e6, 6e6])
+
+    def fake_ours(state, steps, threads=None):
+        calls.append(("dibble", steps, threads))
+        return {"particle_steps_per_s": next(ours), "bed_height_m": 8e-3, "kinetic_energy_J": 1e-8}
+
+    def fake_theirs(state, steps, threads=1):
+        calls.append(("liggghts", steps, threads))
+        return {"particle_steps_per_s": next(theirs), "bed_height_m": 8e-3, "kinetic_energy_J": 1e-8}
+
+    monkeypatch.setattr(bench, "run_bench", fake_ours)
+    monkeypatch.setattr(bench, "run_liggghts", fake_theirs)
+    rows = bench.compare(["x/bed100ms_40000.txt"], threads_list=(2,), repeats=3)
+    assert [c[0] for c in calls] == ["dibble", "liggghts"] * 3
+    assert all(c[1] == 5000 and c[2] == 2 for c in calls)
+    (row,) = rows
+    assert row["dibble_psps"] == 8e6 and row["liggghts_psps"] == 5e6
+    assert row["speed_ratio"] == pytest.approx(1.6)
+    assert row["dibble_psps_all"] == [7e6, 9e6, 8e6]
+    assert "**1.60**" in bench.markdown_table(rows)
+
+
+def test_compare_rejects_zero_repeats():
+    with pytest.raises(ValueError, match="repeats"):
+        bench.compare(["bed100ms_10000.txt"], repeats=0)
+
+
+def test_default_steps_per_anchor():
+    assert bench.default_compare_steps("../shared/anchors/bed100ms_10000.txt") == 20000
+    assert bench.default_compare_steps("init_40000.txt") == 5000
