@@ -151,3 +151,40 @@ def test_json_and_png(tmp_path):
     png = tmp_path / "pile.png"
     plot_repose(res, png)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 10000
+
+
+def _solid_of_revolution(surface, rho_max, h_max, n, seed=0):
+    """Random spheres (radii 0.15-1 mm) under z = surface(rho), kept a radius below it."""
+    rng = np.random.default_rng(seed)
+    pos, rad, got = [], [], 0
+    while got < n:
+        m = 40000
+        r = rng.uniform(R_MIN, R_MAX, m)
+        rho = rho_max * np.sqrt(rng.uniform(0, 1, m))
+        th = rng.uniform(0, 2 * np.pi, m)
+        z = rng.uniform(0, h_max, m)
+        ok = (z >= r) & (z + r <= surface(rho)) & (rho + r <= rho_max)
+        pos.append(np.c_[rho * np.cos(th), rho * np.sin(th), z][ok])
+        rad.append(r[ok])
+        got += int(ok.sum())
+    return np.concatenate(pos)[:n], np.concatenate(rad)[:n]
+
+
+def test_mesa_flanks_not_mixed_with_the_plateau():
+    # a cohesive 'mesa': flat top 24 mm wide at 15 mm, flanks at 60 deg down to a 41 mm base
+    t = math.tan(math.radians(60.0))
+    p, r = _solid_of_revolution(lambda rho: np.minimum(15e-3, t * (20.5e-3 - rho)), 20.5e-3, 15e-3, 30000)
+    res = measure_repose(p, r, n_views=4)
+    assert abs(res.angle_deg - 60.0) < 2.0
+    assert res.left_fit.r2 > 0.95 and res.right_fit.r2 > 0.95
+    assert abs(res.pile_height_mm - 15.0) < 1.0
+
+
+def test_vertical_tower_measures_about_90_degrees():
+    # material that stuck where it landed: a column 10 mm wide and 30 mm high
+    p, r = _solid_of_revolution(lambda rho: np.full_like(rho, 30e-3), 5e-3, 30e-3, 8000, seed=2)
+    res = measure_repose(p, r, n_views=4)
+    assert res.angle_deg > 85.0 and res.left_deg > 80.0 and res.right_deg > 80.0
+    assert all(math.isfinite(a) for a in res.view_angles_deg)
+    assert abs(res.base_width_mm - 10.0) < 2.0
+    json.dumps(res.to_dict())

@@ -17,21 +17,23 @@ Steps (``measure_repose``):
 2. Noise: 8-connected components are labelled and only the largest component touching the table
    is kept (drops bounced particles, isolated pixels and specks); interior holes are filled.
 3. Upper contour: per pixel column the top-most filled pixel; its height is the pixel's top edge.
-4. Flank fit (exclusion rule): with H the pile height (highest contour point) and the apex at the
-   mean column of the contour points within one pixel of H, the left (right) flank is the contour
-   points left (right) of the apex whose height lies in ``[band[0] H, band[1] H]``, default
-   15 %–85 %: this drops the rounded top and the toe. A least-squares line h = a + b u is fitted to
-   each flank; flank angle = atan(|b|); ``angle_deg`` = atan((|b_left| + |b_right|) / 2) (the mean
-   of the two slopes, as the paper). Fit quality: R², RMS residual, number of points.
-   ``base_width_mm`` is the distance between the points where the two fitted lines meet the
-   table (robust to single particles at the toe); ``footprint_width_mm`` is the silhouette's
-   full horizontal extent.
+4. Flank fit (exclusion rule): with H the pile height (the top of the silhouette), every pixel row
+   whose centre lies in ``[band[0] H, band[1] H]`` (default 15 %–85 %: this drops the rounded top
+   and the toe) gives one edge point per flank, the outer edge of its left-most and right-most
+   filled pixel, i.e. the outline an edge detector finds.  A least-squares line u = c + d h is
+   fitted to each flank's points (u is what an edge point measures; this form stays defined for
+   steep and vertical flanks and never takes a plateau for a flank); flank angle = atan(1 / |d|);
+   ``angle_deg`` = atan of the mean of the two slopes 1/|d| (as the paper).  Fit quality: R²,
+   RMS residual (in u), number of points.  ``base_width_mm`` is the distance between the points
+   where the two fitted lines meet the table (robust to single particles at the toe);
+   ``footprint_width_mm`` is the silhouette's full horizontal extent.
 5. Cross-check: the same measurement from ``n_views`` azimuths evenly spaced over [0, 180) deg
    (a view and its opposite give mirror images); ``angle_mean_over_views_deg`` is their mean.
 
 Accuracy (tests/test_repose_measure.py): on random spheres (radii 0.15–1 mm) inscribed in cones of
-30 and 40 deg the angle comes back 0.2–0.4 deg low; the deficit shrinks as the surface gets denser
-(a silhouette point near the apex is set only by particles close to the view plane).
+30 and 40 deg the angle comes back 0.1–0.3 deg low (a silhouette point near the apex is set only
+by particles close to the view plane); a 60 deg mesa with a flat top comes back within 2 deg and
+a vertical column at > 85 deg (cohesive material that stuck where it landed).
 """
 
 from __future__ import annotations
@@ -57,7 +59,10 @@ __all__ = [
 
 @dataclass
 class FlankFit:
-    """Straight-line fit h = intercept + slope * u of one flank (u, h relative to axis / table)."""
+    """Straight-line fit u = c + d h of one flank's edge points (u, h relative to axis / table).
+
+    ``slope`` = dh/du = 1/d and ``intercept_mm`` (h at u = 0) describe the same line in the
+    form h = a + b u (``slope`` is +-1e12 for a vertical flank)."""
 
     slope: float
     intercept_mm: float
@@ -67,6 +72,8 @@ class FlankFit:
     n_points: int
     u_min_mm: float
     u_max_mm: float
+    u_at_table_mm: float = math.nan
+    du_dh: float = math.nan
 
 
 @dataclass
@@ -186,42 +193,65 @@ def upper_contour(image: np.ndarray, u0: float, pixel_size: float):
     return u, h
 
 
-def _fit(u: np.ndarray, h: np.ndarray) -> FlankFit:
-    if u.size < 3:
-        raise ValueError(f"too few contour points on a flank ({u.size}); pile too small for the "
-                         f"pixel size?")
-    b, a = np.polyfit(u, h, 1)
-    res = h - (a + b * u)
-    ss_tot = float(np.sum((h - h.mean()) ** 2))
-    r2 = 1.0 - float(np.sum(res ** 2)) / ss_tot if ss_tot > 0 else float("nan")
-    return FlankFit(slope=float(b), intercept_mm=float(a) * 1e3,
-                    angle_deg=math.degrees(math.atan(abs(b))), r2=r2,
-                    rms_residual_mm=float(np.sqrt(np.mean(res ** 2))) * 1e3,
-                    n_points=int(u.size), u_min_mm=float(u.min()) * 1e3,
-                    u_max_mm=float(u.max()) * 1e3)
+def flank_edges(image: np.ndarray, u0: float, pixel_size: float, band=(0.15, 0.85)):
+    """Edge points of both flanks (module docstring, step 4).
 
-
-def fit_flanks(u: np.ndarray, h: np.ndarray, pixel_size: float, band=(0.15, 0.85)):
-    """Apply the exclusion rule (module docstring, step 4) and fit both flanks.
-
-    Returns ``(left_fit, right_fit, pile_height_m, apex_u_m)``.
-    """
+    Returns ``(u_left, h_left, u_right, h_right, pile_height_m)`` in metres: per pixel row in the
+    band, the outer edge of the left-most and of the right-most filled pixel, at the row centre."""
     lo, hi = band
     if not 0.0 <= lo < hi <= 1.0:
         raise ValueError(f"band must satisfy 0 <= low < high <= 1, got {band}")
-    height = float(h.max())
-    apex_u = float(u[h >= height - pixel_size].mean())
-    in_band = (h >= lo * height) & (h <= hi * height)
-    left = in_band & (u < apex_u)
-    right = in_band & (u > apex_u)
-    return _fit(u[left], h[left]), _fit(u[right], h[right]), height, apex_u
+    rows = np.nonzero(image.any(axis=1))[0]
+    if rows.size == 0:
+        raise ValueError("empty silhouette")
+    height = float(rows.max() + 1) * pixel_size
+    h = (rows + 0.5) * pixel_size
+    rows = rows[(h >= lo * height) & (h <= hi * height)]
+    h = (rows + 0.5) * pixel_size
+    sub = image[rows]
+    first = np.argmax(sub, axis=1)
+    last = sub.shape[1] - 1 - np.argmax(sub[:, ::-1], axis=1)
+    u_left = u0 + first * pixel_size
+    u_right = u0 + (last + 1) * pixel_size
+    return u_left, h, u_right, h.copy(), height
+
+
+def _fit(u: np.ndarray, h: np.ndarray) -> FlankFit:
+    if u.size < 3:
+        raise ValueError(f"too few edge points on a flank ({u.size}); pile too small for the "
+                         f"pixel size?")
+    d, c = np.polyfit(h, u, 1)
+    res = u - (c + d * h)
+    ss_tot = float(np.sum((u - u.mean()) ** 2))
+    r2 = 1.0 - float(np.sum(res ** 2)) / ss_tot if ss_tot > 0 else float("nan")
+    d_safe = d if abs(d) > 1e-12 else math.copysign(1e-12, d if d != 0 else 1.0)
+    return FlankFit(slope=float(1.0 / d_safe), intercept_mm=float(-c / d_safe) * 1e3,
+                    angle_deg=math.degrees(math.atan2(1.0, abs(d))), r2=r2,
+                    rms_residual_mm=float(np.sqrt(np.mean(res ** 2))) * 1e3,
+                    n_points=int(u.size), u_min_mm=float(u.min()) * 1e3,
+                    u_max_mm=float(u.max()) * 1e3, u_at_table_mm=float(c) * 1e3, du_dh=float(d))
+
+
+def fit_flanks(image: np.ndarray, u0: float, pixel_size: float, band=(0.15, 0.85)):
+    """Apply the exclusion rule (module docstring, step 4) and fit both flanks.
+
+    Returns ``(left_fit, right_fit, pile_height_m, apex_u_m)``; the apex is the mean position of
+    the top row."""
+    ul, hl, ur, hr, height = flank_edges(image, u0, pixel_size, band)
+    top = np.nonzero(image[int(round(height / pixel_size)) - 1])[0]
+    apex_u = float(u0 + (top.mean() + 0.5) * pixel_size)
+    return _fit(ul, hl), _fit(ur, hr), height, apex_u
+
+
+def _mean_angle(lf: FlankFit, rf: FlankFit) -> float:
+    return math.degrees(math.atan(0.5 * (1.0 / max(abs(lf.du_dh), 1e-12) + 1.0 / max(abs(rf.du_dh), 1e-12))))
 
 
 def _measure_view(pos, rad, z_table, pixel_size, azimuth_rad, axis_xy, band):
     img, u0 = render_silhouette(pos, rad, z_table, pixel_size, azimuth_rad, axis_xy)
     img = clean_silhouette(img)
     u, h = upper_contour(img, u0, pixel_size)
-    lf, rf, height, apex_u = fit_flanks(u, h, pixel_size, band)
+    lf, rf, height, apex_u = fit_flanks(img, u0, pixel_size, band)
     return img, u0, u, h, lf, rf, height, apex_u
 
 
@@ -237,11 +267,11 @@ def measure_repose(positions, radii, z_table: float = 0.0, pixel_size: float = 0
     axis = _axis(pos, axis_xy) if pos.size else None
     img, u0, u, h, lf, rf, height, apex_u = _measure_view(
         pos, rad, z_table, pixel_size, math.radians(azimuth_deg), axis, band)
-    angle = math.degrees(math.atan(0.5 * (abs(lf.slope) + abs(rf.slope))))
+    angle = _mean_angle(lf, rf)
     result = ReposeResult(
         angle_deg=angle, left_deg=lf.angle_deg, right_deg=rf.angle_deg, left_fit=lf,
         right_fit=rf, pile_height_mm=height * 1e3,
-        base_width_mm=(rf.intercept_mm / -rf.slope + lf.intercept_mm / lf.slope),
+        base_width_mm=rf.u_at_table_mm - lf.u_at_table_mm,
         footprint_width_mm=float(u.max() - u.min() + pixel_size) * 1e3, apex_u_mm=apex_u * 1e3,
         azimuth_deg=float(azimuth_deg), pixel_size_mm=pixel_size * 1e3, band=tuple(band),
         n_particles=int(pos.shape[0]), image=img, u0_m=u0, contour_u_m=u, contour_h_m=h)
@@ -257,7 +287,7 @@ def measure_repose(positions, radii, z_table: float = 0.0, pixel_size: float = 0
             except ValueError:
                 angles.append(math.nan)
                 continue
-            angles.append(math.degrees(math.atan(0.5 * (abs(lf_k.slope) + abs(rf_k.slope)))))
+            angles.append(_mean_angle(lf_k, rf_k))
         result.view_azimuths_deg = [float(a) for a in az]
         result.view_angles_deg = [float(a) for a in angles]
         good = np.array([a for a in angles if math.isfinite(a)])
@@ -287,8 +317,8 @@ def plot_repose(result: ReposeResult, png_path, title: str | None = None) -> str
                               (result.right_fit, "tab:green", "right")):
         h_top = result.pile_height_mm
         # draw the line from the table to the pile height
-        uu = np.array([(0.0 - fit.intercept_mm) / fit.slope, (h_top - fit.intercept_mm) / fit.slope])
-        ax.plot(uu, fit.intercept_mm + fit.slope * uu, color=colour, lw=2,
+        hh = np.array([0.0, h_top])
+        ax.plot(fit.u_at_table_mm + fit.du_dh * hh, hh, color=colour, lw=2,
                 label=f"{side} fit: {fit.angle_deg:.2f}° (R² {fit.r2:.3f})")
         ax.axvspan(fit.u_min_mm, fit.u_max_mm, ymax=0.02, color=colour, alpha=0.6)
     lo, hi = result.band
