@@ -53,6 +53,9 @@ ALLOWED: dict[str, str] = {
     "measured": '"reference" or 1 to 1000 rows {"depth_mm", "speed_mm_s", "ZE_mm"}',
     "effects": "up to 20 effect names (letters, digits, _ . -)",
     "holdout_depth_mm": "null or a number in (0, 40] mm",
+    "response": "one of aor (the DEM funnel angle of repose), synthetic (an analytic test response)",
+    "max_runs": "null or an integer in [1, 10000]",
+    "max_refinements": "null or an integer in [0, 20]",
 }
 
 # Factor ranges of a parameter-set object (A..G of the reference method).
@@ -249,6 +252,11 @@ class CalibrationSpec(_Spec):
     target: float = Field(32.86, gt=0, lt=90, description="target angle, " + ALLOWED["target"])
     fidelity: Fidelity = "standard"
     seed: Seed = 0
+    response: Literal["aor", "synthetic"] = Field("aor", description="response, " + ALLOWED["response"])
+    max_runs: int | None = Field(None, ge=1, le=10_000, description="run budget, " + ALLOWED["max_runs"])
+    max_refinements: int | None = Field(
+        None, ge=0, le=20, description="refinement rounds after the first verification, " + ALLOWED["max_refinements"]
+    )
 
 
 class MeasuredPoint(BaseModel):

@@ -52,6 +52,9 @@ def test_every_kind_has_usable_defaults(kind):
     ({"kind": "settle", "sim_time_s": 2.5}, "sim_time_s", "(0, 2] s"),
     ({"kind": "press-grid", "depths_mm": [5, 50]}, "depths_mm.1", "(0, 40] mm"),
     ({"kind": "calibration", "target": 95}, "target", "(0, 90) deg"),
+    ({"kind": "calibration", "max_runs": 0}, "max_runs", "[1, 10000]"),
+    ({"kind": "calibration", "max_refinements": 21}, "max_refinements", "[0, 20]"),
+    ({"kind": "calibration", "response": "magic"}, "response", "aor"),
     ({"kind": "warp"}, "kind", "press-grid"),
     ({"depth_mm": 5}, "kind", "aor"),
     ({"kind": "aor", "colour": "red"}, "colour", None),
@@ -101,3 +104,13 @@ def test_submit_options_are_generated_from_the_specs():
     assert args.kind == "calibration" and args.target == 33.0
     args = build_parser().parse_args(["submit", "press-grid", "--depths-mm", "5", "10"])
     assert args.depths_mm == [5.0, 10.0]
+
+
+def test_calibration_budget_fields_reach_the_campaign_config():
+    from dem.calibration.job import job_config
+    spec = specs.parse_spec({"kind": "calibration", "fidelity": "quick", "response": "synthetic",
+                             "max_runs": 40, "max_refinements": 2}).model_dump()
+    config = job_config(spec, spec["response"])
+    assert (config.max_runs, config.max_refinements, config.response_name) == (40, 2, "synthetic")
+    default = specs.parse_spec({"kind": "calibration"}).model_dump()
+    assert default["response"] == "aor" and default["max_runs"] is None
