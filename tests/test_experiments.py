@@ -92,6 +92,7 @@ def test_aor_pile_comes_to_rest_with_two_flanks(aor_run):
     assert tuple(r) == AOR_FIELDS
     details = json.loads(read_group(out, "summary")["details_json"])
     assert details["at_rest"] and details["rms_speed_m_s"] < get_fidelity("quick").aor.rest_speed_m_s
+    assert 0.0 <= details["held_in_funnel_fraction"] <= 1.0
     assert r["sim_time_s"] < get_fidelity("quick").aor.max_sim_s
     for key in ("angle_of_repose_deg", "left_deg", "right_deg"):
         assert math.isfinite(r[key]) and 0 < r[key] < 90
@@ -185,3 +186,13 @@ def test_press_grid_quick(tmp_path):
     again = run_press_grid("xia2025", "quick", 0, tmp_path / "grid", cache_dir=tmp_path / "cache",
                            depths_mm=(2.0, 4.0), speeds_mm_s=(4.0, 8.0))
     assert [x["mean_depth_mm"] for x in again["results"]] == [x["mean_depth_mm"] for x in s["results"]]
+
+
+def test_held_in_funnel_fraction_counts_material_above_the_outlet_band():
+    from dem.experiments.angle_of_repose import held_in_funnel_fraction
+    geom = {"outlet_z_m": 0.1}
+    pos = np.zeros((10, 3))
+    pos[:3, 2] = 0.09          # above 80 % of the outlet height
+    pos[3:, 2] = 0.05
+    assert held_in_funnel_fraction(pos, geom) == pytest.approx(0.3)
+    assert held_in_funnel_fraction(np.zeros((0, 3)), geom) == 0.0

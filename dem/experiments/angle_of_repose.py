@@ -10,7 +10,8 @@ preset's ``rest_speed_m_s`` at three consecutive outputs 10 ms apart (kinetic-en
 or at ``max_sim_s`` (then ``at_rest`` is false in the result file).  KE and M are those of the
 pile: particles below 80 % of the outlet height within 1.5 x the radius that holds 90 % of them,
 so the odd particle that bounced off and rolls away on the (unbounded) table does not hold the
-run open.
+run open.  ``held_in_funnel_fraction`` in the result file's details says how much material is
+still above that height at the end (a pile grown up to the outlet, or a clogged funnel).
 
 Measurement (:func:`dem.experiments.repose_measure.measure_repose`): front-view silhouette of the
 particles below the funnel -> contour -> a line fitted to each flank between 15 % and 85 % of the
@@ -101,6 +102,16 @@ def _pile_particles(positions, radii, geom):
     return positions[keep], radii[keep]
 
 
+def held_in_funnel_fraction(positions, geom) -> float:
+    """Fraction of the spheres above 80 % of the outlet height at the end of a run.
+
+    Well above zero, the pile grew up to the outlet (or the funnel clogged) and the material
+    backed up into the funnel: the measured pile is then only the part below the outlet."""
+    if len(positions) == 0:
+        return 0.0
+    return float(np.mean(np.asarray(positions)[:, 2] >= 0.8 * geom["outlet_z_m"]))
+
+
 def pile_speed(sim, geom) -> float:
     """sqrt(2 KE / M) of the pile (module docstring) [m/s]."""
     a = sim.a
@@ -182,7 +193,8 @@ def run_aor(params="xia2025", fidelity="standard", seed: int = 0, out="aor.h5", 
     details = {"at_rest": bool(rest["at_rest"]), "rms_speed_m_s": rest["rms_speed_m_s"],
                "spheres": sim.n, "clumps": sim.n_clumps, "dt_s": sim.dt, "steps": sim.step,
                "compute_s": sim.compute_seconds, "resumed_from_s": resumed_from,
-               "pile_particles": res.n_particles, "measured_paper_deg": 32.86}
+               "pile_particles": res.n_particles, "measured_paper_deg": 32.86,
+               "held_in_funnel_fraction": held_in_funnel_fraction(snap["position"], geom)}
     meta = {"kind": "aor", "spec": {"params": ps.to_dict(), "fidelity": fid.name, "seed": int(seed)},
             "seed": int(seed), "threads": int(threads), "fidelity": fid.to_dict(),
             "simulated_params": sim_ps.to_dict()}
