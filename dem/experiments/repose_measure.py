@@ -17,15 +17,17 @@ Steps (``measure_repose``):
 2. Noise: 8-connected components are labelled and only the largest component touching the table
    is kept (drops bounced particles, isolated pixels and specks); interior holes are filled.
 3. Upper contour: per pixel column the top-most filled pixel; its height is the pixel's top edge.
-4. Flank fit (exclusion rule): with H the pile height (the top of the silhouette), every pixel row
-   whose centre lies in ``[band[0] H, band[1] H]`` (default 15 %–85 %: this drops the rounded top
-   and the toe) gives one edge point per flank, the outer edge of its left-most and right-most
-   filled pixel, i.e. the outline an edge detector finds.  A least-squares line u = c + d h is
-   fitted to each flank's points (u is what an edge point measures; this form stays defined for
-   steep and vertical flanks and never takes a plateau for a flank); flank angle = atan(1 / |d|);
-   ``angle_deg`` = atan of the mean of the two slopes 1/|d| (as the paper).  Fit quality: R²,
-   RMS residual (in u), number of points.  ``base_width_mm`` is the distance between the points
-   where the two fitted lines meet the table (robust to single particles at the toe);
+4. Flank fit (exclusion rule): with H the pile height (the top of the silhouette), the flank
+   points are the silhouette's edge pixels (filled pixels with an empty pixel above, left or
+   right: the outline an edge detector finds, risers and treads of a stepped outline alike)
+   whose centre lies in ``[band[0] H, band[1] H]`` (default 15 %–85 %: this drops the rounded
+   top and the toe), split at the apex (the mean position of the top row) into the left and
+   the right flank.  A straight line is fitted to each flank's points by orthogonal (total)
+   least squares, which treats u and h alike and stays defined for steep and vertical flanks;
+   flank angle = the line's angle to the horizontal; ``angle_deg`` = atan of the mean of the two
+   slopes (as the paper).  Fit quality: R² (share of the points' variance along the line), RMS
+   perpendicular residual, number of points.  ``base_width_mm`` is the distance between the
+   points where the two fitted lines meet the table (robust to single particles at the toe);
    ``footprint_width_mm`` is the silhouette's full horizontal extent.
 5. Cross-check: the same measurement from ``n_views`` azimuths evenly spaced over [0, 180) deg
    (a view and its opposite give mirror images); ``angle_mean_over_views_deg`` is their mean.
@@ -196,55 +198,63 @@ def upper_contour(image: np.ndarray, u0: float, pixel_size: float):
 def flank_edges(image: np.ndarray, u0: float, pixel_size: float, band=(0.15, 0.85)):
     """Edge points of both flanks (module docstring, step 4).
 
-    Returns ``(u_left, h_left, u_right, h_right, pile_height_m)`` in metres: per pixel row in the
-    band, the outer edge of the left-most and of the right-most filled pixel, at the row centre."""
+    Returns ``(u_left, h_left, u_right, h_right, pile_height_m, apex_u_m)`` in metres (pixel
+    centres)."""
     lo, hi = band
     if not 0.0 <= lo < hi <= 1.0:
         raise ValueError(f"band must satisfy 0 <= low < high <= 1, got {band}")
     rows = np.nonzero(image.any(axis=1))[0]
     if rows.size == 0:
         raise ValueError("empty silhouette")
-    height = float(rows.max() + 1) * pixel_size
-    h = (rows + 0.5) * pixel_size
-    rows = rows[(h >= lo * height) & (h <= hi * height)]
-    h = (rows + 0.5) * pixel_size
-    sub = image[rows]
-    first = np.argmax(sub, axis=1)
-    last = sub.shape[1] - 1 - np.argmax(sub[:, ::-1], axis=1)
-    u_left = u0 + first * pixel_size
-    u_right = u0 + (last + 1) * pixel_size
-    return u_left, h, u_right, h.copy(), height
+    top = int(rows.max())
+    height = float(top + 1) * pixel_size
+    apex_u = float(u0 + (np.nonzero(image[top])[0].mean() + 0.5) * pixel_size)
+    padded = np.pad(image, 1)
+    core = padded[1:-1, 1:-1]
+    edge = core & (~padded[2:, 1:-1] | ~padded[1:-1, :-2] | ~padded[1:-1, 2:])
+    ii, jj = np.nonzero(edge)
+    h = (ii + 0.5) * pixel_size
+    u = u0 + (jj + 0.5) * pixel_size
+    keep = (h >= lo * height) & (h <= hi * height)
+    u, h = u[keep], h[keep]
+    left, right = u < apex_u, u > apex_u
+    return u[left], h[left], u[right], h[right], height, apex_u
 
 
 def _fit(u: np.ndarray, h: np.ndarray) -> FlankFit:
     if u.size < 3:
         raise ValueError(f"too few edge points on a flank ({u.size}); pile too small for the "
                          f"pixel size?")
-    d, c = np.polyfit(h, u, 1)
-    res = u - (c + d * h)
-    ss_tot = float(np.sum((u - u.mean()) ** 2))
-    r2 = 1.0 - float(np.sum(res ** 2)) / ss_tot if ss_tot > 0 else float("nan")
-    d_safe = d if abs(d) > 1e-12 else math.copysign(1e-12, d if d != 0 else 1.0)
-    return FlankFit(slope=float(1.0 / d_safe), intercept_mm=float(-c / d_safe) * 1e3,
-                    angle_deg=math.degrees(math.atan2(1.0, abs(d))), r2=r2,
+    um, hm = float(u.mean()), float(h.mean())
+    X = np.c_[u - um, h - hm]
+    evals, evecs = np.linalg.eigh(X.T @ X)          # ascending eigenvalues
+    du, dh = evecs[:, 1]
+    normal = evecs[:, 0]
+    res = X @ normal
+    total = float(evals.sum())
+    r2 = float(evals[1] / total) if total > 0 else float("nan")
+    du_dh = du / dh if abs(dh) > 1e-12 else math.copysign(1e12, du * (dh if dh != 0 else 1.0))
+    slope = dh / du if abs(du) > 1e-12 else math.copysign(1e12, dh * (du if du != 0 else 1.0))
+    return FlankFit(slope=float(slope), intercept_mm=float(hm - slope * um) * 1e3,
+                    angle_deg=math.degrees(math.atan2(abs(dh), abs(du))), r2=r2,
                     rms_residual_mm=float(np.sqrt(np.mean(res ** 2))) * 1e3,
                     n_points=int(u.size), u_min_mm=float(u.min()) * 1e3,
-                    u_max_mm=float(u.max()) * 1e3, u_at_table_mm=float(c) * 1e3, du_dh=float(d))
+                    u_max_mm=float(u.max()) * 1e3, u_at_table_mm=float(um - du_dh * hm) * 1e3,
+                    du_dh=float(du_dh))
 
 
 def fit_flanks(image: np.ndarray, u0: float, pixel_size: float, band=(0.15, 0.85)):
     """Apply the exclusion rule (module docstring, step 4) and fit both flanks.
 
-    Returns ``(left_fit, right_fit, pile_height_m, apex_u_m)``; the apex is the mean position of
-    the top row."""
-    ul, hl, ur, hr, height = flank_edges(image, u0, pixel_size, band)
-    top = np.nonzero(image[int(round(height / pixel_size)) - 1])[0]
-    apex_u = float(u0 + (top.mean() + 0.5) * pixel_size)
+    Returns ``(left_fit, right_fit, pile_height_m, apex_u_m)``."""
+    ul, hl, ur, hr, height, apex_u = flank_edges(image, u0, pixel_size, band)
     return _fit(ul, hl), _fit(ur, hr), height, apex_u
 
 
 def _mean_angle(lf: FlankFit, rf: FlankFit) -> float:
-    return math.degrees(math.atan(0.5 * (1.0 / max(abs(lf.du_dh), 1e-12) + 1.0 / max(abs(rf.du_dh), 1e-12))))
+    tl = math.tan(math.radians(min(lf.angle_deg, 90.0 - 1e-9)))
+    tr = math.tan(math.radians(min(rf.angle_deg, 90.0 - 1e-9)))
+    return math.degrees(math.atan(0.5 * (tl + tr)))
 
 
 def _measure_view(pos, rad, z_table, pixel_size, azimuth_rad, axis_xy, band):
