@@ -3,7 +3,8 @@
     dibble diagnose --measured FILE|reference --params NAME|FILE --fidelity F [--effects a,b]
                     [--holdout depth=15] [--simulator dem|surrogate] --out diag.h5 [--json]
     dibble diagnose twin --effect NAME (--strength X | --set PARAM=VALUE ...) --noise-mm S --seed K
-                    --fidelity F [--simulator dem|surrogate] --out measured.csv
+                    --fidelity F [--simulator dem|surrogate] [--depths 5,10,15] [--speeds 4,6,8]
+                    --out measured.csv
     dibble diagnose validate [--effects ...] [--strengths 0.5,1] [--noise-mm 0.1,0.3] [--seeds 1,2]
                     [--simulator surrogate] --out validation.json
 
@@ -51,6 +52,9 @@ def register(subparsers) -> None:
     t.add_argument("--noise-mm", type=float, default=0.1)
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--loaded", action="store_true", help="also write the loaded-phase profile")
+    t.add_argument("--depths", default="5,10,15",
+                   help="pressing depths [mm] (default: the paper's grid; fidelity quick allows <= 5 mm)")
+    t.add_argument("--speeds", default="4,6,8", help="pressing speeds [mm/s] (default: the paper's grid)")
     _add_common(t, "measured CSV to write")
     t.set_defaults(func=cmd_twin)
     v = sp.add_parser("validate", help="blind diagnosis of twins of every candidate and of none")
@@ -89,13 +93,16 @@ def _effects(text):
     return names
 
 
-def _check_dem(sim, effects, params):
+def _check_dem(sim, effects, params, conditions=None):
     """Effects to run and {effect: reason} skipped.  Named effects the DEM cannot run raise;
-    with the default (all effects) they are skipped and listed."""
+    with the default (all effects) they are skipped and listed.  Conditions the DEM preset cannot
+    press raise ValueError before anything runs."""
     from .effects import effect_names
     from .simulators import SimulatorUnavailable
     names = effects or effect_names()
     skipped = {}
+    if sim.name == "dem" and conditions is not None:
+        sim.check_conditions(conditions)
     if sim.name == "dem":
         sim.check("none", params)
         for e in list(names):
@@ -126,7 +133,7 @@ def cmd_diagnose(args) -> int:
     effects = _effects(args.effects)
     sim = _simulator(args, out.parent / (out.stem + "_runs"))
     try:
-        effects, skipped = _check_dem(sim, effects, args.params)
+        effects, skipped = _check_dem(sim, effects, args.params, data.keys())
         result = diagnose(data, sim, args.params, effects, parse_holdout(args.holdout), args.seed,
                           progress=_progress)
         result["skipped_effects"] = skipped
@@ -161,12 +168,15 @@ def cmd_twin(args) -> int:
     if exact and args.strength is not None:
         raise ValueError("give --strength or --set, not both")
     out = Path(args.out)
+    depths, speeds = _floats(args.depths, "depths"), _floats(args.speeds, "speeds")
+    if not depths or not speeds:
+        raise ValueError("--depths and --speeds need at least one value each")
     sim = _simulator(args, out.parent / (out.stem + "_runs"))
     from .simulators import SimulatorUnavailable
     try:
-        _check_dem(sim, [args.effect], args.params)
+        _check_dem(sim, [args.effect], args.params, [(d, v) for d in depths for v in speeds])
         data = make_twin(args.effect, args.strength, args.noise_mm, args.seed, sim, args.params,
-                         exact=exact or None, include_loaded=args.loaded)
+                         exact=exact or None, include_loaded=args.loaded, depths_mm=depths, speeds_mm_s=speeds)
     except SimulatorUnavailable as exc:
         raise ValueError(str(exc)) from None
     write_measured(data, out)
@@ -182,7 +192,9 @@ def cmd_validate(args) -> int:
     effects = _effects(args.effects)
     from .simulators import SimulatorUnavailable
     try:
-        effects, skipped = _check_dem(sim, effects, args.params)
+        from .twin import GRID_DEPTHS_MM, GRID_SPEEDS_MM_S
+        effects, skipped = _check_dem(sim, effects, args.params,
+                                      [(d, v) for d in GRID_DEPTHS_MM for v in GRID_SPEEDS_MM_S])
         v = validate(sim, args.params, effects, _floats(args.strengths, "strengths"),
                      _floats(args.noise_mm, "noise-mm"), [int(s) for s in _floats(args.seeds, "seeds")],
                      parse_holdout(args.holdout), progress=_progress)

@@ -12,11 +12,20 @@
 
 ``contact_law`` (EEPA) and ``bonds`` need kernel support; :func:`unsupported_by_engine` names
 what the engine does not yet run so that no substitute is simulated silently.
+:func:`engine_options` checks options before a DEM run (:func:`dem.experiments.pressing.run_press`
+``simulation_options=``): every field and value, the kernel's support, and that the options
+belong to the parameter set being simulated.
+
+EPSD rolling resistance (``rolling_model``) needs no option: it travels in the parameter set's
+extras (``rolling_model = "epsd"``, ``rolling_damping``) and both tables give the particle pairs
+the kernel's rolling model 2 (:data:`dem.materials.ROLLING_MODELS`).
 """
 from __future__ import annotations
 
 import math
+from dataclasses import fields
 from functools import lru_cache
+from typing import Mapping
 
 import numpy as np
 
@@ -27,7 +36,13 @@ from ..substrate import templates as substrate_templates
 from .effects import SimulationOptions
 
 TEMPLATE_NAMES = ("peat", "perlite", "vermiculite")
-ENGINE_FEATURES = frozenset({"template_materials", "tray_wall", "peat_shape"})
+#: what the DEM kernel runs: the options of SimulationOptions.requires() it supports, plus EPSD
+#: rolling resistance (carried by the parameter set, not by an option)
+ENGINE_FEATURES = frozenset({"template_materials", "tray_wall", "peat_shape", "rolling_model"})
+MATERIAL_FIELDS = ("shear_modulus_Pa", "poisson_ratio", "density_kg_m3")
+TRAY_WALL_FIELDS = ("sliding_friction", "rolling_friction", "restitution")
+#: options that change the settled bed (and so belong in its cache key)
+BED_OPTIONS = ("template_materials", "tray_wall", "peat_shape", "contact_law", "bonds")
 
 
 def _ps(opts_or_params) -> ParameterSet:
@@ -106,3 +121,83 @@ def templates(opts: SimulationOptions, by: str = "mass", size_scale: float = 1.0
 def unsupported_by_engine(opts: SimulationOptions) -> list[str]:
     """Options the DEM kernel cannot run yet (contact_law: EEPA, bonds)."""
     return [k for k in opts.requires() if k not in ENGINE_FEATURES]
+
+
+def bed_options(opts: SimulationOptions) -> dict:
+    """The part of ``opts`` that changes the settled bed (materials, walls, shape, contact law)."""
+    return {k: getattr(opts, k) for k in BED_OPTIONS}
+
+
+def _coerce(opts) -> SimulationOptions:
+    if isinstance(opts, SimulationOptions):
+        return opts
+    if isinstance(opts, Mapping):
+        known = {f.name for f in fields(SimulationOptions)}
+        unknown = sorted(set(opts) - known)
+        if unknown:
+            raise ValueError(f"simulation_options: unknown field(s) {', '.join(unknown)}; "
+                             f"known: {', '.join(sorted(known))}")
+        if "parameters" not in opts:
+            raise ValueError("simulation_options.parameters is missing (the baseline parameter set)")
+        return SimulationOptions(**dict(opts))
+    raise ValueError(f"simulation_options = {opts!r}: expected SimulationOptions or a dict of its fields")
+
+
+def _check_keys(where: str, d, allowed) -> None:
+    if not isinstance(d, Mapping):
+        raise ValueError(f"{where} = {d!r}: expected a dict with keys from {', '.join(allowed)}")
+    unknown = sorted(set(d) - set(allowed))
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: {', '.join(allowed)}")
+
+
+def _same_set(a: ParameterSet, b: ParameterSet) -> bool:
+    return (a.contact_model == b.contact_model and dict(a.factors) == dict(b.factors)
+            and dict(a.extras) == dict(b.extras))
+
+
+def engine_options(opts, parameter_set=None) -> SimulationOptions | None:
+    """Check ``opts`` (a :class:`SimulationOptions` or a dict of its fields) for a DEM run.
+
+    Returns the options, or ``None`` when they ask for nothing beyond the parameter set (the
+    run is then the default one).  Raises ValueError naming the field and its allowed values for
+    an unknown field, a bad value, an option the kernel does not run (EEPA ``contact_law``,
+    ``bonds``: no substitute is simulated) or, when ``parameter_set`` is given, options that
+    were made for another parameter set."""
+    opts = _coerce(opts)
+    tm = opts.template_materials or {}
+    _check_keys("simulation_options.template_materials", tm, TEMPLATE_NAMES)
+    base = _ps(opts).extras
+    for name, m in tm.items():
+        _check_keys(f"simulation_options.template_materials.{name}", m, MATERIAL_FIELDS)
+        v = {k: float(m.get(k, base.get(k, d))) for k, d in zip(MATERIAL_FIELDS, (1e7, 0.4, 632.0))}
+        Material(f"simulation_options.template_materials.{name}", v["shear_modulus_Pa"], v["poisson_ratio"],
+                 v["density_kg_m3"])
+    if opts.tray_wall:
+        _check_keys("simulation_options.tray_wall", opts.tray_wall, TRAY_WALL_FIELDS)
+        for k, v in opts.tray_wall.items():
+            try:
+                Interaction(**{k: float(v)})
+            except ValueError as exc:
+                raise ValueError(f"simulation_options.tray_wall.{exc}") from None
+    if opts.peat_shape:
+        _check_keys("simulation_options.peat_shape", opts.peat_shape, ("clump", "aspect_ratio"))
+        if opts.peat_shape.get("clump", "peat_clump") != "peat_clump":
+            raise ValueError(f"simulation_options.peat_shape.clump = {opts.peat_shape['clump']!r}; "
+                             f"allowed: peat_clump")
+        if "aspect_ratio" not in opts.peat_shape:
+            raise ValueError("simulation_options.peat_shape.aspect_ratio is missing (allowed range [1, 3])")
+        ar = opts.peat_shape["aspect_ratio"]
+        if not (isinstance(ar, (int, float)) and 1.0 <= float(ar) <= 3.0):
+            raise ValueError(f"simulation_options.peat_shape.aspect_ratio = {ar!r} is outside the allowed "
+                             f"range [1, 3]")
+    missing = unsupported_by_engine(opts)
+    if missing:
+        what = {"contact_law": "contact_law (EEPA, dem.contact.eepa)", "bonds": "bonds (dem.contact.bonds)"}
+        raise ValueError(f"simulation_options: {', '.join(what.get(k, k) for k in missing)} not run by the "
+                         f"DEM kernel yet; it runs: {', '.join(sorted(ENGINE_FEATURES))}; refusing to "
+                         f"simulate a substitute")
+    if parameter_set is not None and not _same_set(_ps(opts), load_parameters(parameter_set)):
+        raise ValueError("simulation_options.parameters differ from the parameter set being simulated "
+                         "(factors, contact model or extras); build the options for that set")
+    return opts if opts.requires() else None

@@ -4,11 +4,12 @@ effect_params, seed) -> profile dict``.
 * :class:`SurrogateSimulator` — the reduced-order model of :mod:`dem.diagnosis.surrogate`
   (fast; every profile is labelled ``simulator = "surrogate"``).
 * :class:`DemSimulator` — the DEM pressing experiment (:func:`dem.experiments.pressing.run_press`),
-  imported lazily.  Effects that need more than a parameter set (per-template materials, tray
-  walls, EEPA, bonds, clumped peat) are passed as ``simulation_options=`` when ``run_press``
-  accepts that keyword; otherwise, and for options the kernel cannot run
-  (:func:`dem.diagnosis.options.unsupported_by_engine`), the call raises
-  :class:`SimulatorUnavailable` naming what is missing.  Nothing else is simulated in its place.
+  imported lazily.  Every run gets the effect's :class:`SimulationOptions` as
+  ``simulation_options=``: per-template materials, tray walls and clumped peat are built into
+  the simulation (:mod:`dem.diagnosis.options`); EPSD rolling travels in the parameter set.
+  Options the kernel cannot run (:func:`dem.diagnosis.options.unsupported_by_engine`: EEPA
+  ``contact_law``, ``bonds``) raise :class:`SimulatorUnavailable` naming what is missing, before
+  anything runs.  Nothing else is simulated in their place.
 * :class:`CachedSimulator` — memoises any simulator by (condition, parameters, effect, values,
   seed) and counts the runs.
 
@@ -112,14 +113,26 @@ class DemSimulator:
                 f"effect {effect} needs simulator options {', '.join(needs)}, but "
                 f"dem.experiments.pressing.run_press does not accept simulation_options= yet")
 
+    def check_conditions(self, conditions) -> None:
+        """Raise ValueError, before anything runs, if a condition is outside what this fidelity's
+        cell allows (e.g. ``quick`` presses at most 5 mm deep)."""
+        from ..experiments.fidelity import get_fidelity
+        pressing = self._pressing()
+        fid = get_fidelity(self.fidelity)
+        for c in conditions:
+            c = _cond(c)
+            pressing.validate_press_input(c.depth_mm, c.speed_mm_s, fid)
+
     def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
         c = _cond(condition)
         pressing = self._pressing()
         self.check(effect, params)
         opts = get_effect(effect).apply(params, effect_params)
-        kwargs = {}
-        if opts.requires():
-            kwargs["simulation_options"] = opts
+        missing = unsupported_by_engine(opts)
+        if missing:      # check() saw the strongest prior value; these values may need more
+            raise SimulatorUnavailable(f"effect {effect} needs {', '.join(missing)} in the DEM kernel, which is "
+                                       f"not wired yet; refusing to simulate a substitute")
+        kwargs = {"simulation_options": opts}
         self._n += 1
         out = self.work_dir / f"press_{effect}_{self._n:04d}_d{c.depth_mm:g}_v{c.speed_mm_s:g}.h5"
         r = pressing.run_press(c.depth_mm, c.speed_mm_s, load_parameters(opts.parameters), self.fidelity,
@@ -158,7 +171,7 @@ class CachedSimulator:
         return self.cache[key]
 
     def __getattr__(self, item):
-        if item in ("repose_angle_deg", "check"):
+        if item in ("repose_angle_deg", "check", "check_conditions"):
             return getattr(self.inner, item)
         raise AttributeError(item)
 

@@ -23,6 +23,18 @@ force on the head (``sim.wall_force``) is recorded against the tip depth.
 Measurement: :func:`dem.experiments.hole_measure.measure_hole` on the final bed, the undisturbed
 surface taken from the bed before pressing: 2 mm slice on the XOZ plane, sampling points every
 2 mm, Z_S, and Z_E / dZ from the paper's Table 2 where measured.
+
+Simulation options (``simulation_options=``, a :class:`dem.diagnosis.effects.SimulationOptions`
+or a dict of its fields, e.g. from a candidate effect of the gap diagnosis): the run is built
+with :func:`dem.diagnosis.options.interaction_table` (one material per template: "peat",
+"perlite", "vermiculite"; "steel" for the head; "tray" for the cell walls),
+:func:`dem.diagnosis.options.templates` (per-template materials, clumped peat) and
+:func:`dem.diagnosis.options.wall_material`, from the same coarse-grained parameter set as the
+default run.  The options that change the bed (materials, tray walls, shape) are part of the bed's
+cache key.  Options the kernel does not run (EEPA ``contact_law``, ``bonds``) are refused.
+Options that ask for nothing beyond the parameter set, and ``None``, give the default run.  The
+options are recorded in the result's metadata (``spec.simulation_options``) with the interaction
+table simulated.
 """
 from __future__ import annotations
 
@@ -101,10 +113,34 @@ def _pyramid_volume(p, height):
     return height / 3.0 * (b * b + top * top + b * top)
 
 
-def _new_sim(sim_ps, p, threads):
-    sim = Simulation(substrate.interaction_table(sim_ps), threads=threads)
-    sim.add_walls(cell_walls(p))
+def _engine_options(simulation_options, ps):
+    """None (default run) or the checked options (:func:`dem.diagnosis.options.engine_options`)."""
+    if simulation_options is None:
+        return None
+    from ..diagnosis.options import engine_options
+    return engine_options(simulation_options, ps)
+
+
+def _new_sim(sim_ps, p, threads, opts=None):
+    """The cell with the substrate's table, or with the options' table and tray walls."""
+    if opts is None:
+        sim = Simulation(substrate.interaction_table(sim_ps), threads=threads)
+        sim.add_walls(cell_walls(p))
+        return sim
+    from ..diagnosis.options import interaction_table, wall_material
+    sim = Simulation(interaction_table(opts, sim_ps), threads=threads)
+    walls = cell_walls(p)
+    for w in walls:
+        w.material = wall_material(w.name)
+    sim.add_walls(walls)
     return sim
+
+
+def _bed_templates(p, opts=None):
+    if opts is None:
+        return substrate.templates("mass", size_scale=p.size_scale)
+    from ..diagnosis.options import templates
+    return templates(opts, "mass", size_scale=p.size_scale)
 
 
 def validate_press_input(depth_mm, speed_mm_s, fid):
@@ -123,34 +159,40 @@ BED_FIELDS = ("size_scale", "cell_top_m", "cell_bottom_m", "cell_depth_m", "fill
               "settle_max_s")
 
 
-def bed_key(fid, sim_ps, seed) -> str:
-    """Cache key of a settled bed: the preset's bed fields, the simulated set and the seed
-    (not the head or press settings, so e.g. another press speed-up reuses the bed)."""
+def bed_key(fid, sim_ps, seed, opts=None) -> str:
+    """Cache key of a settled bed: the preset's bed fields, the simulated set, the seed and the
+    simulation options that change the bed (not the head or press settings, so e.g. another
+    press speed-up reuses the bed).  ``opts = None`` gives the key of the default bed."""
     bed = {k: getattr(fid.press, k) for k in BED_FIELDS}
-    return cache_key("bed-v1", bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed))
+    if opts is None:
+        return cache_key("bed-v1", bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed))
+    from ..diagnosis.options import bed_options
+    return cache_key("bed-v1", bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed),
+                     {"simulation_options": bed_options(opts)})
 
 
 def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=None, threads: int = 1,
-                progress=None, should_stop=None) -> tuple[Path, dict]:
-    """The settled bed for (preset, parameter set, seed): build it once, then reuse the cached
-    checkpoint.  Returns (checkpoint path, bed info)."""
+                progress=None, should_stop=None, simulation_options=None) -> tuple[Path, dict]:
+    """The settled bed for (preset, parameter set, seed, simulation options): build it once, then
+    reuse the cached checkpoint.  Returns (checkpoint path, bed info)."""
     fid = get_fidelity(fidelity)
     p = fid.press
     ps, sim_ps = scaled_parameters(params, p.size_scale, fid.cohesion_scaling)
-    key = bed_key(fid, sim_ps, seed)
+    opts = _engine_options(simulation_options, ps)
+    key = bed_key(fid, sim_ps, seed, opts)
     beds = Path(cache_dir or default_cache_dir()) / "beds"
     path = beds / f"bed_{fid.name}_{key}.h5"
     if path.exists():
         _, scalars = read_checkpoint(path)
         return path, json.loads(scalars["extra"])
     t0 = time.perf_counter()
-    sim = _new_sim(sim_ps, p, threads)
+    sim = _new_sim(sim_ps, p, threads, opts)
     fill_h = p.fill_fraction * p.cell_depth_m
     mass = SOLID_FRACTION_GUESS * _pyramid_volume(p, fill_h) * sim.pair["density"][0]
     slope = (p.cell_top_m - p.cell_bottom_m) / (2 * p.cell_depth_m)
     region = PyramidRegion(p.cell_bottom_m / 2, slope, 0.0, 2.2 * fill_h)
     # one factory per template (largest first), so the 6 : 3 : 1 mass ratio holds exactly
-    tpls = substrate.templates("mass", size_scale=p.size_scale)
+    tpls = _bed_templates(p, opts)
     wsum = sum(t.fraction for t in tpls)
     facs = []
     for k, tpl in enumerate(sorted(tpls, key=lambda t: -t.bounding_radius(1.0))):
@@ -178,6 +220,9 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
             "inserted": {f.templates[0].name: f.inserted_count for f in facs},
             "inserted_mass_kg": {f.templates[0].name: f.inserted_mass for f in facs},
             "params": ps.name, "fidelity": fid.name, "seed": int(seed)}
+    if opts is not None:
+        from ..diagnosis.options import bed_options
+        info["simulation_options"] = bed_options(opts)
     got = sum(f.inserted_mass for f in facs)
     if got < 0.99 * mass:
         raise RuntimeError(f"bed: only {got / mass:.0%} of the fill mass fitted into the insertion region")
@@ -218,9 +263,11 @@ def _head_triangles(p, angle_deg, head_stl, tip_z):
 
 def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="standard", seed: int = 0,
               out="press.h5", progress=None, should_stop=None, checkpoint_dir=None, threads: int = 1,
-              cache_dir=None, head_angle_deg: float = DEFAULT_HEAD_ANGLE_DEG, head_stl=None) -> dict:
+              cache_dir=None, head_angle_deg: float = DEFAULT_HEAD_ANGLE_DEG, head_stl=None,
+              simulation_options=None) -> dict:
     """Press one hole; writes ``out`` (.h5 + .xdmf), a profile PNG and a force PNG.
 
+    ``simulation_options``: see the module docstring (``None``: the default substrate model).
     Returns exactly the fields of :data:`PRESS_FIELDS`; everything else is in the HDF5 file.
     """
     t_wall = time.perf_counter()
@@ -230,6 +277,7 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
         raise ValueError(f"head_angle_deg = {head_angle_deg!r} is outside the allowed range (0, 180) deg")
     p = fid.press
     ps, sim_ps = scaled_parameters(params, p.size_scale, fid.cohesion_scaling)
+    opts = _engine_options(simulation_options, ps)
     out = Path(out)
     if out.suffix.lower() == ".xdmf":
         raise ValueError(f"out = {out}: must be an .h5 file (the .xdmf sidecar is written beside it)")
@@ -237,8 +285,8 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
     def sub(a, b):
         return (lambda f, s: progress(a + (b - a) * f, s)) if progress else None
 
-    bed_path, bed = settled_bed(ps, fid, seed, cache_dir, threads, sub(0.0, 0.4), should_stop)
-    sim = _new_sim(sim_ps, p, threads)
+    bed_path, bed = settled_bed(ps, fid, seed, cache_dir, threads, sub(0.0, 0.4), should_stop, opts)
+    sim = _new_sim(sim_ps, p, threads, opts)
     state, scalars = read_checkpoint(bed_path)
     load_checkpoint(bed_path, sim, Collector())
     sim.threads = int(threads)
@@ -312,10 +360,13 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
                "head": {"kind": "stl" if head_stl else "cone", "stl": str(head_stl) if head_stl else None,
                         "angle_deg": head_angle_deg, "radius_m": p.head_radius_m, "tip_start_z_m": tip0,
                         "gap_m": p.head_gap_m}}
+    given = simulation_options
+    if given is not None and not isinstance(given, dict):
+        given = given.to_dict()
     meta = {"kind": "press", "spec": {"depth_mm": depth_mm, "speed_mm_s": speed_mm_s, "params": ps.to_dict(),
-                                      "fidelity": fid.name, "seed": int(seed)},
+                                      "fidelity": fid.name, "seed": int(seed), "simulation_options": given},
             "seed": int(seed), "threads": int(threads), "fidelity": fid.to_dict(),
-            "simulated_params": sim_ps.to_dict()}
+            "simulated_params": sim_ps.to_dict(), "interaction_table": sim.table.to_dict()}
     with ResultWriter(out, meta) as w:
         col.write(w)
         w.set_group("measurement", {"json": json.dumps(to_jsonable(hole.to_dict())),
@@ -360,12 +411,20 @@ def measure_press_file(path, png=None) -> dict:
 
 def run_press_grid(params="xia2025", fidelity="standard", seed: int = 0, out_dir="press_grid", progress=None,
                    should_stop=None, threads: int = 1, cache_dir=None, depths_mm=GRID_DEPTHS_MM,
-                   speeds_mm_s=GRID_SPEEDS_MM_S, checkpoint_dir=None) -> dict:
+                   speeds_mm_s=GRID_SPEEDS_MM_S, checkpoint_dir=None, simulation_options=None) -> dict:
     """The speed x depth grid of the paper's Table 2 (default 3 x 3), one run each from the same
     settled bed, with the two-way ANOVA of speed and depth on Z_S and the profile PNG.
+    ``simulation_options`` as for :func:`run_press` (the same options for every run).
 
-    A run whose result file is already complete in ``out_dir`` is not repeated (resume)."""
+    A run whose result file is already complete in ``out_dir`` with the same simulation options
+    is not repeated (resume)."""
     fid = get_fidelity(fidelity)
+    _engine_options(simulation_options, scaled_parameters(params, fid.press.size_scale,
+                                                          fid.cohesion_scaling)[0])
+    given = simulation_options
+    if given is not None and not isinstance(given, dict):
+        given = given.to_dict()
+    given = json.loads(json.dumps(to_jsonable(given)))
     depths, speeds = [float(d) for d in depths_mm], [float(v) for v in speeds_mm_s]
     for d in depths:
         for v in speeds:
@@ -379,11 +438,13 @@ def run_press_grid(params="xia2025", fidelity="standard", seed: int = 0, out_dir
     for d in depths:
         for v in speeds:
             path = out_dir / f"press_d{d:g}_v{v:g}.h5"
-            if path.exists() and is_complete(path):
+            if path.exists() and is_complete(path) and \
+                    read_metadata(path)["spec"].get("simulation_options") == given:
                 r = json.loads(read_group(path, "summary")["json"])
             else:
                 sp = (lambda f, s, k=k: progress((k + f) / n, f"{d:g} mm, {v:g} mm/s: {s}")) if progress else None
-                r = run_press(d, v, params, fid, seed, path, sp, should_stop, checkpoint_dir, threads, cache_dir)
+                r = run_press(d, v, params, fid, seed, path, sp, should_stop, checkpoint_dir, threads, cache_dir,
+                              simulation_options=simulation_options)
             holes.append(json.loads(read_group(path, "measurement")["json"]))
             results.append({"depth_mm": d, "speed_mm_s": v, "h5": str(path), **r})
             k += 1

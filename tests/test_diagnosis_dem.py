@@ -1,0 +1,216 @@
+"""The diagnosis's simulation options in the DEM pressing experiment: the table, walls and
+templates the simulation is built with, the settled-bed cache key, refusals, and a quick DEM press
+through DemSimulator."""
+import json
+
+import numpy as np
+import pytest
+
+from dem import substrate
+from dem.diagnosis.effects import get_effect
+from dem.diagnosis.options import ENGINE_FEATURES, engine_options
+from dem.diagnosis.simulators import DemSimulator, SimulatorUnavailable
+from dem.experiments import pressing
+from dem.experiments.common import cache_key, scaled_parameters
+from dem.experiments.fidelity import get_fidelity
+from dem.materials import Material, effective_youngs
+from dem.parameter_sets import load_parameters
+
+FID = get_fidelity("quick")
+
+
+def _opts(effect, strength=1.0, params="xia2025"):
+    eff = get_effect(effect)
+    return eff.apply(params, eff.strength_to_parameters(strength) if eff.n_parameters else {})
+
+
+def _sim(opts):
+    ps, sim_ps = scaled_parameters("xia2025", FID.press.size_scale, FID.cohesion_scaling)
+    return pressing._new_sim(sim_ps, FID.press, 1, pressing._engine_options(opts, ps))
+
+
+def _mat(sim, name):
+    return sim.table.index(name)
+
+
+def test_default_simulation_is_the_substrate_one():
+    sim = _sim(None)
+    assert [m.name for m in sim.table.materials] == ["substrate", "steel"]
+    assert {w.material for w in sim.walls} == {"steel"}
+    # options that need nothing beyond the parameter set give the default simulation too
+    for effect in ("none", "rolling_model"):
+        assert pressing._engine_options(_opts(effect), load_parameters(_opts(effect).parameters)) is None
+    assert pressing._engine_options(_opts("material_stiffness", 0.0), "xia2025") is None
+
+
+def test_peat_shear_modulus_reaches_the_simulated_e_star():
+    opts = _opts("material_stiffness")
+    sim = _sim(opts)
+    peat, perlite, verm = (_mat(sim, n) for n in ("peat", "perlite", "vermiculite"))
+    nu, rho = 0.4, 632.0
+    soft, stiff, base = (Material("x", g, nu, rho) for g in (2e6, 5e7, 1e7))
+    e = sim.pair["E_star"]
+    assert e[peat, peat] == pytest.approx(effective_youngs(soft, soft), rel=1e-12)
+    assert e[perlite, perlite] == pytest.approx(effective_youngs(stiff, stiff), rel=1e-12)
+    assert e[peat, perlite] == pytest.approx(effective_youngs(soft, stiff), rel=1e-12)
+    assert e[verm, verm] == pytest.approx(_sim(None).pair["E_star"][0, 0], rel=1e-12)
+    assert e[peat, peat] < 0.5 * e[verm, verm]
+    # the templates the bed is filled with use those materials
+    tpl = pressing._bed_templates(FID.press, pressing._engine_options(opts, "xia2025"))
+    assert [t.material for t in tpl] == ["peat", "perlite", "vermiculite"]
+
+
+def test_tray_friction_reaches_the_cell_walls_not_the_head():
+    sim = _sim(_opts("wall_friction"))
+    tray, steel, peat = _mat(sim, "tray"), _mat(sim, "steel"), _mat(sim, "peat")
+    cell = [w for w in sim.walls if w.name.startswith("cell")]
+    assert len(cell) == 5 and {w.material for w in cell} == {"tray"}
+    sim._build_wall_arrays()
+    assert set(sim._wall_arrays["wall_mat"].tolist()) == {tray}
+    assert sim.pair["mu"][peat, tray] == pytest.approx(0.8)
+    assert sim.pair["mu"][peat, steel] == pytest.approx(0.25)        # the head stays steel
+
+
+def test_coarse_graining_is_applied_as_in_the_default_run():
+    s = FID.press.size_scale
+    default, opt = _sim(None), _sim(_opts("material_stiffness"))
+    g0 = load_parameters("xia2025").factors["G"]
+    peat = _mat(opt, "peat")
+    assert opt.pair["gamma"][peat, peat] == pytest.approx(default.pair["gamma"][0, 0]) == pytest.approx(g0 * s)
+    for key in ("mu", "mu_roll", "beta"):
+        assert opt.pair[key][peat, peat] == default.pair[key][0, 0]
+    shape = pressing._engine_options(_opts("particle_shape"), "xia2025")
+    tpl = {t.name: t for t in pressing._bed_templates(FID.press, shape)}
+    ref = {t.name: t for t in substrate.templates("mass", size_scale=s)}
+    assert tpl["peat"].clump is not None
+    assert tpl["peat"].reference_volume() == pytest.approx(ref["peat"].reference_volume(), rel=0.02)
+    assert tpl["perlite"].clump.radii == pytest.approx(ref["perlite"].clump.radii)
+
+
+def test_epsd_rolling_runs_from_the_parameter_set():
+    assert "rolling_model" in ENGINE_FEATURES
+    o = _opts("rolling_model", 0.4)
+    ps, sim_ps = scaled_parameters(o.parameters, FID.press.size_scale)
+    sim = pressing._new_sim(sim_ps, FID.press, 1, None)
+    assert sim.pair["roll_model"][0, 0] == 2 and sim.pair["roll_damp"][0, 0] == pytest.approx(0.4)
+    both = _opts("material_stiffness").to_dict()
+    both["parameters"] = o.parameters
+    ps, sim_ps = scaled_parameters(o.parameters, FID.press.size_scale)
+    sim = pressing._new_sim(sim_ps, FID.press, 1, pressing._engine_options(both, ps))
+    peat = _mat(sim, "peat")
+    assert sim.pair["roll_model"][peat, peat] == 2 and sim.pair["roll_model"][peat, _mat(sim, "tray")] == 2
+
+
+def test_bed_cache_key_follows_the_options_that_change_the_bed():
+    ps, sim_ps = scaled_parameters("xia2025", FID.press.size_scale, FID.cohesion_scaling)
+    legacy = cache_key("bed-v1", {k: getattr(FID.press, k) for k in pressing.BED_FIELDS}, FID.cohesion_scaling,
+                       sim_ps.to_dict(), 3)
+    assert pressing.bed_key(FID, sim_ps, 3) == legacy                    # default beds keep their key
+    keys = {"default": legacy}
+    for effect in ("material_stiffness", "wall_friction", "particle_shape"):
+        for strength in (0.5, 1.0):
+            keys[(effect, strength)] = pressing.bed_key(FID, sim_ps, 3, engine_options(_opts(effect, strength), ps))
+    assert len(set(keys.values())) == len(keys)
+    same = engine_options(_opts("material_stiffness"), ps)
+    assert pressing.bed_key(FID, sim_ps, 3, same) == keys[("material_stiffness", 1.0)]
+    assert pressing.bed_key(FID, sim_ps, 4, same) != keys[("material_stiffness", 1.0)]
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda d: d.update(colour="red"), "unknown field"),
+    (lambda d: d["template_materials"].update(coir={}), "template_materials: unknown key.*coir"),
+    (lambda d: d["template_materials"]["peat"].update(shear_modulus_Pa=-1.0), "peat.shear_modulus.*allowed range"),
+    (lambda d: d["template_materials"]["peat"].update(youngs=1.0), "peat: unknown key.*youngs"),
+    (lambda d: d.update(tray_wall={"sliding_friction": 20.0}), "tray_wall.sliding_friction.*allowed range"),
+    (lambda d: d.update(peat_shape={"aspect_ratio": 5.0}), r"aspect_ratio.*allowed range \[1, 3\]"),
+    (lambda d: d.update(bonds={"normal_stiffness_N_m3": 1e8}), "bonds.*not run by the DEM kernel"),
+    (lambda d: d.update(contact_law={"model": "eepa"}), "contact_law.*not run by the DEM kernel"),
+    (lambda d: d["parameters"]["factors"].update(A=0.9), "parameters differ"),
+])
+def test_bad_options_name_the_field(change, match):
+    d = _opts("material_stiffness").to_dict()
+    change(d)
+    with pytest.raises(ValueError, match=match):
+        engine_options(d, "xia2025")
+
+
+def test_run_press_refuses_bad_options_before_running(tmp_path):
+    d = _opts("elastoplastic_adhesion").to_dict()
+    with pytest.raises(ValueError, match="contact_law"):
+        pressing.run_press(2.0, 6.0, load_parameters(d["parameters"]), "quick", 0, tmp_path / "p.h5",
+                           cache_dir=tmp_path, simulation_options=d)
+    with pytest.raises(ValueError, match="parameters differ"):
+        pressing.run_press(2.0, 6.0, "xia2025", "quick", 0, tmp_path / "p.h5", cache_dir=tmp_path,
+                           simulation_options=_opts("wall_friction", params="wang"))
+    assert not list(tmp_path.iterdir())
+
+
+def test_dem_simulator_accepts_the_wired_effects_and_refuses_the_rest():
+    dem = DemSimulator("quick")
+    for effect in ("material_stiffness", "wall_friction", "particle_shape", "rolling_model", "none"):
+        dem.check(effect)
+    for effect, missing in (("bonded_particles", "bonds"), ("elastoplastic_adhesion", "contact_law")):
+        with pytest.raises(SimulatorUnavailable, match=missing):
+            dem.check(effect)
+        with pytest.raises(SimulatorUnavailable, match=missing):
+            dem((2.0, 6.0), "xia2025", effect, get_effect(effect).strength_to_parameters(0.5))
+
+
+def test_quick_dem_press_with_soft_peat_runs_through_the_simulator(tmp_path):
+    """One quick DEM press (2 mm, one thread) with peat at 2 MPa and perlite at 50 MPa."""
+    from dem.io import read_group, read_metadata
+    dem = DemSimulator("quick", work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
+    values = get_effect("material_stiffness").strength_to_parameters(1.0)
+    prof = dem((2.0, 6.0), "xia2025", "material_stiffness", values, seed=0)
+    assert prof["simulator"] == "dem" and len(prof["sample_x_mm"]) == len(prof["sample_depth_mm"]) >= 1
+    meta = read_metadata(prof["h5"])
+    bed = json.loads(read_group(prof["h5"], "summary")["details_json"])["bed"]
+    # a 2 mm press into a bed of ~1.6 mm particles: a hole, never below the bed's bottom
+    assert np.all(np.isfinite(prof["sample_depth_mm"])) and prof["mean_depth_mm"] > 0
+    assert max(prof["sample_depth_mm"]) < bed["surface_z_m"] * 1e3
+    so = meta["spec"]["simulation_options"]
+    assert so["effect"] == "material_stiffness"
+    assert so["template_materials"]["peat"]["shear_modulus_Pa"] == pytest.approx(2e6)
+    mats = {m["name"]: m for m in meta["interaction_table"]["materials"]}
+    assert mats["peat"]["shear_modulus"] == pytest.approx(2e6)
+    assert mats["perlite"]["shear_modulus"] == pytest.approx(5e7)
+    assert mats["tray"]["shear_modulus"] == pytest.approx(mats["steel"]["shear_modulus"])
+    beds = list((tmp_path / "cache" / "beds").glob("bed_quick_*.h5"))
+    assert len(beds) == 1
+    ps, sim_ps = scaled_parameters("xia2025", FID.press.size_scale, FID.cohesion_scaling)
+    assert beds[0].name == f"bed_quick_{pressing.bed_key(FID, sim_ps, 0, engine_options(_opts('material_stiffness'), ps))}.h5"
+    assert beds[0].name != f"bed_quick_{pressing.bed_key(FID, sim_ps, 0)}.h5"
+    # every particle of the bed is one of the three template materials, each present
+    from dem.io import read_snapshot
+    final = read_snapshot(prof["h5"], -1)[2]
+    assert set(np.unique(final["material"]).tolist()) == {0, 1, 2}
+
+
+def test_dem_twin_refuses_conditions_the_preset_cannot_press(tmp_path, capsys):
+    from service.cli import main
+    out = tmp_path / "twin.csv"
+    argv = ["diagnose", "twin", "--effect", "wall_friction", "--strength", "1", "--fidelity", "quick",
+            "--simulator", "dem", "--out", str(out)]
+    assert main(argv) == 2                       # the paper's 10 and 15 mm do not fit the quick cell
+    err = capsys.readouterr().err
+    assert "depth_mm = 10" in err and "allowed range" in err
+    assert main(argv + ["--depths", "2,abc"]) == 2
+    assert not out.exists() and not (tmp_path / "twin_runs").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect", ["material_stiffness", "wall_friction", "particle_shape", "rolling_model"])
+def test_each_wired_effect_changes_the_quick_dem_press(effect, tmp_path):
+    """Quick DEM presses (5 mm, one thread): the effect at its strongest prior value moves the
+    hole away from the baseline run on the same seed (with the options ignored they would be
+    bit-identical)."""
+    from dem.io import read_group
+    dem = DemSimulator("quick", work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
+    base = dem((5.0, 6.0), "xia2025", "none", {}, seed=0)
+    eff = dem((5.0, 6.0), "xia2025", effect, get_effect(effect).strength_to_parameters(1.0), seed=0)
+    assert eff["sample_depth_mm"] != base["sample_depth_mm"]
+    bed = json.loads(read_group(eff["h5"], "summary")["details_json"])["bed"]
+    if effect == "particle_shape":     # every peat particle is a clump, as every perlite flake
+        assert bed["clumps"] == bed["inserted"]["peat"] + bed["inserted"]["perlite"]
+    else:
+        assert bed["clumps"] == bed["inserted"]["perlite"]
