@@ -114,8 +114,8 @@ PRESETS: dict[str, Fidelity] = {
         press=PressPreset(size_scale=1.0, **_PAPER_CELL, fill_fraction=0.85, head_radius_m=20e-3,
                           head_gap_m=1.0e-3, press_speedup=1.0, max_depth_mm=20.0,
                           rest_speed_m_s=0.005, settle_max_s=1.5, rest_max_s=0.5),
-        cost=("days on 2 cores (repose ~4e11 particle-steps, pressing ~5e11): for a cluster; not "
-              "run here"),
+        cost=("repose ~4e11 and pressing ~5e11 particle-steps: at the 13 M particle-steps/s of the "
+              "dense-bed benchmark on 2 threads about 8-11 h each on 2 cores; not run here"),
         changes="none intended: the paper's particle counts, sizes, drop height and press speeds",
     ),
 }
