@@ -333,3 +333,49 @@ def test_registered_response_drives_calibrate(tmp_path, capsys):
         commands.RESPONSES.pop("shifted-test", None)
     with pytest.raises(ValueError, match="response name"):
         commands.register_response("bad name", factory)
+
+
+class NoPileAbove:
+    """Synthetic response without a value (no pile) once G exceeds ``g_max`` in the stages
+    named in ``stages`` (the run id says which stage asks)."""
+
+    accepts_run_id = True
+
+    def __init__(self, g_max, stages=("steepest",)):
+        self.g_max, self.stages = g_max, stages
+        self.inner = SyntheticResponse()
+        self.calls = []
+
+    def __call__(self, factors, seed, run_id=None):
+        from dem.calibration.campaign import UndefinedResponse
+        self.calls.append(run_id)
+        if run_id.split(":")[0] in self.stages and factors["G"] > self.g_max:
+            raise UndefinedResponse("only 3 particles reached the table: no pile to measure")
+        return self.inner(factors, seed)
+
+
+def test_steepest_levels_without_a_response_are_ranked_out_and_never_rerun(tmp_path):
+    path = tmp_path / "campaign.h5"
+    response = NoPileAbove(g_max=2.5)
+    final = Campaign(path, small_config(), response, InProcessExecutor()).run()
+    summary = load_summary(path)
+    steep = summary["stages"]["steepest"]
+    assert steep["runs_undefined"] >= 1 and steep["runs_failed"] == 0
+    assert steep["runs_done"] == steep["runs_total"]
+    means = steep["outputs"]["level_means"]
+    assert means.count(None) == steep["runs_undefined"]
+    best = steep["outputs"]["best_index"]
+    assert means[best] is not None
+    assert abs(SyntheticResponse().mean(final["factors"]) - 32.86) < 1.0
+    # a resume recomputes nothing, the undefined levels included
+    again = NoPileAbove(g_max=2.5)
+    Campaign(path, None, again, InProcessExecutor(), resume=True).run()
+    assert again.calls == []
+
+
+def test_undefined_response_in_screening_stops_the_campaign(tmp_path):
+    with pytest.raises(CampaignRunError, match="no pile to measure"):
+        Campaign(tmp_path / "c.h5", small_config(), NoPileAbove(g_max=2.5, stages=("pb",)),
+                 InProcessExecutor()).run()
+    statuses = {k: v[0] for k, v in _run_values(tmp_path / "c.h5").items()}
+    assert "error" in statuses.values() and "undefined" not in statuses.values()

@@ -263,3 +263,16 @@ def test_design_cli_errors_are_one_line(argv, message, capsys):
     assert dibble(argv) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and len(err.splitlines()) == 1
+
+
+def test_next_range_skips_levels_without_a_response():
+    from dem.calibration.designs import select_next_range, steepest_ascent
+    space = FactorSpace((Factor("G", 0.1, 3.5), Factor("B", 0.01, 0.1)))
+    path = steepest_ascent(space, n_levels=6, mode="equal-steps", directions={"G": 1, "B": 1})
+    y = [10.0, 20.0, 30.0, np.nan, np.nan, np.nan]
+    nxt = select_next_range(path, y, 32.86)
+    assert nxt.best_index == 2 and nxt.window == (1, 2, 3)
+    with pytest.raises(ValueError, match="at least one"):
+        select_next_range(path, [np.nan] * 6, 32.86)
+    with pytest.raises(ValueError, match="finite"):
+        select_next_range(path, [10.0, np.inf, 30.0, 1.0, 2.0, 3.0], 32.86)

@@ -96,8 +96,16 @@ class SyntheticResponse:
 
 # --------------------------------------------------------------------------- executors
 
+class UndefinedResponse(ValueError):
+    """A run that finished but has no response value (e.g. the material did not flow out of
+    the funnel, so there is no pile and no angle).  Such a run is recorded as ``undefined``:
+    the steepest-ascent stage ranks its levels without it; in every other stage it stops the
+    campaign like a failed run."""
+
+
 def execute_run(response: Response, spec: Mapping) -> dict:
-    """Run one spec, never raising: a failure comes back as ``error`` text."""
+    """Run one spec, never raising: a failure comes back as ``error`` text (and
+    ``undefined`` True when the response raised :class:`UndefinedResponse`)."""
     start = time.perf_counter()
     try:
         if getattr(response, "accepts_run_id", False):
@@ -106,10 +114,10 @@ def execute_run(response: Response, spec: Mapping) -> dict:
             value = float(response(dict(spec["factors"]), int(spec["seed"])))
         if not math.isfinite(value):
             raise ValueError(f"response returned a non-finite value {value!r}")
-        return {"run_id": spec["run_id"], "value": value, "error": None,
+        return {"run_id": spec["run_id"], "value": value, "error": None, "undefined": False,
                 "elapsed_s": time.perf_counter() - start}
     except Exception as exc:  # a crashed run is recorded and retried on resume
-        return {"run_id": spec["run_id"], "value": None,
+        return {"run_id": spec["run_id"], "value": None, "undefined": isinstance(exc, UndefinedResponse),
                 "error": f"{type(exc).__name__}: {exc}", "elapsed_s": time.perf_counter() - start}
 
 
@@ -568,12 +576,16 @@ class Campaign:
                            if "runs" in h5[f"stages/{s}"]))
 
     # -- running
-    def _execute(self, stage: _Stage) -> np.ndarray:
-        """Run the stage's pending runs; return the (n_runs, replicates) result matrix."""
+    def _execute(self, stage: _Stage, allow_undefined: bool = False) -> np.ndarray:
+        """Run the stage's pending runs; return the (n_runs, replicates) result matrix.
+
+        With ``allow_undefined``, runs whose response is undefined are final (NaN in the
+        matrix, never re-run); otherwise they fail the stage like any error."""
         records = self._run_values(stage.name)
         specs = [r["spec"] for r in sorted(records.values(), key=lambda r: r["spec"]["run_id"])]
         total = len(specs)
-        pending = [s for s in specs if records[s["run_id"].split(":", 1)[1]]["status"] != "done"]
+        final = ("done", "undefined") if allow_undefined else ("done",)
+        pending = [s for s in specs if records[s["run_id"].split(":", 1)[1]]["status"] not in final]
         done = total - len(pending)
         self.progress(stage.name, done, total, 0.0 if not pending else None)
         errors = []
@@ -586,15 +598,16 @@ class Campaign:
                 run.attrs["attempts"] = int(run.attrs["attempts"]) + 1
                 run.attrs["elapsed_s"] = float(result["elapsed_s"])
                 run.attrs["finished_utc"] = _now()
+                undefined = bool(result.get("undefined")) and allow_undefined
                 if result["error"] is None:
                     run.attrs["status"] = "done"
                     run.attrs["value"] = float(result["value"])
                     if "error" in run.attrs:
                         del run.attrs["error"]
                 else:
-                    run.attrs["status"] = "error"
+                    run.attrs["status"] = "undefined" if undefined else "error"
                     run.attrs["error"] = str(result["error"])
-            if result["error"] is None:
+            if result["error"] is None or undefined:
                 done += 1
             else:
                 errors.append(f"{result['run_id']}: {result['error']}")
@@ -612,7 +625,8 @@ class Campaign:
         values = np.full((n_points, stage.replicates), np.nan)
         for record in records.values():
             spec = record["spec"]
-            values[spec["run"], spec["replicate"]] = record["value"]
+            if record["status"] == "done":
+                values[spec["run"], spec["replicate"]] = record["value"]
         return values
 
     def _check_budget(self, extra_runs: int, what: str, required: bool) -> bool:
@@ -679,12 +693,13 @@ class Campaign:
                           pb["fixed"], self.config.steepest_replicates, _STAGE_KEYS["steepest"])
 
         stage = self._stage("steepest", build)
-        values = self._execute(stage)
+        values = self._execute(stage, allow_undefined=True)
         outputs = self._stage_outputs("steepest")
         if outputs is None:
             from .designs import SteepestPath
 
             path = SteepestPath(stage.space, self.config.steepest_mode, stage.coded, {}, {})
+            # a level with an undefined replicate (no pile) has no mean and is never the best
             means = values.mean(axis=1)
             nxt = select_next_range(path, means, self.config.target)
             outputs = {"best_index": nxt.best_index, "window": list(nxt.window),
@@ -879,9 +894,10 @@ def load_summary(path) -> dict:
                      "arrays": {k: group[k][()] for k in group if isinstance(group[k], h5py.Dataset)}}
             if "runs" in group:
                 statuses = [group["runs"][k].attrs["status"] for k in group["runs"]]
-                entry["runs_done"] = sum(s == "done" for s in statuses)
+                entry["runs_done"] = sum(s in ("done", "undefined") for s in statuses)
                 entry["runs_total"] = len(statuses)
                 entry["runs_failed"] = sum(s == "error" for s in statuses)
+                entry["runs_undefined"] = sum(s == "undefined" for s in statuses)
                 n_done += entry["runs_done"]
                 n_total += entry["runs_total"]
             summary["stages"][name] = entry

@@ -239,15 +239,18 @@ def select_next_range(path: SteepestPath, responses: Sequence[float], target: fl
 
     The new (low, high) of each factor spans those three levels. When the nearest level is
     the first or last of the path, the window is the three levels at that end and
-    ``at_edge`` is True: the target may lie beyond the path.
+    ``at_edge`` is True: the target may lie beyond the path.  A NaN response marks a level
+    without a response (e.g. no pile formed); such a level is never the nearest, and at least
+    one level must have a response.
     """
     y = np.asarray(responses, dtype=float)
     n = path.coded.shape[0]
     if y.shape != (n,):
         raise ValueError(f"need one response per level ({n}), got {y.size}")
-    if not np.all(np.isfinite(y)):
-        raise ValueError("responses must be finite numbers")
-    deviations = np.abs(y - float(target))
+    if np.any(np.isinf(y)) or not np.any(np.isfinite(y)):
+        raise ValueError("responses must be finite numbers (NaN for a level without a response), "
+                         "at least one of them finite")
+    deviations = np.where(np.isfinite(y), np.abs(y - float(target)), np.inf)
     best = int(np.argmin(deviations))
     centre = min(max(best, 1), n - 2)
     window = (centre - 1, centre, centre + 1)

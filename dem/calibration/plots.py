@@ -51,6 +51,7 @@ def steepest_path_plot(level_means: Sequence[float], target: float, path,
                        best_index: int | None = None, window: Sequence[int] | None = None,
                        replicates: np.ndarray | None = None, response_label: str = "response") -> Path:
     """Response along the steepest-ascent levels against the target."""
+    level_means = np.array([np.nan if m is None else m for m in level_means], dtype=float)
     levels = np.arange(1, len(level_means) + 1)
     fig = _figure()
     ax = fig.add_subplot()

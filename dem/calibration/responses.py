@@ -13,7 +13,10 @@ Two optional hooks of the campaign protocol are used here:
 - ``accepts_run_id``: the campaign passes the run id (``"pb:003-r0"``), which names that file.
 
 A run that fails (the DEM blows up, the pile cannot be measured, the angle is not finite)
-raises, so the campaign records the run as failed and retries it when resumed. A run's
+raises, so the campaign records the run as failed and retries it when resumed. A run whose
+material never reaches the table (a clogged funnel: :class:`dem.experiments.angle_of_repose.NoPile`)
+has no angle at all; it raises :class:`dem.calibration.campaign.UndefinedResponse`, which the
+steepest-ascent stage records as an undefined level and the other stages treat as a failure. A run's
 files appear only when the run is complete: they are written in a hidden folder and moved
 into place, the ``.h5`` last. A DEM run interrupted mid-way (worker killed) resumes from
 its own checkpoint (``.<name>.checkpoint/``, kept until the run completes).
@@ -122,7 +125,13 @@ class AorResponse:
                 pass
 
     def __call__(self, factors: Mapping[str, float], seed: int, run_id: str | None = None) -> float:
-        return _check_angle(self.run(factors, seed, run_id))
+        from dem.experiments.angle_of_repose import NoPile
+
+        from .campaign import UndefinedResponse
+        try:
+            return _check_angle(self.run(factors, seed, run_id))
+        except NoPile as exc:    # the material did not reach the table: no angle exists
+            raise UndefinedResponse(str(exc)) from exc
 
 
 def _check_angle(result: Mapping) -> float:

@@ -39,7 +39,7 @@ from .common import (Collector, Stopped, load_checkpoint, particle_count, run_st
 from .fidelity import get_fidelity
 from .repose_measure import measure_repose, plot_repose
 
-__all__ = ["build_funnel", "run_aor", "run_aor_job", "measure_aor_file", "AOR_FIELDS"]
+__all__ = ["build_funnel", "run_aor", "run_aor_job", "measure_aor_file", "AOR_FIELDS", "NoPile"]
 
 AOR_FIELDS = ("angle_of_repose_deg", "left_deg", "right_deg", "particles", "sim_time_s",
               "wall_time_s", "png")
@@ -126,11 +126,16 @@ def pile_speed(sim, geom) -> float:
     return math.sqrt(2.0 * ke / m[sel].sum())
 
 
+class NoPile(ValueError):
+    """The run ended without a pile on the table to measure (the funnel clogged, or the material
+    stayed in it): an outcome of the test, not a fault of the run."""
+
+
 def _measure(positions, radii, geom, pixel_size):
     pos, rad = _pile_particles(positions, radii, geom)
     if pos.shape[0] < 20:
-        raise ValueError(f"only {pos.shape[0]} particles reached the table: no pile to measure "
-                         f"(did the funnel clog?)")
+        raise NoPile(f"only {pos.shape[0]} particles reached the table: no pile to measure "
+                     f"(did the funnel clog?)")
     return measure_repose(pos, rad, z_table=geom["table_z_m"], pixel_size=pixel_size,
                           axis_xy=tuple(geom["axis_xy_m"]), n_views=8)
 
