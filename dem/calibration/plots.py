@@ -63,6 +63,10 @@ def steepest_path_plot(level_means: Sequence[float], target: float, path,
         for j in range(reps.shape[1]):
             ax.plot(levels, reps[:, j], "o", color="tab:blue", alpha=0.3, ms=4)
     ax.plot(levels, level_means, "o-", color="tab:blue", label="mean response")
+    missing = ~np.isfinite(level_means)
+    if missing.any():
+        ax.plot(levels[missing], np.full(missing.sum(), np.nanmin(np.r_[level_means[~missing], target])),
+                "x", color="0.3", ms=9, mew=2, label="no response (e.g. no pile)")
     ax.axhline(target, color="tab:red", linestyle="--", label=f"target {target:g}")
     if best_index is not None:
         ax.plot([best_index + 1], [level_means[best_index]], "s", ms=10, mfc="none",
