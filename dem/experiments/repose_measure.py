@@ -221,6 +221,13 @@ def flank_edges(image: np.ndarray, u0: float, pixel_size: float, band=(0.15, 0.8
     return u[left], h[left], u[right], h[right], height, apex_u
 
 
+def _ratio(num: float, den: float) -> float:
+    """num / den, held at +-1e12 (sign of the ratio) when den vanishes (a vertical or flat line)."""
+    if abs(den) > 1e-12:
+        return num / den
+    return math.copysign(1e12, num * (den if den != 0 else 1.0))
+
+
 def _fit(u: np.ndarray, h: np.ndarray) -> FlankFit:
     if u.size < 3:
         raise ValueError(f"too few edge points on a flank ({u.size}); pile too small for the "
@@ -233,8 +240,8 @@ def _fit(u: np.ndarray, h: np.ndarray) -> FlankFit:
     res = X @ normal
     total = float(evals.sum())
     r2 = float(evals[1] / total) if total > 0 else float("nan")
-    du_dh = du / dh if abs(dh) > 1e-12 else math.copysign(1e12, du * (dh if dh != 0 else 1.0))
-    slope = dh / du if abs(du) > 1e-12 else math.copysign(1e12, dh * (du if du != 0 else 1.0))
+    du_dh = _ratio(du, dh)
+    slope = _ratio(dh, du)
     return FlankFit(slope=float(slope), intercept_mm=float(hm - slope * um) * 1e3,
                     angle_deg=math.degrees(math.atan2(abs(dh), abs(du))), r2=r2,
                     rms_residual_mm=float(np.sqrt(np.mean(res ** 2))) * 1e3,
@@ -252,9 +259,8 @@ def fit_flanks(image: np.ndarray, u0: float, pixel_size: float, band=(0.15, 0.85
 
 
 def _mean_angle(lf: FlankFit, rf: FlankFit) -> float:
-    tl = math.tan(math.radians(min(lf.angle_deg, 90.0 - 1e-9)))
-    tr = math.tan(math.radians(min(rf.angle_deg, 90.0 - 1e-9)))
-    return math.degrees(math.atan(0.5 * (tl + tr)))
+    """atan of the mean of the two flank slopes (as the paper)."""
+    return math.degrees(math.atan(0.5 * (abs(lf.slope) + abs(rf.slope))))
 
 
 def _measure_view(pos, rad, z_table, pixel_size, azimuth_rad, axis_xy, band):
