@@ -44,6 +44,7 @@ __all__ = ["build_funnel", "run_aor", "run_aor_job", "measure_aor_file", "AOR_FI
 AOR_FIELDS = ("angle_of_repose_deg", "left_deg", "right_deg", "particles", "sim_time_s",
               "wall_time_s", "png")
 OUTPUT_DT_S = 0.01       # energy series and rest check interval
+PILE_TOP_FRACTION = 0.8  # the pile region ends (the funnel's begins) at this fraction of the outlet height
 FRAME_DT_S = 0.1         # particle snapshots for ParaView
 
 
@@ -91,7 +92,7 @@ def _pile_mask(positions, geom):
     """The pile: centres below 80 % of the outlet height (not in the funnel) and within 1.5 x
     the horizontal radius holding 90 % of those (not the odd particle rolling away)."""
     rho = np.hypot(positions[:, 0] - geom["axis_xy_m"][0], positions[:, 1] - geom["axis_xy_m"][1])
-    low = positions[:, 2] < 0.8 * geom["outlet_z_m"]
+    low = positions[:, 2] < PILE_TOP_FRACTION * geom["outlet_z_m"]
     if low.sum() < 10:
         return low
     return low & (rho < 1.5 * np.percentile(rho[low], 90))
@@ -109,7 +110,7 @@ def held_in_funnel_fraction(positions, geom) -> float:
     backed up into the funnel: the measured pile is then only the part below the outlet."""
     if len(positions) == 0:
         return 0.0
-    return float(np.mean(np.asarray(positions)[:, 2] >= 0.8 * geom["outlet_z_m"]))
+    return float(np.mean(np.asarray(positions)[:, 2] >= PILE_TOP_FRACTION * geom["outlet_z_m"]))
 
 
 def pile_speed(sim, geom) -> float:
