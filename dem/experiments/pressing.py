@@ -123,15 +123,15 @@ def _engine_options(simulation_options, ps):
 
 def _new_sim(sim_ps, p, threads, opts=None):
     """The cell with the substrate's table, or with the options' table and tray walls."""
-    if opts is None:
-        sim = Simulation(substrate.interaction_table(sim_ps), threads=threads)
-        sim.add_walls(cell_walls(p))
-        return sim
-    from ..diagnosis.options import interaction_table, wall_material
-    sim = Simulation(interaction_table(opts, sim_ps), threads=threads)
     walls = cell_walls(p)
-    for w in walls:
-        w.material = wall_material(w.name)
+    if opts is None:
+        table = substrate.interaction_table(sim_ps)
+    else:
+        from ..diagnosis.options import interaction_table, wall_material
+        table = interaction_table(opts, sim_ps)
+        for w in walls:
+            w.material = wall_material(w.name)
+    sim = Simulation(table, threads=threads)
     sim.add_walls(walls)
     return sim
 
