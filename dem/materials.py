@@ -2,7 +2,8 @@
 
 A :class:`Material` holds bulk elastic properties; an :class:`Interaction` holds
 what belongs to a *pair* of materials (sliding and rolling friction,
-restitution, JKR surface energy, rolling model).  The :class:`InteractionTable`
+restitution, JKR surface energy, rolling model, normal model: elastic Hertz/JKR
+or the elasto-plastic adhesive EEPA law).  The :class:`InteractionTable`
 turns both into the dense (M, M) arrays the Numba kernel reads.
 
 The paper's calibration factors map onto the table as (Xia et al. 2025, Table 1):
@@ -21,6 +22,12 @@ import numpy as np
 #: Rolling resistance sub-models, chosen per material pair.  Codes are what
 #: the kernel switches on.
 ROLLING_MODELS = {"none": 0, "cdt": 1, "epsd": 2}
+#: Normal-force sub-models per material pair: "hertz" (Hertz, or JKR when the
+#: surface energy is > 0) and "eepa" (:mod:`dem.contact.eepa`).
+NORMAL_MODELS = ("hertz", "eepa")
+#: columns of the kernel's per-pair EEPA row (``arrays()["eepa"]``); slope
+#: exponent 0 means the pair is not EEPA
+EEPA_N, EEPA_LAMBDA, EEPA_F0, EEPA_KADH, EEPA_CHI, EEPA_GAMMA = range(6)
 
 
 def _check_range(name: str, value: float, lo: float, hi: float, lo_open=False, hi_open=False):
@@ -67,6 +74,17 @@ class Interaction:
 
     ``rolling_damping`` is the EPSD viscous damping ratio eta_r (Ai et al. 2011,
     type C); it is ignored by the CDT model.
+
+    ``normal_model = "eepa"`` replaces the Hertz/JKR normal force by the EEPA law
+    (Morrissey 2013; Thakur et al. 2014; :mod:`dem.contact.eepa`) with
+    k1 = 4/3 E* sqrt(R*) (Hertz at zero plasticity), ``plasticity_ratio``
+    lambda_p, ``slope_exp`` n, constant ``pull_off_force`` f0 [N] (<= 0),
+    ``adhesive_stiffness`` k_adh [N/m^chi] and ``tensile_exp`` chi of the
+    adhesive branch (``None``: no adhesive branch, unloading runs down to the
+    floor), and the adhesion floor f_min = f0 - 3/2 pi surface_energy a with
+    a = sqrt(R* delta) (Morrissey 2013).  ``tangential_stiff_multiplier`` sets
+    k_t = multiplier x k_n (``None`` keeps Mindlin's 8G*a / 2E*a ratio).  The
+    engine runs EEPA for particle-particle pairs; walls keep Hertz/JKR.
     """
 
     sliding_friction: float = 0.5
@@ -75,6 +93,13 @@ class Interaction:
     surface_energy: float = 0.0         # JKR gamma [J/m2]; 0 switches cohesion off
     rolling_model: str = "cdt"
     rolling_damping: float = 0.3
+    normal_model: str = "hertz"
+    plasticity_ratio: float = 0.0       # EEPA lambda_p in [0, 1)
+    slope_exp: float = 1.5              # EEPA n
+    pull_off_force: float = 0.0         # EEPA f0 [N], <= 0
+    adhesive_stiffness: float | None = None   # EEPA k_adh [N/m^chi]; None = no adhesive branch
+    tensile_exp: float = 1.0            # EEPA chi
+    tangential_stiff_multiplier: float | None = None
 
     def __post_init__(self):
         _check_range("sliding_friction", self.sliding_friction, 0.0, 10.0)
@@ -84,6 +109,16 @@ class Interaction:
         _check_range("rolling_damping", self.rolling_damping, 0.0, 10.0)
         if self.rolling_model not in ROLLING_MODELS:
             raise ValueError(f"rolling_model = {self.rolling_model!r}; allowed: {', '.join(ROLLING_MODELS)}")
+        if self.normal_model not in NORMAL_MODELS:
+            raise ValueError(f"normal_model = {self.normal_model!r}; allowed: {', '.join(NORMAL_MODELS)}")
+        _check_range("plasticity_ratio", self.plasticity_ratio, 0.0, 1.0, hi_open=True)
+        _check_range("slope_exp", self.slope_exp, 1.0, 3.0)
+        _check_range("pull_off_force", self.pull_off_force, -1e3, 0.0)
+        if self.adhesive_stiffness is not None:
+            _check_range("adhesive_stiffness", self.adhesive_stiffness, 0.0, 1e15, lo_open=True)
+        _check_range("tensile_exp", self.tensile_exp, 0.0, 3.0, lo_open=True)
+        if self.tangential_stiff_multiplier is not None:
+            _check_range("tangential_stiff_multiplier", self.tangential_stiff_multiplier, 0.0, 10.0, lo_open=True)
 
     def with_(self, **changes) -> "Interaction":
         return replace(self, **changes)
@@ -143,6 +178,8 @@ class InteractionTable:
         out = {k: np.zeros((m, m)) for k in
                ("E_star", "G_star", "beta", "mu", "mu_roll", "gamma", "roll_damp")}
         out["roll_model"] = np.zeros((m, m), dtype=np.int64)
+        out["eepa"] = np.zeros((m, m, 6))
+        tmult = np.full((m, m), np.nan)
         for i, mi in enumerate(self.materials):
             for j, mj in enumerate(self.materials):
                 it = self.get(i, j)
@@ -154,8 +191,19 @@ class InteractionTable:
                 out["gamma"][i, j] = it.surface_energy
                 out["roll_damp"][i, j] = it.rolling_damping
                 out["roll_model"][i, j] = ROLLING_MODELS[it.rolling_model] if it.rolling_friction > 0 else 0
+                if it.normal_model == "eepa":
+                    # the surface energy moves into the EEPA row (its adhesion floor); the JKR
+                    # column is 0 so that none of the JKR paths runs for this pair
+                    out["gamma"][i, j] = 0.0
+                    out["eepa"][i, j] = (it.slope_exp, it.plasticity_ratio, it.pull_off_force,
+                                         np.inf if it.adhesive_stiffness is None else it.adhesive_stiffness,
+                                         it.tensile_exp, it.surface_energy)
+                    if it.tangential_stiff_multiplier is not None:
+                        tmult[i, j] = it.tangential_stiff_multiplier
         # sqrt(S_t / S_n) = sqrt(4 G* / E*): the kernel's tangential stiffness and damping
-        out["tangential_ratio"] = np.sqrt(4.0 * out["G_star"] / out["E_star"])
+        # (EEPA pairs with a tangential stiffness multiplier: sqrt(multiplier))
+        out["tangential_ratio"] = np.where(np.isnan(tmult), np.sqrt(4.0 * out["G_star"] / out["E_star"]),
+                                           np.sqrt(np.nan_to_num(tmult)))
         out["density"] = np.array([mt.density for mt in self.materials])
         out["shear_modulus"] = np.array([mt.shear_modulus for mt in self.materials])
         out["poisson_ratio"] = np.array([mt.poisson_ratio for mt in self.materials])

@@ -17,9 +17,11 @@ G     JKR surface energy [J/m2]               [0, 50]
 
 The earlier sets (``wang``, ``cui``, ``hu``) give particle–particle values only; every factor they
 do not give takes the ``xia2025`` value and is listed in ``ParameterSet.defaulted_factors``.
-Sets whose contact model the engine lacks (``cui``: hertz_mindlin_bonding, ``hu``:
-edinburgh_elasto_plastic_adhesion) can be listed and loaded, but ``require_supported()`` raises
-``UnsupportedContactModelError`` naming the missing model, so nothing else is run in their place.
+Sets whose contact model the engine lacks (``cui``: hertz_mindlin_bonding) can be listed and
+loaded, but ``require_supported()`` raises ``UnsupportedContactModelError`` naming the missing
+model, so nothing else is run in their place.  ``hu`` (edinburgh_elasto_plastic_adhesion) runs the
+EEPA normal law for particle–particle contacts (:func:`dem.substrate.particle_interaction`); its
+``eepa_*`` extras are the law's values, G its surface energy (the adhesion floor).
 
 Parameter file (JSON), accepted wherever a set name is::
 
@@ -117,7 +119,8 @@ META_KEYS = ("factors", "name", "contact_model", "source", "description", "defau
 CONTACT_MODELS: tuple[str, ...] = (
     "hertz_mindlin_jkr", "hertz_mindlin_bonding", "edinburgh_elasto_plastic_adhesion",
 )
-SUPPORTED_CONTACT_MODELS: frozenset[str] = frozenset({"hertz_mindlin_jkr"})
+SUPPORTED_CONTACT_MODELS: frozenset[str] = frozenset({"hertz_mindlin_jkr",
+                                                      "edinburgh_elasto_plastic_adhesion"})
 
 _CSV_FACTOR_COLUMNS = {
     "pp_static_friction": "A",

@@ -29,6 +29,36 @@ def materials_from(params: ParameterSet) -> tuple[Material, Material]:
     return particle, steel
 
 
+#: the contact model of parameter sets that use the EEPA normal law
+EEPA_MODEL = "edinburgh_elasto_plastic_adhesion"
+#: the EEPA values a set must give (the others default: slope 1.5, tensile 1, Mindlin tangential)
+EEPA_REQUIRED = ("eepa_contact_plasticity_ratio", "eepa_pull_off_force_N")
+
+
+def particle_interaction(params: ParameterSet, eepa: bool | None = None) -> Interaction:
+    """The particle–particle :class:`Interaction` of a parameter set: Hertz–Mindlin with JKR
+    surface energy G, or, for an EEPA set (``eepa`` None: decided by the contact model), the
+    EEPA normal law with the set's ``eepa_*`` extras and G as its surface energy."""
+    f, x = params.factors, params.extras
+    it = Interaction(f["A"], f["B"], f["C"], surface_energy=f["G"],
+                     rolling_model=x.get("rolling_model", "cdt"), rolling_damping=x.get("rolling_damping", 0.3))
+    if eepa is None:
+        eepa = params.contact_model == EEPA_MODEL
+    if not eepa:
+        return it
+    missing = [k for k in EEPA_REQUIRED if x.get(k) is None]
+    if missing:
+        raise ValueError(f"parameter set {params.name!r}: the EEPA law needs {', '.join(missing)}")
+    try:
+        return it.with_(normal_model="eepa", plasticity_ratio=float(x["eepa_contact_plasticity_ratio"]),
+                        pull_off_force=float(x["eepa_pull_off_force_N"]),
+                        slope_exp=float(x.get("eepa_slope_exp") or 1.5),
+                        tensile_exp=float(x.get("eepa_tensile_exp") or 1.0),
+                        tangential_stiff_multiplier=x.get("eepa_tangential_stiff_multiplier"))
+    except ValueError as exc:
+        raise ValueError(f"parameter set {params.name!r}: EEPA {exc}") from None
+
+
 def interaction_table(params) -> InteractionTable:
     """Interaction table for a parameter set name, file, dict or ParameterSet."""
     ps = load_parameters(params) if not isinstance(params, ParameterSet) else params
@@ -38,8 +68,7 @@ def interaction_table(params) -> InteractionTable:
     damping = ps.extras.get("rolling_damping", 0.3)
     particle, steel = materials_from(ps)
     table = InteractionTable([particle, steel])
-    table.set("substrate", "substrate", Interaction(f["A"], f["B"], f["C"], surface_energy=f["G"],
-                                                    rolling_model=rolling, rolling_damping=damping))
+    table.set("substrate", "substrate", particle_interaction(ps))
     table.set("substrate", "steel", Interaction(f["D"], f["E"], f["F"], rolling_model=rolling,
                                                 rolling_damping=damping))
     return table

@@ -142,8 +142,7 @@ def test_dem_path_refuses_unwired_effects_clearly():
     dem = DemSimulator("quick")
     with pytest.raises(SimulatorUnavailable, match="bonds"):
         dem.check("bonded_particles")
-    with pytest.raises(SimulatorUnavailable, match="contact_law"):
-        dem.check("elastoplastic_adhesion")
+    dem.check("elastoplastic_adhesion")      # EEPA runs in the kernel
 
 
 def test_service_runner_on_the_surrogate(tmp_path):

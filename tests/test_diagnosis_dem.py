@@ -124,7 +124,8 @@ def test_bed_cache_key_follows_the_options_that_change_the_bed():
     (lambda d: d.update(tray_wall={"sliding_friction": 20.0}), "tray_wall.sliding_friction.*allowed range"),
     (lambda d: d.update(peat_shape={"aspect_ratio": 5.0}), r"aspect_ratio.*allowed range \[1, 3\]"),
     (lambda d: d.update(bonds={"normal_stiffness_N_m3": 1e8}), "bonds.*not run by the DEM kernel"),
-    (lambda d: d.update(contact_law={"model": "eepa"}), "contact_law.*not run by the DEM kernel"),
+    (lambda d: d.update(contact_law={"model": "jkr"}), "contact_law.model.*allowed: eepa"),
+    (lambda d: d.update(contact_law={"model": "eepa", "stiffness": 1.0}), "contact_law: unknown key.*stiffness"),
     (lambda d: d["parameters"]["factors"].update(A=0.9), "parameters differ"),
 ])
 def test_bad_options_name_the_field(change, match):
@@ -135,8 +136,8 @@ def test_bad_options_name_the_field(change, match):
 
 
 def test_run_press_refuses_bad_options_before_running(tmp_path):
-    d = _opts("elastoplastic_adhesion").to_dict()
-    with pytest.raises(ValueError, match="contact_law"):
+    d = _opts("bonded_particles").to_dict()
+    with pytest.raises(ValueError, match="bonds"):
         pressing.run_press(2.0, 6.0, load_parameters(d["parameters"]), "quick", 0, tmp_path / "p.h5",
                            cache_dir=tmp_path, simulation_options=d)
     with pytest.raises(ValueError, match="parameters differ"):
@@ -147,9 +148,10 @@ def test_run_press_refuses_bad_options_before_running(tmp_path):
 
 def test_dem_simulator_accepts_the_wired_effects_and_refuses_the_rest():
     dem = DemSimulator("quick")
-    for effect in ("material_stiffness", "wall_friction", "particle_shape", "rolling_model", "none"):
+    for effect in ("material_stiffness", "wall_friction", "particle_shape", "rolling_model", "none",
+                   "elastoplastic_adhesion"):
         dem.check(effect)
-    for effect, missing in (("bonded_particles", "bonds"), ("elastoplastic_adhesion", "contact_law")):
+    for effect, missing in (("bonded_particles", "bonds"),):
         with pytest.raises(SimulatorUnavailable, match=missing):
             dem.check(effect)
         with pytest.raises(SimulatorUnavailable, match=missing):
@@ -227,3 +229,24 @@ def test_each_wired_effect_changes_the_quick_dem_press(effect, strength, deep, t
     assert bed["clumps"] == bed["inserted"]["perlite"]
     base = dem((5.0, 6.0), "xia2025", "none", {}, seed=0)
     assert eff["sample_depth_mm"] != base["sample_depth_mm"]
+
+
+def test_quick_dem_press_with_eepa_runs_the_kernel_law(tmp_path):
+    """One quick DEM press (2 mm) with the EEPA effect at full strength: the particle pairs run
+    the EEPA law with the coarse-grained pull-off force, the steel and tray pairs stay Hertz."""
+    from dem.io import read_metadata
+    dem = DemSimulator("quick", work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
+    values = get_effect("elastoplastic_adhesion").strength_to_parameters(1.0)
+    prof = dem((2.0, 6.0), "xia2025", "elastoplastic_adhesion", values, seed=0)
+    assert np.all(np.isfinite(prof["sample_depth_mm"])) and prof["mean_depth_mm"] > 0
+    meta = read_metadata(prof["h5"])
+    pairs = meta["interaction_table"]["pairs"]
+    s2 = FID.press.size_scale ** 2
+    for key, it in pairs.items():
+        a, b = key.split("|")
+        if "steel" in (a, b) or "tray" in (a, b):
+            assert it["normal_model"] == "hertz", key
+        else:
+            assert it["normal_model"] == "eepa", key
+            assert it["plasticity_ratio"] == pytest.approx(values["contact_plasticity_ratio"])
+            assert it["pull_off_force"] == pytest.approx(values["pull_off_force_N"] * s2)

@@ -75,8 +75,7 @@ def test_shipped_csv_copies_match_shared_reference():
         assert (pkg / name).read_text() == (SHARED_CSV / name).read_text()
 
 
-@pytest.mark.parametrize("name,model", [("cui", "hertz_mindlin_bonding"),
-                                        ("hu", "edinburgh_elasto_plastic_adhesion")])
+@pytest.mark.parametrize("name,model", [("cui", "hertz_mindlin_bonding")])
 def test_unsupported_models_refuse_to_run(name, model):
     p = load_parameters(name)
     assert not p.supported

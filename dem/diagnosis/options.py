@@ -10,8 +10,11 @@
   ``peat_shape`` is set.
 * :func:`wall_material` — "tray" for cell walls, "steel" for the head.
 
-``contact_law`` (EEPA) and ``bonds`` need kernel support; :func:`unsupported_by_engine` names
-what the engine does not yet run so that no substitute is simulated silently.
+``contact_law`` (EEPA) gives the particle–particle pairs the kernel's EEPA normal law with the
+values the effect wrote into the parameter set's ``eepa_*`` extras (so coarse-graining scales
+them with the set, :func:`dem.experiments.common.scaled_parameters`); walls keep Hertz.
+``bonds`` need kernel support; :func:`unsupported_by_engine` names what the engine does not yet
+run so that no substitute is simulated silently.
 :func:`engine_options` checks options before a DEM run (:func:`dem.experiments.pressing.run_press`
 ``simulation_options=``): every field and value, the kernel's support, and that the options
 belong to the parameter set being simulated.
@@ -32,13 +35,16 @@ import numpy as np
 from ..materials import Interaction, InteractionTable, Material
 from ..parameter_sets import ParameterSet, load_parameters
 from ..particles import ClumpTemplate
+from ..substrate import particle_interaction
 from ..substrate import templates as substrate_templates
 from .effects import SimulationOptions
 
 TEMPLATE_NAMES = ("peat", "perlite", "vermiculite")
 #: what the DEM kernel runs: the options of SimulationOptions.requires() it supports, plus EPSD
 #: rolling resistance (carried by the parameter set, not by an option)
-ENGINE_FEATURES = frozenset({"template_materials", "tray_wall", "peat_shape", "rolling_model"})
+ENGINE_FEATURES = frozenset({"template_materials", "tray_wall", "peat_shape", "rolling_model", "contact_law"})
+CONTACT_LAW_FIELDS = ("model", "contact_plasticity_ratio", "pull_off_force_N", "slope_exp", "tensile_exp",
+                      "tangential_stiff_multiplier", "adhesive_stiffness_N_m")
 MATERIAL_FIELDS = ("shear_modulus_Pa", "poisson_ratio", "density_kg_m3")
 TRAY_WALL_FIELDS = ("sliding_friction", "rolling_friction", "restitution")
 #: options that change the settled bed (and so belong in its cache key)
@@ -68,8 +74,7 @@ def interaction_table(opts: SimulationOptions, parameter_set=None) -> Interactio
     table = InteractionTable(mats + [steel, tray])
     rolling = x.get("rolling_model", "cdt")
     damping = x.get("rolling_damping", 0.3)
-    pp = Interaction(f["A"], f["B"], f["C"], surface_energy=f["G"], rolling_model=rolling,
-                     rolling_damping=damping)
+    pp = particle_interaction(ps, eepa=True if opts.contact_law else None)
     ps_steel = Interaction(f["D"], f["E"], f["F"], rolling_model=rolling, rolling_damping=damping)
     tw = opts.tray_wall or {}
     ps_tray = ps_steel.with_(sliding_friction=tw.get("sliding_friction", f["D"]),
@@ -191,6 +196,22 @@ def engine_options(opts, parameter_set=None) -> SimulationOptions | None:
         if not (isinstance(ar, (int, float)) and 1.0 <= float(ar) <= 3.0):
             raise ValueError(f"simulation_options.peat_shape.aspect_ratio = {ar!r} is outside the allowed "
                              f"range [1, 3]")
+    if opts.contact_law:
+        law = opts.contact_law
+        _check_keys("simulation_options.contact_law", law, CONTACT_LAW_FIELDS)
+        if law.get("model") != "eepa":
+            raise ValueError(f"simulation_options.contact_law.model = {law.get('model')!r}; allowed: eepa")
+        if law.get("adhesive_stiffness_N_m") is not None:
+            raise ValueError("simulation_options.contact_law.adhesive_stiffness_N_m: only None (no adhesive "
+                             "branch; the unloading line runs down to the adhesion floor) is run")
+        ps = _ps(opts)
+        for k in ("contact_plasticity_ratio", "pull_off_force_N", "slope_exp", "tensile_exp",
+                  "tangential_stiff_multiplier"):
+            if k in law and law[k] is not None and ps.extras.get(f"eepa_{k}") != law[k] and not (
+                    k == "contact_plasticity_ratio" and abs(ps.extras.get(f"eepa_{k}", -1) - law[k]) < 1e-9):
+                raise ValueError(f"simulation_options.contact_law.{k} = {law[k]!r} differs from the parameter "
+                                 f"set's eepa_{k} = {ps.extras.get(f'eepa_{k}')!r}; the set's value is what runs")
+        particle_interaction(ps, eepa=True)      # validates the values (named field, allowed range)
     missing = unsupported_by_engine(opts)
     if missing:
         what = {"contact_law": "contact_law (EEPA, dem.contact.eepa)", "bonds": "bonds (dem.contact.bonds)"}

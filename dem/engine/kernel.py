@@ -1,7 +1,8 @@
 """The force kernel: one pass over the neighbour list and the walls.
 
-Reading order, top to bottom: :func:`pair_contact` (one particle pair: Hertz
-or JKR normal force, damping, Mindlin tangential spring, rolling resistance),
+Reading order, top to bottom: :func:`normal_law` (Hertz, JKR or EEPA),
+:func:`contact_law` (normal force, damping, Mindlin tangential spring, rolling
+resistance), :func:`pair_contact` (one particle pair),
 :func:`wall_contact` (one particle against one wall surface point), and
 :func:`compute_forces`, the parallel loop that applies them.
 
@@ -19,14 +20,18 @@ from numba import njit, prange
 
 from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_tangential
 from ..contact.jkr import jkr_break_overlap, jkr_contact_radius, jkr_force, jkr_pull_off_force
+from ..contact.eepa import eepa_k1_hertz, eepa_min_force, eepa_normal_force
 from ..contact.rolling import cdt_torque, epsd_torque
 from ..geometry.stl import closest_point_on_triangle_xyz
 from ..geometry.walls import MESH, PLANE, REVOLUTION
 
 # layout of one contact-history row (pairs keep their "touching" flag in a
-# separate uint8 array so that pairs in the list but apart cost one byte)
+# separate uint8 array so that pairs in the list but apart cost one byte);
+# H_A is the JKR contact radius, or the EEPA plastic overlap of an EEPA pair
 H_SX, H_SY, H_SZ, H_MX, H_MY, H_MZ, H_A, H_FLAG = 0, 1, 2, 3, 4, 5, 6, 7
 HIST = 8
+#: the EEPA row of a pair that is not EEPA (walls): slope exponent 0
+NO_EEPA = np.zeros(6)
 
 #: LLVM fast-math flags of the force pass: contraction into FMA, reciprocal and
 #: fast library approximations; no "no-NaN"/"no-inf" assumptions, so faults
@@ -52,34 +57,51 @@ def _reset_wall(WH, i, w):
 
 
 @njit(cache=True, inline="always")
-def normal_law(delta, e_star, r_star, gamma, H, k):
+def normal_law(delta, e_star, r_star, gamma, ep, H, k):
     """Normal elastic force, load for friction/rolling and stiffnesses.
 
-    Hertz when ``gamma`` = 0, else JKR (see :mod:`dem.contact.jkr`); ``h`` is the
-    contact's history row H[k] (stores the JKR contact radius as a warm start).
+    Hertz when ``gamma`` = 0 and the pair's EEPA row ``ep`` is off (slope
+    exponent ep[0] = 0); JKR when ``gamma`` > 0 (see :mod:`dem.contact.jkr`);
+    EEPA when ep[0] > 0 (:mod:`dem.contact.eepa`: k1 = 4/3 E* sqrt(R*), floor
+    f_min = f0 - 3/2 pi gamma_eepa sqrt(R* delta)).  H[k] is the contact's
+    history row (JKR contact radius as a warm start, or the EEPA plastic overlap).
     Returns (F_elastic, F_load, S_n, friction_base).  The tangential stiffness
-    is S_t = S_n 4G*/E* for both laws (S_n = 2E* a, S_t = 8G* a)."""
+    is S_t = S_n 4G*/E* for Hertz and JKR (S_n = 2E* a, S_t = 8G* a); EEPA's
+    S_n is the slope of its loading or un/reloading branch (the reloading slope
+    on the adhesive branch), and its friction base and rolling load are the
+    force above the constant pull-off, F - f0 (>= 0)."""
     if gamma > 0.0:
         a = jkr_contact_radius(delta, e_star, r_star, gamma, H[k, H_A])
         H[k, H_A] = a
         f_el = jkr_force(a, e_star, r_star, gamma)
         f_load = 4.0 * e_star * a * a * a / (3.0 * r_star)
         return f_el, f_load, 2.0 * e_star * a, f_el + 2.0 * jkr_pull_off_force(r_star, gamma)
+    if ep[0] > 0.0:
+        n = ep[0]
+        lam = ep[1]
+        k1 = eepa_k1_hertz(e_star, r_star)
+        f_el, dp, branch = eepa_normal_force(delta, H[k, H_A], k1, lam, n, ep[2], ep[3], ep[4],
+                                             eepa_min_force(ep[2], ep[5], math.sqrt(r_star * delta)))
+        H[k, H_A] = dp
+        slope = n * delta ** (n - 1.0) * (k1 if branch == 1 else k1 / (1.0 - lam))
+        f_base = max(f_el - ep[2], 0.0)
+        return f_el, f_base, slope, f_base
     f_el, sn, a = hertz_normal(delta, e_star, r_star)
     return f_el, f_el, sn, -1.0
 
 
 @njit(cache=True, inline="always")
-def contact_law(delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, e_star, tr, beta, mu, mu_r, gamma, rmodel, rdamp,
-                r_star, m_star, i_red, dt, H, k):
+def contact_law(delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, e_star, tr, beta, mu, mu_r, gamma, ep, rmodel,
+                rdamp, r_star, m_star, i_red, dt, H, k):
     """The contact law of one contact, the same for pairs and walls.
 
     Inputs: overlap, unit normal (towards this body), relative velocity of the
     contact point and relative spin, the pair's constants, and the history row
-    H[k] (shear spring, rolling spring, JKR contact radius), updated in place.
+    H[k] (shear spring, rolling spring, JKR contact radius or EEPA plastic
+    overlap), updated in place; ``ep`` is the pair's EEPA row.
     Returns the force on this body (fx, fy, fz), its tangential part
     (ftx, fty, ftz) and the rolling torque on this body (rx, ry, rz)."""
-    f_el, f_load, sn, f_base = normal_law(delta, e_star, r_star, gamma, H, k)
+    f_el, f_load, sn, f_base = normal_law(delta, e_star, r_star, gamma, ep, H, k)
     vn = vrx * nx + vry * ny + vrz * nz
     vtx = vrx - vn * nx
     vty = vry - vn * ny
@@ -106,7 +128,7 @@ def contact_law(delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, e_star, tr, beta, 
 
 @njit(cache=True, inline="always")
 def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                 E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step):
+                 E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step):
     """Forces between particles i and j (neighbour entry k), added to F and TQ."""
     dx = pos[i, 0] - pos[j, 0]
     dy = pos[i, 1] - pos[j, 1]
@@ -154,7 +176,7 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     fx, fy, fz, ftx, fty, ftz, rx, ry, rz = contact_law(
         delta, nx, ny, nz, vrx, vry, vrz, omega[i, 0] - omega[j, 0], omega[i, 1] - omega[j, 1],
         omega[i, 2] - omega[j, 2], e_star, TR[mi, mj], BETA[mi, mj], MU[mi, mj], MUR[mi, mj], gamma,
-        RMODEL[mi, mj], RDAMP[mi, mj], r_star, mass[i] * mass[j] / (mass[i] + mass[j]),
+        EPA[mi, mj], RMODEL[mi, mj], RDAMP[mi, mj], r_star, mass[i] * mass[j] / (mass[i] + mass[j]),
         inertia[i] * inertia[j] / (inertia[i] + inertia[j]), dt, hist, k)
     F[i, 0] += fx
     F[i, 1] += fy
@@ -202,7 +224,7 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
     vrz = vel[i, 2] - wall_vel[w, 2] - (wsx * ny - wsy * nx)
     fx, fy, fz, ftx, fty, ftz, rx, ry, rz = contact_law(
         delta, nx, ny, nz, vrx, vry, vrz, omega[i, 0], omega[i, 1], omega[i, 2], e_star, TR[mi, mw],
-        BETA[mi, mw], MU[mi, mw], MUR[mi, mw], gamma, RMODEL[mi, mw], RDAMP[mi, mw], ri, mass[i], inertia[i],
+        BETA[mi, mw], MU[mi, mw], MUR[mi, mw], gamma, NO_EEPA, RMODEL[mi, mw], RDAMP[mi, mw], ri, mass[i], inertia[i],
         dt, WH[i], w)
     F[i, 0] += fx
     F[i, 1] += fy
@@ -258,7 +280,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    nl_start, nl_nbr, hist, touch,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
-                   E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                   E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
                    dt, chunks, fbuf, tbuf, wbuf, err, step):
     """All contact forces and torques at the current positions.
 
@@ -299,7 +321,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         for c in range(nc):
             k = cand_k[c]
             pair_contact(cand_i[c], nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                         E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP, dt, F, TQ, err, step)
+                         E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
         # walls and meshes
         for i in range(lo, hi):
             ri = radius[i]

@@ -73,7 +73,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             tri, tri_wall, mc_start, mc_tri, wall_mask,
             body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
             member_start, member_idx, member_offset,
-            E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+            E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
             chunks, fbuf, tbuf, wbuf, err):
     """Run up to ``nsteps`` velocity-Verlet steps, two parallel passes each:
     forces (pairs, walls, meshes), then one fused pass that finishes this step
@@ -105,8 +105,8 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
         step = step0 + s + 1
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
-                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
-                       dt, chunks, fbuf, tbuf, wbuf, err, step)
+                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
+                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, err, step)
         more = s + 1 < nsteps
         disp = finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
                                 more, pos_build, err, step)
@@ -209,7 +209,12 @@ class Simulation:
 
     def add_wall(self, wall: Wall) -> int:
         """Add a wall; returns its index (the column of its force record)."""
-        self.table.index(wall.material)
+        w = self.table.index(wall.material)
+        eepa = [m.name for k, m in enumerate(self.table.materials) if self.pair["eepa"][w, k, 0] > 0.0]
+        if eepa:
+            raise ValueError(f"wall material {wall.material!r}: its pairs with {', '.join(eepa)} use "
+                             f"normal_model 'eepa', which the engine runs for particle-particle pairs only "
+                             f"(walls: hertz, with JKR through surface_energy)")
         wall.geometry()  # validates
         self.walls.append(wall)
         self._wall_arrays = None
@@ -321,13 +326,18 @@ class Simulation:
 
     # -------------------------------------------------------------- time step
     def rayleigh_time(self, radius: float | None = None, material: int | None = None) -> float:
-        """Rayleigh time of the smallest particle (or of a given radius/material)."""
+        """Rayleigh time of the smallest particle (or of a given radius/material).
+
+        With EEPA pairs in the table the time is shortened by sqrt(1 - lambda_p,max):
+        the un/reloading branch is 1 / (1 - lambda_p) times stiffer than Hertz."""
         if radius is None:
             if self.n == 0:
                 return math.inf
             i = int(np.argmin(self.a["radius"]))
             radius, material = float(self.a["radius"][i]), int(self.a["material"][i])
-        return rayleigh_time(radius, self.table.materials[material])
+        ep = self.pair["eepa"]
+        lam = float(ep[..., 1][ep[..., 0] > 0.0].max(initial=0.0))
+        return rayleigh_time(radius, self.table.materials[material]) * math.sqrt(1.0 - lam)
 
     def _check_dt(self, radius=None, material=None):
         t_r = self.rayleigh_time(radius, material)
@@ -449,8 +459,8 @@ class Simulation:
                 wa["wall_off_build"], wa["tri"], wa["tri_wall"], self._mc[0], self._mc[1], self._wall_mask,
                 a["body_pos"], a["body_vel"], a["body_angmom"], a["body_quat"], a["body_omega"], a["body_mass"],
                 a["body_inertia"], a["member_start"], a["member_idx"], a["member_offset"],
-                p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["roll_model"],
-                p["roll_damp"])
+                p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["eepa"],
+                p["roll_model"], p["roll_damp"])
 
     def _initial_forces(self):
         """Forces at the current state without advancing the contact history."""
@@ -461,7 +471,8 @@ class Simulation:
                        self._nl[0], self._nl[1], self._nl[2], self._nl[3], wa["wall_kind"], wa["wall_geom"], wa["wall_mat"],
                        wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
                        self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"],
-                       p["gamma"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err, self.step)
+                       p["gamma"], p["eepa"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err,
+                       self.step)
         for t in range(1, fb.shape[0]):
             fb[0] += fb[t]
             tb[0] += tb[t]

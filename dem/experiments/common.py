@@ -40,6 +40,10 @@ def scaled_parameters(params, size_scale: float, cohesion_scaling: str = "linear
     d["factors"]["G"] = ps.factors["G"] * size_scale
     d.pop("defaulted_factors", None)
     d["description"] = f"surface energy x {size_scale:g} for coarse-graining"
+    if d.get("eepa_pull_off_force_N") is not None:
+        # a force: scales as s^2 like the JKR pull-off 3 pi gamma R* with gamma x s, R* x s
+        d["eepa_pull_off_force_N"] = ps.extras["eepa_pull_off_force_N"] * size_scale ** 2
+        d["description"] += f", EEPA pull-off force x {size_scale ** 2:g}"
     return ps, load_parameters(d)
 
 
