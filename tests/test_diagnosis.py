@@ -6,7 +6,7 @@ import pytest
 
 from dem.diagnosis.data import read_measured, reference_measured, write_measured
 from dem.diagnosis.diagnose import build_observations, diagnose, parse_holdout
-from dem.diagnosis.simulators import CachedSimulator, DemSimulator, SimulatorUnavailable, SurrogateSimulator
+from dem.diagnosis.simulators import CachedSimulator, SurrogateSimulator
 from dem.diagnosis.surrogate import simulate_profile
 from dem.diagnosis.effects import get_effect
 from dem.diagnosis.twin import make_twin, validate
@@ -136,13 +136,6 @@ def test_outputs_and_cli(tmp_path, monkeypatch):
     assert json.loads(read_group(tmp_path / "diag.h5", "diagnosis")["json"])["best_effect"] == "rolling_model"
     assert main(["diagnose", "twin", "--effect", "nope", "--strength", "1", "--simulator", "surrogate",
                  "--out", "x.csv"]) == 2
-
-
-def test_dem_path_refuses_unwired_effects_clearly():
-    dem = DemSimulator("quick")
-    with pytest.raises(SimulatorUnavailable, match="bonds"):
-        dem.check("bonded_particles")
-    dem.check("elastoplastic_adhesion")      # EEPA runs in the kernel
 
 
 def test_service_runner_on_the_surrogate(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 from dem import substrate
 from dem.diagnosis.effects import get_effect
 from dem.diagnosis.options import ENGINE_FEATURES, engine_options
-from dem.diagnosis.simulators import DemSimulator, SimulatorUnavailable
+from dem.diagnosis.simulators import DemSimulator
 from dem.experiments import pressing
 from dem.experiments.common import cache_key, scaled_parameters
 from dem.experiments.fidelity import get_fidelity
@@ -123,7 +123,10 @@ def test_bed_cache_key_follows_the_options_that_change_the_bed():
     (lambda d: d["template_materials"]["peat"].update(youngs=1.0), "peat: unknown key.*youngs"),
     (lambda d: d.update(tray_wall={"sliding_friction": 20.0}), "tray_wall.sliding_friction.*allowed range"),
     (lambda d: d.update(peat_shape={"aspect_ratio": 5.0}), r"aspect_ratio.*allowed range \[1, 3\]"),
-    (lambda d: d.update(bonds={"normal_stiffness_N_m3": 1e8}), "bonds.*not run by the DEM kernel"),
+    (lambda d: d.update(bonds={"normal_stiffness_N_m3": 1e8}), "bonds.critical_normal_stress_Pa is missing"),
+    (lambda d: d.update(bonds={"normal_stiffness_N_m3": 1e8, "critical_normal_stress_Pa": 3e4,
+                               "radius_multiplier": 50.0}), r"bonds.radius_multiplier.*allowed range \(0, 10\]"),
+    (lambda d: d.update(bonds={"strength": 1.0}), "bonds: unknown key.*strength"),
     (lambda d: d.update(contact_law={"model": "jkr"}), "contact_law.model.*allowed: eepa"),
     (lambda d: d.update(contact_law={"model": "eepa", "stiffness": 1.0}), "contact_law: unknown key.*stiffness"),
     (lambda d: d["parameters"]["factors"].update(A=0.9), "parameters differ"),
@@ -137,7 +140,8 @@ def test_bad_options_name_the_field(change, match):
 
 def test_run_press_refuses_bad_options_before_running(tmp_path):
     d = _opts("bonded_particles").to_dict()
-    with pytest.raises(ValueError, match="bonds"):
+    d["bonds"]["shear_stiffness_N_m3"] = -1.0
+    with pytest.raises(ValueError, match="bonds.shear_stiffness"):
         pressing.run_press(2.0, 6.0, load_parameters(d["parameters"]), "quick", 0, tmp_path / "p.h5",
                            cache_dir=tmp_path, simulation_options=d)
     with pytest.raises(ValueError, match="parameters differ"):
@@ -146,16 +150,11 @@ def test_run_press_refuses_bad_options_before_running(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
-def test_dem_simulator_accepts_the_wired_effects_and_refuses_the_rest():
+def test_dem_simulator_accepts_every_effect():
     dem = DemSimulator("quick")
     for effect in ("material_stiffness", "wall_friction", "particle_shape", "rolling_model", "none",
-                   "elastoplastic_adhesion"):
+                   "elastoplastic_adhesion", "bonded_particles"):
         dem.check(effect)
-    for effect, missing in (("bonded_particles", "bonds"),):
-        with pytest.raises(SimulatorUnavailable, match=missing):
-            dem.check(effect)
-        with pytest.raises(SimulatorUnavailable, match=missing):
-            dem((2.0, 6.0), "xia2025", effect, get_effect(effect).strength_to_parameters(0.5))
 
 
 def test_quick_dem_press_with_soft_peat_runs_through_the_simulator(tmp_path):
@@ -250,3 +249,22 @@ def test_quick_dem_press_with_eepa_runs_the_kernel_law(tmp_path):
             assert it["normal_model"] == "eepa", key
             assert it["plasticity_ratio"] == pytest.approx(values["contact_plasticity_ratio"])
             assert it["pull_off_force"] == pytest.approx(values["pull_off_force_N"] * s2)
+
+
+def test_quick_dem_press_with_bonds_forms_and_breaks_them(tmp_path):
+    """One quick DEM press (2 mm) with the bonded_particles effect at full strength: bonds are
+    formed in the settled bed, whose cache key does not depend on the bond values."""
+    from dem.io import read_group
+    dem = DemSimulator("quick", work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
+    values = get_effect("bonded_particles").strength_to_parameters(1.0)
+    prof = dem((2.0, 6.0), "xia2025", "bonded_particles", values, seed=0)
+    assert np.all(np.isfinite(prof["sample_depth_mm"])) and prof["mean_depth_mm"] > 0
+    details = json.loads(read_group(prof["h5"], "summary")["details_json"])
+    formed, intact = details["bonds"]["formed"], details["bonds"]["intact_at_end"]
+    print("bonds formed", formed, "intact at the end", intact, "mean depth", prof["mean_depth_mm"])
+    assert formed > 100
+    assert 0 < intact < formed
+    ps, sim_ps = scaled_parameters("xia2025", FID.press.size_scale, FID.cohesion_scaling)
+    beds = list((tmp_path / "cache" / "beds").glob("bed_quick_*.h5"))
+    weaker = engine_options(_opts("bonded_particles", 0.3), ps)
+    assert [b.name for b in beds] == [f"bed_quick_{pressing.bed_key(FID, sim_ps, 0, weaker)}.h5"]

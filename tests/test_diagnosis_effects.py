@@ -52,7 +52,7 @@ def test_what_each_effect_asks_of_the_simulator():
     assert need["rolling_model"].requires() == [] and need["rolling_model"].parameters["rolling_model"] == "epsd"
     assert need["wall_friction"].tray_wall["sliding_friction"] == pytest.approx(0.8)
     assert need["particle_shape"].peat_shape["aspect_ratio"] == pytest.approx(2.0)
-    assert unsupported_by_engine(need["bonded_particles"]) == ["bonds"]
+    assert unsupported_by_engine(need["bonded_particles"]) == []
     assert unsupported_by_engine(need["elastoplastic_adhesion"]) == []
     assert unsupported_by_engine(need["material_stiffness"]) == []
 

@@ -13,8 +13,11 @@
 ``contact_law`` (EEPA) gives the particle–particle pairs the kernel's EEPA normal law with the
 values the effect wrote into the parameter set's ``eepa_*`` extras (so coarse-graining scales
 them with the set, :func:`dem.experiments.common.scaled_parameters`); walls keep Hertz.
-``bonds`` need kernel support; :func:`unsupported_by_engine` names what the engine does not yet
-run so that no substitute is simulated silently.
+``bonds`` become the engine's parallel bonds (:mod:`dem.engine.bonding`), formed between the
+touching particles of the settled bed just before the head moves (:func:`bond_law`; the bed
+itself does not depend on them, so runs with other bond values share it).
+:func:`unsupported_by_engine` names what the engine does not run (nothing of the seven
+effects today) so that no substitute is simulated silently.
 :func:`engine_options` checks options before a DEM run (:func:`dem.experiments.pressing.run_press`
 ``simulation_options=``): every field and value, the kernel's support, and that the options
 belong to the parameter set being simulated.
@@ -42,13 +45,17 @@ from .effects import SimulationOptions
 TEMPLATE_NAMES = ("peat", "perlite", "vermiculite")
 #: what the DEM kernel runs: the options of SimulationOptions.requires() it supports, plus EPSD
 #: rolling resistance (carried by the parameter set, not by an option)
-ENGINE_FEATURES = frozenset({"template_materials", "tray_wall", "peat_shape", "rolling_model", "contact_law"})
+ENGINE_FEATURES = frozenset({"template_materials", "tray_wall", "peat_shape", "rolling_model", "contact_law",
+                             "bonds"})
+BOND_FIELDS = ("normal_stiffness_N_m3", "shear_stiffness_N_m3", "critical_normal_stress_Pa",
+               "critical_shear_stress_Pa", "radius_multiplier")
 CONTACT_LAW_FIELDS = ("model", "contact_plasticity_ratio", "pull_off_force_N", "slope_exp", "tensile_exp",
                       "tangential_stiff_multiplier", "adhesive_stiffness_N_m")
 MATERIAL_FIELDS = ("shear_modulus_Pa", "poisson_ratio", "density_kg_m3")
 TRAY_WALL_FIELDS = ("sliding_friction", "rolling_friction", "restitution")
-#: options that change the settled bed (and so belong in its cache key)
-BED_OPTIONS = ("template_materials", "tray_wall", "peat_shape", "contact_law", "bonds")
+#: options that change the settled bed (and so belong in its cache key); bonds are formed after
+#: the bed has settled
+BED_OPTIONS = ("template_materials", "tray_wall", "peat_shape", "contact_law")
 
 
 def _ps(opts_or_params) -> ParameterSet:
@@ -123,8 +130,27 @@ def templates(opts: SimulationOptions, by: str = "mass", size_scale: float = 1.0
     return out
 
 
+def bond_law(opts: SimulationOptions | None, size_scale: float = 1.0):
+    """The :class:`dem.engine.bonding.ParallelBondLaw` of ``opts.bonds`` for particles
+    coarse-grained by ``size_scale`` s (stiffness per area / s, so that a bond's force ~ s^2 like
+    the contact forces; critical stresses unchanged), or None when there are no bonds (no option,
+    or zero normal stiffness or strength: bonds that carry nothing)."""
+    from ..engine.bonding import ParallelBondLaw
+    b = (opts.bonds if opts is not None else None) or {}
+    if not b or float(b.get("normal_stiffness_N_m3", 0.0)) == 0.0 or float(b.get("critical_normal_stress_Pa", 0.0)) == 0.0:
+        return None
+    try:
+        return ParallelBondLaw(float(b["normal_stiffness_N_m3"]) / size_scale,
+                               float(b.get("shear_stiffness_N_m3", 0.5 * b["normal_stiffness_N_m3"])) / size_scale,
+                               float(b["critical_normal_stress_Pa"]),
+                               float(b.get("critical_shear_stress_Pa", 0.5 * b["critical_normal_stress_Pa"])),
+                               float(b.get("radius_multiplier", 1.0)))
+    except ValueError as exc:
+        raise ValueError(f"simulation_options.{exc}") from None
+
+
 def unsupported_by_engine(opts: SimulationOptions) -> list[str]:
-    """Options the DEM kernel cannot run yet (contact_law: EEPA, bonds)."""
+    """Options the DEM kernel cannot run (none of the seven effects' options today)."""
     return [k for k in opts.requires() if k not in ENGINE_FEATURES]
 
 
@@ -212,6 +238,12 @@ def engine_options(opts, parameter_set=None) -> SimulationOptions | None:
                 raise ValueError(f"simulation_options.contact_law.{k} = {law[k]!r} differs from the parameter "
                                  f"set's eepa_{k} = {ps.extras.get(f'eepa_{k}')!r}; the set's value is what runs")
         particle_interaction(ps, eepa=True)      # validates the values (named field, allowed range)
+    if opts.bonds:
+        _check_keys("simulation_options.bonds", opts.bonds, BOND_FIELDS)
+        for k in ("normal_stiffness_N_m3", "critical_normal_stress_Pa"):
+            if k not in opts.bonds:
+                raise ValueError(f"simulation_options.bonds.{k} is missing (allowed range [0, inf))")
+        bond_law(opts)                           # validates the values (named field, allowed range)
     missing = unsupported_by_engine(opts)
     if missing:
         what = {"contact_law": "contact_law (EEPA, dem.contact.eepa)", "bonds": "bonds (dem.contact.bonds)"}

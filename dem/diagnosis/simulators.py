@@ -6,9 +6,10 @@ effect_params, seed) -> profile dict``.
 * :class:`DemSimulator` — the DEM pressing experiment (:func:`dem.experiments.pressing.run_press`),
   imported lazily.  Every run gets the effect's :class:`SimulationOptions` as
   ``simulation_options=``: per-template materials, tray walls and clumped peat are built into
-  the simulation (:mod:`dem.diagnosis.options`); EPSD rolling travels in the parameter set.
-  Options the kernel cannot run (:func:`dem.diagnosis.options.unsupported_by_engine`: EEPA
-  ``contact_law``, ``bonds``) raise :class:`SimulatorUnavailable` naming what is missing, before
+  the simulation (:mod:`dem.diagnosis.options`), the EEPA contact law runs on the particle
+  pairs and bonds are formed in the settled bed; EPSD rolling travels in the parameter set.
+  Options the kernel cannot run (:func:`dem.diagnosis.options.unsupported_by_engine`, empty for
+  the seven effects today) raise :class:`SimulatorUnavailable` naming what is missing, before
   anything runs.  Nothing else is simulated in their place.
 * :class:`CachedSimulator` — memoises any simulator by (condition, parameters, effect, values,
   seed) and counts the runs.
@@ -106,8 +107,8 @@ class DemSimulator:
         missing = unsupported_by_engine(opts)
         if missing:
             raise SimulatorUnavailable(
-                f"effect {effect} needs {', '.join(missing)} in the DEM kernel, which is not wired yet "
-                f"(pure laws in dem.contact.eepa / dem.contact.bonds); refusing to simulate a substitute")
+                f"effect {effect} needs {', '.join(missing)} in the DEM kernel, which is not wired yet; "
+                f"refusing to simulate a substitute")
         if "simulation_options" not in inspect.signature(pressing.run_press).parameters:
             raise SimulatorUnavailable(
                 f"effect {effect} needs simulator options {', '.join(needs)}, but "

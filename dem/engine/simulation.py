@@ -23,6 +23,7 @@ from ..materials import InteractionTable, rayleigh_time
 from ..particles import ClumpTemplate
 from .integrator import (drift_clumps, finish_and_start, kick_clumps, members_max_displacement, rotation_matrix,
                          start_step)
+from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
 from .kernel import (ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces)
 from .neighbours import (balanced_chunks, build_mesh_candidates, build_pair_list, build_wall_mask,
                          spatial_order)
@@ -73,11 +74,13 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             tri, tri_wall, mc_start, mc_tri, wall_mask,
             body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
             member_start, member_idx, member_offset,
+            bond_i, bond_j, bond_state, bond_intact, bond_law,
             E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
             chunks, fbuf, tbuf, wbuf, err):
     """Run up to ``nsteps`` velocity-Verlet steps, two parallel passes each:
-    forces (pairs, walls, meshes), then one fused pass that finishes this step
-    and starts the next (see :func:`finish_and_start`).
+    forces (pairs, walls, meshes; then the bonds, if any, serially), then one
+    fused pass that finishes this step and starts the next (see
+    :func:`finish_and_start`).
 
     On entry the state is at the end of step ``step0`` (``drifted`` False), or
     already drifted into step ``step0 + 1`` after a list rebuild (``drifted``
@@ -107,6 +110,9 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
                        RDAMP, dt, chunks, fbuf, tbuf, wbuf, err, step)
+        if bond_i.shape[0] > 0:
+            bond_forces(pos, vel, omega, radius, bond_i, bond_j, bond_state, bond_intact, bond_law, dt,
+                        fbuf[0], tbuf[0])
         more = s + 1 < nsteps
         disp = finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
                                 more, pos_build, err, step)
@@ -138,6 +144,12 @@ _PARTICLE_FIELDS = {  # name: (trailing shape, dtype)
     "radius": ((), np.float64), "mass": ((), np.float64), "inertia": ((), np.float64),
     "material": ((), np.int64), "clump": ((), np.int64), "id": ((), np.int64),
 }
+def _no_bonds() -> dict:
+    return {"bond_i": np.zeros(0, dtype=np.int64), "bond_j": np.zeros(0, dtype=np.int64),
+            "bond_state": np.zeros((0, BOND_STATE)), "bond_intact": np.zeros(0, dtype=np.uint8),
+            "bond_law": np.zeros(5)}
+
+
 _BODY_FIELDS = {
     "body_pos": ((3,), np.float64), "body_vel": ((3,), np.float64), "body_angmom": ((3,), np.float64),
     "body_quat": ((4,), np.float64), "body_omega": ((3,), np.float64), "body_mass": ((), np.float64),
@@ -183,6 +195,7 @@ class Simulation:
         self.a["member_start"] = np.zeros(1, dtype=np.int64)
         self.a["member_idx"] = np.zeros(0, dtype=np.int64)
         self.a["member_offset"] = np.zeros((0, 3))
+        self.a.update(_no_bonds())
         self.force = np.zeros((0, 3))
         self.torque = np.zeros((0, 3))
         self._lists_valid = False
@@ -320,6 +333,40 @@ class Simulation:
         self._append({f: np.concatenate(v) for f, v in new.items()})
         return np.arange(first_body, first_body + k)
 
+    def form_bonds(self, law: ParallelBondLaw, gap: float = 0.0) -> int:
+        """Bond every pair of particles that touch now (surface distance <= ``gap`` [m]) with a
+        parallel bond of ``law`` (:mod:`dem.engine.bonding`); pairs already bonded and members of
+        one clump are skipped.  Returns the number of bonds formed."""
+        if not isinstance(law, ParallelBondLaw):
+            raise ValueError(f"law = {law!r}: expected a ParallelBondLaw")
+        if not (math.isfinite(gap) and gap >= 0.0):
+            raise ValueError(f"gap = {gap!r} is outside the allowed range [0, inf) m")
+        a = self.a
+        if a["bond_i"].size and not np.array_equal(a["bond_law"], law.as_array()):
+            raise ValueError("bonds of another law exist already; one bond law per simulation")
+        if self.n < 2:
+            return 0
+        if gap > self._default_skin():
+            raise ValueError(f"gap = {gap:g} m is larger than the neighbour-list skin {self.skin:g} m")
+        if not self._lists_valid:
+            self._rebuild()
+        bi, bj = touching_pairs(a["pos"], a["radius"], self._nl[0], self._nl[1], float(gap))
+        if a["bond_i"].size:
+            known = set(zip(np.minimum(a["bond_i"], a["bond_j"]).tolist(), np.maximum(a["bond_i"], a["bond_j"]).tolist()))
+            keep = np.array([(min(x, y), max(x, y)) not in known for x, y in zip(bi.tolist(), bj.tolist())], dtype=bool)
+            bi, bj = bi[keep], bj[keep]
+        a["bond_i"] = np.ascontiguousarray(np.concatenate([a["bond_i"], bi]))
+        a["bond_j"] = np.ascontiguousarray(np.concatenate([a["bond_j"], bj]))
+        a["bond_state"] = np.ascontiguousarray(np.concatenate([a["bond_state"], np.zeros((bi.size, BOND_STATE))]))
+        a["bond_intact"] = np.ascontiguousarray(np.concatenate([a["bond_intact"], np.ones(bi.size, dtype=np.uint8)]))
+        a["bond_law"] = law.as_array()
+        return int(bi.size)
+
+    @property
+    def n_bonds(self) -> int:
+        """Intact bonds."""
+        return int(self.a["bond_intact"].sum())
+
     def add_factory(self, factory):
         """Register a particle factory; it inserts particles during :meth:`run`."""
         self.factories.append(factory)
@@ -433,6 +480,9 @@ class Simulation:
         inverse[order] = np.arange(order.size)
         if self.a["member_idx"].size:
             self.a["member_idx"] = inverse[self.a["member_idx"]]
+        if self.a["bond_i"].size:
+            self.a["bond_i"] = inverse[self.a["bond_i"]]
+            self.a["bond_j"] = inverse[self.a["bond_j"]]
         self._fbuf = None
 
     def _buffers(self):
@@ -459,6 +509,7 @@ class Simulation:
                 wa["wall_off_build"], wa["tri"], wa["tri_wall"], self._mc[0], self._mc[1], self._wall_mask,
                 a["body_pos"], a["body_vel"], a["body_angmom"], a["body_quat"], a["body_omega"], a["body_mass"],
                 a["body_inertia"], a["member_start"], a["member_idx"], a["member_offset"],
+                a["bond_i"], a["bond_j"], a["bond_state"], a["bond_intact"], a["bond_law"],
                 p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["eepa"],
                 p["roll_model"], p["roll_damp"])
 
@@ -473,6 +524,9 @@ class Simulation:
                        self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"],
                        p["gamma"], p["eepa"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err,
                        self.step)
+        if a["bond_i"].size:
+            bond_forces(a["pos"], a["vel"], a["omega"], a["radius"], a["bond_i"], a["bond_j"], a["bond_state"],
+                        a["bond_intact"], a["bond_law"], 0.0, fb[0], tb[0])
         for t in range(1, fb.shape[0]):
             fb[0] += fb[t]
             tb[0] += tb[t]
@@ -628,7 +682,10 @@ class Simulation:
     def restore_state(self, state: dict, scalars: dict):
         """Load a :meth:`checkpoint_state` into a simulation built the same way."""
         for k in list(self.a):
-            self.a[k] = np.ascontiguousarray(state[k])
+            if k in state or not k.startswith("bond_"):     # checkpoints from before bonds have none
+                self.a[k] = np.ascontiguousarray(state[k])
+            else:
+                self.a[k] = _no_bonds()[k]
         self.force, self.torque = state["force"].copy(), state["torque"].copy()
         self.wall_force = state["wall_force"].copy()
         self._wall_hist = np.ascontiguousarray(state["wall_hist"])

@@ -30,8 +30,9 @@ with :func:`dem.diagnosis.options.interaction_table` (one material per template:
 "perlite", "vermiculite"; "steel" for the head; "tray" for the cell walls),
 :func:`dem.diagnosis.options.templates` (per-template materials, clumped peat) and
 :func:`dem.diagnosis.options.wall_material`, from the same coarse-grained parameter set as the
-default run.  The options that change the bed (materials, tray walls, shape) are part of the bed's
-cache key.  Options the kernel does not run (EEPA ``contact_law``, ``bonds``) are refused.
+default run.  The options that change the bed (materials, tray walls, shape, EEPA contact law)
+are part of the bed's cache key; ``bonds`` are formed between the touching particles of the
+settled bed just before the head moves (their values are not part of the bed's key).
 Options that ask for nothing beyond the parameter set, and ``None``, give the default run.  The
 options are recorded in the result's metadata (``spec.simulation_options``) with the interaction
 table simulated.
@@ -111,6 +112,15 @@ def _pyramid_volume(p, height):
     b = p.cell_bottom_m
     top = b + (p.cell_top_m - b) * height / p.cell_depth_m
     return height / 3.0 * (b * b + top * top + b * top)
+
+
+def _form_bonds(sim, opts, size_scale) -> int:
+    """Parallel bonds between the touching particles of the settled bed (``opts.bonds``)."""
+    if opts is None:
+        return 0
+    from ..diagnosis.options import bond_law
+    law = bond_law(opts, size_scale)
+    return sim.form_bonds(law) if law is not None else 0
 
 
 def _engine_options(simulation_options, ps):
@@ -303,6 +313,7 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
         raise ValueError(f"depth_mm = {depth_mm:g} is deeper than the head is tall "
                          f"({(tri.reshape(-1, 3)[:, 2].max() - tip0) * 1e3:.1f} mm)")
     head = sim.add_wall(TriangleMesh(triangles=tri, motion=motion, name="head"))
+    bonds_formed = _form_bonds(sim, opts, p.size_scale)
     col = Collector()
     ck = Path(checkpoint_dir) / "press_checkpoint.h5" if checkpoint_dir else None
     if ck is not None and ck.exists():
@@ -357,6 +368,7 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
                "bed_checkpoint": str(bed_path), "simulated_speed_mm_s": speed_mm_s * p.press_speedup,
                "stroke_s": 2 * T, "sim_time_s": sim.time - t_bed, "dt_s": sim.dt,
                "compute_s": sim.compute_seconds, "force_png": str(force_png),
+               "bonds": {"formed": bonds_formed, "intact_at_end": sim.n_bonds},
                "head": {"kind": "stl" if head_stl else "cone", "stl": str(head_stl) if head_stl else None,
                         "angle_deg": head_angle_deg, "radius_m": p.head_radius_m, "tip_start_z_m": tip0,
                         "gap_m": p.head_gap_m}}
