@@ -636,7 +636,62 @@ def _test_energy(rows, steps=100_000):
     rows.append(_row(name, f"total energy after {steps} steps / initial", 1.0, e1 / e0, 1e-4))
 
 
-TESTS = (_test1, _test2, _test3, _tests_4_6, _test7, _test8, _test_jkr, _test_rolling, _test_clumps, _test_energy)
+def _head_on_pair(table, material, r, v, dt_safety, gap=1e-9):
+    sim = Simulation(table, gravity=(0.0, 0.0, 0.0), dt_safety=dt_safety, threads=1)
+    sim.add_spheres([(0.0, 0.0, 0.0), (2 * r + gap, 0.0, 0.0)], r, material,
+                    velocities=[(-v, 0.0, 0.0), (v, 0.0, 0.0)])
+    return sim
+
+
+def _test_eepa(rows):
+    """EEPA (dem.contact.eepa) in the kernel: an undamped head-on impact of two substrate spheres
+    (R = 0.5 mm, 0.5 m/s each) with plasticity lambda_p, f0 = 0 and no adhesion rebounds with
+    e = eepa_plastic_restitution(lambda_p) (energy of the loading curve minus the stiffer
+    unloading curve); at lambda_p = 0 the law is Hertz (e = 1).  dt = 0.01 x the Rayleigh time."""
+    from .contact.eepa import eepa_plastic_restitution
+    name = "EEPA plastic impact"
+    r, v = 0.5e-3, 0.5
+    for lam in (0.0, 0.3, 0.6):
+        table = InteractionTable([SUBSTRATE])
+        table.set("substrate", "substrate", Interaction(0.0, 0.0, 1.0, normal_model="eepa", plasticity_ratio=lam))
+        sim = _head_on_pair(table, "substrate", r, -v, 0.01)
+        while sim.a["pos"][:, 0].max() - sim.a["pos"][:, 0].min() < 2 * r + 1e-6 or sim.time < 1e-6:
+            sim.run(steps=20)
+        e = (sim.a["vel"][:, 0].max() - sim.a["vel"][:, 0].min()) / (2 * v)
+        rows.append(_row(name, f"lambda_p = {lam:g}: restitution", eepa_plastic_restitution(lam), e, 2e-4))
+
+
+def _test_bonds(rows):
+    """Parallel bond (dem.contact.bonds, Potyondy & Cundall 2004) in the engine: two touching
+    substrate spheres (R = 1 mm) bonded with kn = 1e8 N/m3, sigma_c = 30 kPa (the Cui set) and
+    pulled apart at 2 x 5 m/s.  Before the break the bond force is kn A x stretch; the bond breaks
+    at the stretch sigma_c / kn and keeps 1/2 kn A (sigma_c / kn)^2 of the kinetic energy, so the
+    relative speed after the break is sqrt(v0^2 - kn A (sigma_c/kn)^2 / m*).  dt = 0.002 x the
+    Rayleigh time; the break is detected within one step."""
+    from .engine.bonding import ParallelBondLaw
+    name = "parallel bond stretch and break"
+    r, v0 = 1e-3, 5.0
+    law = ParallelBondLaw(1e8, 5e7, 3e4, 1.5e4)
+    table = InteractionTable([SUBSTRATE])
+    table.set("substrate", "substrate", Interaction(0.3, 0.0, 0.5))
+    sim = _head_on_pair(table, "substrate", r, v0, 0.002)
+    sim.form_bonds(law, gap=1e-8)
+    ka = law.normal_stiffness * math.pi * r * r
+    sim.run(steps=200)                     # ~0.1 mm of the 0.3 mm to the break
+    stretch = sim.a["pos"][:, 0].max() - sim.a["pos"][:, 0].min() - 2 * r
+    rows.append(_row(name, "bond force / (kn A stretch) before the break", 1.0,
+                     sim.a["bond_state"][0, 0] / (ka * stretch), 2e-3))
+    while sim.n_bonds:
+        sim.run(steps=10)
+    m_red = 0.5 * sim.a["mass"][0]
+    s_c = law.critical_normal_stress / law.normal_stiffness
+    v_rel = sim.a["vel"][:, 0].max() - sim.a["vel"][:, 0].min()
+    rows.append(_row(name, "relative speed after the break [m/s]",
+                     math.sqrt((2 * v0) ** 2 - ka * s_c * s_c / m_red), v_rel, 1e-3))
+
+
+TESTS = (_test1, _test2, _test3, _tests_4_6, _test7, _test8, _test_jkr, _test_rolling, _test_clumps, _test_energy,
+         _test_eepa, _test_bonds)
 
 
 def run_verification() -> list[dict]:

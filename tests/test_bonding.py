@@ -1,8 +1,8 @@
 """Parallel bonds in the engine (dem/engine/bonding.py, law: dem/contact/bonds.py).
 
-Checked against: the axial stiffness kn A; the energy a pulled-apart pair loses to the bond
-before it breaks at sigma_c (1/2 kn A (sigma_c / kn)^2); bond identity across the spatial
-re-ordering of particles; checkpoint/restart bit for bit; validation of the law's values.
+Checked against: the axial stiffness kn A; bond identity across the spatial re-ordering of
+particles; checkpoint/restart bit for bit; validation of the law's values.  The energy a
+pulled-apart pair leaves in the bond when it breaks at sigma_c is a row of ``dibble verify``.
 """
 import math
 
@@ -39,25 +39,6 @@ def test_axial_bond_force_is_kn_area_times_stretch():
     assert len(ratios) > 20
     assert np.allclose(ratios, ka, rtol=2e-2)          # incremental force vs the stretch itself
     assert sim.n_bonds == 1                            # 1 mm/s never reaches sigma_c
-
-
-def test_pulled_pair_breaks_at_the_critical_stress_and_keeps_the_rest_of_its_energy():
-    v0 = 5.0
-    sim = _sim([[0, 0, 0], [2 * R + 1e-9, 0, 0]], velocities=[[-v0, 0, 0], [v0, 0, 0]], dt_safety=0.002)
-    assert sim.form_bonds(LAW, gap=1e-8) == 1
-    steps = 0
-    while sim.n_bonds and steps < 200_000:
-        sim.run(steps=10)
-        steps += 10
-    assert sim.n_bonds == 0
-    m_red = sim.a["mass"][0] / 2
-    ka = LAW.normal_stiffness * math.pi * R * R
-    stretch_c = LAW.critical_normal_stress / LAW.normal_stiffness
-    v_rel = sim.a["vel"][:, 0].max() - sim.a["vel"][:, 0].min()
-    assert v_rel == pytest.approx(math.sqrt((2 * v0) ** 2 - ka * stretch_c ** 2 / m_red), rel=1e-3)
-    # a broken bond stays broken and carries nothing
-    sim.run(steps=100)
-    assert sim.n_bonds == 0 and not sim.a["bond_state"].any()
 
 
 def test_bonds_follow_their_particles_through_spatial_reordering():

@@ -1,8 +1,8 @@
 """The EEPA normal law inside the kernel (dem/engine/kernel.py:normal_law).
 
-Checked against: the pure law of dem.contact.eepa along the path the engine took; the
-analytic restitution of a plastic Hertzian loading / stiffer unloading cycle; Hertz itself
-at zero plasticity; the parameter sets and diagnosis options that now run it.
+Checked against: the pure law of dem.contact.eepa along the path the engine took; Hertz
+itself at zero plasticity; the parameter sets and diagnosis options that now run it.  The
+analytic restitution of a plastic impact is a row of ``dibble verify`` (dem/verify.py).
 """
 import math
 
@@ -43,22 +43,6 @@ def _collide(it, **kw):
         if delta < -2e-6 and len(path) > 20:
             return sim, np.array(path)
     raise AssertionError("the spheres did not separate")
-
-
-def _analytic_restitution(lam):
-    """e for n = 3/2, f0 = 0, no adhesion: e^2 = W_unload / W_load with dp = lam^(2/3) dmax,
-    W_load = k1 dmax^2.5 / 2.5, W_unload = k2 [(dmax^2.5 - dp^2.5) / 2.5 - dp^1.5 (dmax - dp)]."""
-    x = lam ** (2.0 / 3.0)
-    return math.sqrt(((1.0 - x ** 2.5) - 2.5 * lam * (1.0 - x)) / (1.0 - lam))
-
-
-@pytest.mark.parametrize("lam", [0.3, 0.6])
-def test_plastic_collision_restitution_is_analytic(lam):
-    it = Interaction(0.0, 0.0, 1.0, normal_model="eepa", plasticity_ratio=lam)
-    sim, _ = _collide(it, dt_safety=0.01)
-    e = sim.a["vel"][:, 0].max() / 0.5
-    assert e == pytest.approx(_analytic_restitution(lam), rel=2e-4)
-    assert e < 0.95       # the check could fail: an elastic law would give 1
 
 
 def test_zero_plasticity_eepa_is_hertz():

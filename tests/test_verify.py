@@ -24,7 +24,7 @@ def test_every_row_passes(rows):
     for k in range(1, 9):
         assert f"C&O {k}" in tests
     assert {"JKR pull-off and break", "CDT rolling friction", "clump mass and inertia",
-            "energy conservation"} <= tests
+            "energy conservation", "EEPA plastic impact", "parallel bond stretch and break"} <= tests
 
 
 def test_main_json_prints_one_array_and_exit_code(rows, monkeypatch, capsys):

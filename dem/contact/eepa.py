@@ -104,3 +104,12 @@ def eepa_tangential_stiffness(multiplier, normal_stiffness):
 def eepa_min_force(f0, surface_energy, contact_radius):
     """f_min = f0 - 3/2 pi Delta_gamma a: the adhesion floor for contact radius a (Morrissey 2013)."""
     return f0 - 1.5 * math.pi * surface_energy * contact_radius
+
+
+def eepa_plastic_restitution(lambda_p):
+    """Restitution of a head-on EEPA impact with n = 3/2, f0 = 0 and no adhesion (undamped):
+    e^2 = W_unload / W_load with dp = lambda_p^(2/3) d_max, W_load = k1 d_max^2.5 / 2.5,
+    W_unload = k2 [(d_max^2.5 - dp^2.5) / 2.5 - dp^1.5 (d_max - dp)], k2 = k1 / (1 - lambda_p);
+    independent of the impact speed."""
+    x = lambda_p ** (2.0 / 3.0)
+    return math.sqrt(((1.0 - x ** 2.5) - 2.5 * lambda_p * (1.0 - x)) / (1.0 - lambda_p))
