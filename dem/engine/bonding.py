@@ -8,7 +8,8 @@ shear stress reaches the critical value.  Bonds live in their own list (not the 
 so a bonded pair stays bonded however far it is pulled until the bond breaks.
 
 :func:`bond_forces` is one serial pass over the intact bonds; it adds into the force and torque
-buffers of chunk 0 after the contact pass, so results stay bit-reproducible for a thread count.
+buffers of chunk 0 after the contact pass (flagging the rows' blocks), so results stay
+bit-reproducible for a thread count.
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from ..contact.bonds import bond_breaks, bond_force_on_i, bond_geometry, bond_stresses, bond_update
+from .kernel import BLOCK_SHIFT
 
 #: bond state row: normal force, shear force (3), twisting moment, bending moment (3)
 B_FN, B_FSX, B_FSY, B_FSZ, B_MN, B_MSX, B_MSY, B_MSZ = range(8)
@@ -70,9 +72,10 @@ def touching_pairs(pos, radius, nl_start, nl_nbr, gap):
 
 
 @njit(cache=True)
-def bond_forces(pos, vel, omega, radius, bond_i, bond_j, state, intact, law, dt, F, TQ):
+def bond_forces(pos, vel, omega, radius, bond_i, bond_j, state, intact, law, dt, F, TQ, dirty):
     """Advance every intact bond by dt, break the overloaded ones, add the forces and moments of
-    the others to F and TQ.  Returns the number of bonds that broke in this pass."""
+    the others to F and TQ (a per-thread buffer: the blocks of the rows written are flagged in
+    ``dirty``, see :mod:`dem.engine.kernel`).  Returns the number of bonds that broke."""
     kn, ks, sigma_c, tau_c, lam = law[0], law[1], law[2], law[3], law[4]
     broke = 0
     for b in range(bond_i.shape[0]):
@@ -121,6 +124,8 @@ def bond_forces(pos, vel, omega, radius, bond_i, bond_j, state, intact, law, dt,
         state[b, B_MSY] = msy
         state[b, B_MSZ] = msz
         fx, fy, fz = bond_force_on_i(fn, fsx, fsy, fsz, nx, ny, nz)
+        dirty[i >> BLOCK_SHIFT] = 1
+        dirty[j >> BLOCK_SHIFT] = 1
         F[i, 0] += fx
         F[i, 1] += fy
         F[i, 2] += fz

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from .kernel import BLOCK_SHIFT
+
 
 @njit(cache=True)
 def rotation_matrix(q, R):
@@ -154,36 +156,47 @@ def _drift(i, pos, vel, pos_build, dt, err, step):
 
 
 @njit(parallel=True, cache=True)
-def finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
-                     start_next, pos_build, err, step):
-    """One fused pass per particle (a single parallel region):
+def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, mass, inertia, clump,
+                     gx, gy, gz, h, dt, start_next, pos_build, err, step):
+    """One fused pass per particle (a single parallel region, one task per chunk):
 
-    sum the per-thread force buffers into fbuf[0] / tbuf[0]; second half kick
-    of this step; and, if ``start_next``, the first half kick and the drift of
-    the next step.  Returns the largest displacement since the last list build
-    (0 when no drift was done).  Clump members are only summed here; their
-    clumps are integrated by :func:`kick_clumps` / :func:`drift_clumps`."""
-    n = pos.shape[0]
+    sum the per-thread force buffers into ``force`` / ``torque`` (in thread
+    order; a buffer's row counts when it is the chunk's own or its block is
+    flagged in ``dirty``, see :mod:`dem.engine.kernel`); second half kick of
+    this step; and, if ``start_next``, the first half kick and the drift of the
+    next step.  Returns the largest displacement since the last list build (0
+    when no drift was done).  Clump members are only summed here; their clumps
+    are integrated by :func:`kick_clumps` / :func:`drift_clumps`."""
     nthreads = fbuf.shape[0]
-    nblocks = 64
-    block_max = np.zeros(nblocks)
-    force = fbuf[0]
-    torque = tbuf[0]
-    for b in prange(nblocks):
+    nchunks = chunks.shape[0] - 1
+    chunk_max = np.zeros(nchunks)
+    for t in prange(nchunks):
         m = 0.0
-        for i in range(b * n // nblocks, (b + 1) * n // nblocks):
-            for t in range(1, nthreads):
-                for c in range(3):
-                    force[i, c] += fbuf[t, i, c]
-                    torque[i, c] += tbuf[t, i, c]
+        for i in range(chunks[t], chunks[t + 1]):
+            b = i >> BLOCK_SHIFT
+            fx = fy = fz = tx = ty = tz = 0.0
+            for u in range(nthreads):
+                if u == t or dirty[u, b] != 0:
+                    fx += fbuf[u, i, 0]
+                    fy += fbuf[u, i, 1]
+                    fz += fbuf[u, i, 2]
+                    tx += tbuf[u, i, 0]
+                    ty += tbuf[u, i, 1]
+                    tz += tbuf[u, i, 2]
+            force[i, 0] = fx
+            force[i, 1] = fy
+            force[i, 2] = fz
+            torque[i, 0] = tx
+            torque[i, 1] = ty
+            torque[i, 2] = tz
             if clump[i] >= 0:
                 continue
             _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h)
             if start_next:
                 _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h)
                 m = max(m, _drift(i, pos, vel, pos_build, dt, err, step))
-        block_max[b] = m
-    return math.sqrt(block_max.max())
+        chunk_max[t] = m
+    return math.sqrt(chunk_max.max())
 
 
 @njit(parallel=True, cache=True)

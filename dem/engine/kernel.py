@@ -9,7 +9,11 @@ resistance), :func:`pair_contact` (one particle pair),
 Race-free parallel accumulation: particles are split into T fixed chunks (T =
 thread count); chunk t writes only into its own force buffer ``fbuf[t]`` and
 the buffers are summed in a fixed order, so a run is bit-reproducible for a
-given thread count.
+given thread count.  With a half list, chunk t writes its own rows and, for a
+pair (i, j > i) reaching into a later chunk, row j; those rows are flagged per
+block of 2**BLOCK_SHIFT particles in ``dirty[t]``.  Only the own rows and the
+flagged blocks are zeroed and summed, so the threads do not stream each
+other's whole buffers every step (invariant: every other row is zero).
 """
 from __future__ import annotations
 
@@ -37,6 +41,9 @@ NO_EEPA = np.zeros(6)
 #: fast library approximations; no "no-NaN"/"no-inf" assumptions, so faults
 #: still propagate to the NaN check of the integrator
 FASTMATH = {"contract", "arcp", "afn", "reassoc"}
+
+#: particles per dirty-flag block: log2
+BLOCK_SHIFT = 6
 
 # error codes written to err[0]
 ERR_NONE, ERR_NAN, ERR_OVERLAP, ERR_LIST_FULL = 0, 1, 2, 3
@@ -281,11 +288,12 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
                    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
-                   dt, chunks, fbuf, tbuf, wbuf, err, step):
+                   dt, chunks, fbuf, tbuf, wbuf, dirty, err, step):
     """All contact forces and torques at the current positions.
 
-    Chunk t leaves its share in fbuf[t], tbuf[t] and wbuf[t]; the caller sums
-    them in thread order (see :func:`dem.engine.integrator.finish_and_start`)."""
+    Chunk t leaves its share in fbuf[t], tbuf[t] and wbuf[t], and flags in
+    dirty[t] the blocks it wrote beyond its own rows; the caller sums them in
+    thread order (see :func:`dem.engine.integrator.finish_and_start`)."""
     n = pos.shape[0]
     nthreads = chunks.shape[0] - 1
     nwall = wall_kind.shape[0]
@@ -293,12 +301,22 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         F = fbuf[t]
         TQ = tbuf[t]
         WF = wbuf[t]
-        F[:, :] = 0.0
-        TQ[:, :] = 0.0
-        WF[:, :] = 0.0
-        # pass 1 (branch-free): the list entries that touch now or touched last step
         lo = chunks[t]
         hi = chunks[t + 1]
+        # zero what this chunk wrote last step: the flagged blocks, then its own rows
+        for b in range(dirty.shape[1]):
+            if dirty[t, b] != 0:
+                dirty[t, b] = 0
+                for i in range(b << BLOCK_SHIFT, min((b + 1) << BLOCK_SHIFT, n)):
+                    for c in range(3):
+                        F[i, c] = 0.0
+                        TQ[i, c] = 0.0
+        for i in range(lo, hi):
+            for c in range(3):
+                F[i, c] = 0.0
+                TQ[i, c] = 0.0
+        WF[:, :] = 0.0
+        # pass 1 (branch-free): the list entries that touch now or touched last step
         base = nl_start[lo]
         cand_k = np.empty(nl_start[hi] - base, dtype=np.int32)
         cand_i = np.empty(nl_start[hi] - base, dtype=np.int32)
@@ -320,8 +338,11 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         # pass 2: contact forces of those pairs
         for c in range(nc):
             k = cand_k[c]
-            pair_contact(cand_i[c], nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
+            j = nl_nbr[k]
+            pair_contact(cand_i[c], j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
                          E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
+            if j >= hi:
+                dirty[t, j >> BLOCK_SHIFT] = 1
         # walls and meshes
         for i in range(lo, hi):
             ri = radius[i]

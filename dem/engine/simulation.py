@@ -24,7 +24,7 @@ from ..particles import ClumpTemplate
 from .integrator import (drift_clumps, finish_and_start, kick_clumps, members_max_displacement, rotation_matrix,
                          start_step)
 from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
-from .kernel import (ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces)
+from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces)
 from .neighbours import (balanced_chunks, build_mesh_candidates, build_pair_list, build_wall_mask,
                          spatial_order)
 
@@ -76,7 +76,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             member_start, member_idx, member_offset,
             bond_i, bond_j, bond_state, bond_intact, bond_law,
             E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
-            chunks, fbuf, tbuf, wbuf, err):
+            chunks, fbuf, tbuf, wbuf, dirty, force, torque, err):
     """Run up to ``nsteps`` velocity-Verlet steps, two parallel passes each:
     forces (pairs, walls, meshes; then the bonds, if any, serially), then one
     fused pass that finishes this step and starts the next (see
@@ -91,11 +91,11 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
     has_clumps = body_pos.shape[0] > 0
     moving = wall_kind.shape[0] > 0    # moving walls and meshes: lists are rebuilt when they move
     if not drifted:
-        disp = start_step(pos, vel, omega, fbuf[0], tbuf[0], mass, inertia, clump, gx, gy, gz, h, dt,
+        disp = start_step(pos, vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h, dt,
                           pos_build, err, step0)
         if has_clumps:
             kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                        member_start, member_idx, member_offset, pos, vel, omega, fbuf[0], tbuf[0], gx, gy, gz, h)
+                        member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h)
             drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
                          member_start, member_idx, member_offset, pos, vel, omega, dt)
             disp = max(disp, members_max_displacement(pos, pos_build, member_idx))
@@ -109,23 +109,23 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
-                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, err, step)
+                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, dirty, err, step)
         if bond_i.shape[0] > 0:
             bond_forces(pos, vel, omega, radius, bond_i, bond_j, bond_state, bond_intact, bond_law, dt,
-                        fbuf[0], tbuf[0])
+                        fbuf[0], tbuf[0], dirty[0])
         more = s + 1 < nsteps
-        disp = finish_and_start(fbuf, tbuf, pos, vel, omega, mass, inertia, clump, gx, gy, gz, h, dt,
-                                more, pos_build, err, step)
+        disp = finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, mass, inertia, clump,
+                                gx, gy, gz, h, dt, more, pos_build, err, step)
         for t in range(1, wbuf.shape[0]):
             for w in range(wbuf.shape[1]):
                 for c in range(6):
                     wbuf[0, w, c] += wbuf[t, w, c]
         if has_clumps:
             kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                        member_start, member_idx, member_offset, pos, vel, omega, fbuf[0], tbuf[0], gx, gy, gz, h)
+                        member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h)
             if more:
                 kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                            member_start, member_idx, member_offset, pos, vel, omega, fbuf[0], tbuf[0],
+                            member_start, member_idx, member_offset, pos, vel, omega, force, torque,
                             gx, gy, gz, h)
                 drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
                              member_start, member_idx, member_offset, pos, vel, omega, dt)
@@ -464,6 +464,7 @@ class Simulation:
                                           wa["wall_off"], self._wall_hist)
         self._pos_build = self.a["pos"].copy()
         self._chunks = balanced_chunks(self._nl[0], self.threads)
+        self._clear_buffers()
         self._lists_valid = True
         self.rebuilds += 1
 
@@ -486,19 +487,27 @@ class Simulation:
         self._fbuf = None
 
     def _buffers(self):
+        """Per-thread force buffers (zero, with no block flagged: see dem.engine.kernel) and the
+        summed force/torque arrays ``self.force`` / ``self.torque``."""
         T, n, W = self.threads, self.n, len(self.walls)
         fb = getattr(self, "_fbuf", None)
         if fb is None or fb.shape[:2] != (T, n) or self._wbuf.shape[1] != W:
-            if fb is not None and fb.shape[1] == n:
-                self.force, self.torque = fb[0].copy(), self._tbuf[0].copy()
             self._fbuf = np.zeros((T, n, 3))
             self._tbuf = np.zeros((T, n, 3))
             self._wbuf = np.zeros((T, W, 6))
-            self._fbuf[0] = self.force
-            self._tbuf[0] = self.torque
+            self._dirty = np.zeros((T, (n >> BLOCK_SHIFT) + 1), dtype=np.uint8)
             if W and self.wall_force.shape[0] == W:
                 self._wbuf[0] = self.wall_force
+        if self.force.shape != (n, 3):
+            self.force, self.torque = np.zeros((n, 3)), np.zeros((n, 3))
         return self._fbuf, self._tbuf, self._wbuf
+
+    def _clear_buffers(self):
+        """Zero the per-thread buffers and their block flags (the chunks are about to change)."""
+        if getattr(self, "_fbuf", None) is not None:
+            self._fbuf[:] = 0.0
+            self._tbuf[:] = 0.0
+            self._dirty[:] = 0
 
     def _kernel_args(self):
         a, wa, p = self.a, self._wall_arrays, self.pair
@@ -522,22 +531,22 @@ class Simulation:
                        self._nl[0], self._nl[1], self._nl[2], self._nl[3], wa["wall_kind"], wa["wall_geom"], wa["wall_mat"],
                        wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
                        self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"],
-                       p["gamma"], p["eepa"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb, err,
-                       self.step)
+                       p["gamma"], p["eepa"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb,
+                       self._dirty, err, self.step)
         if a["bond_i"].size:
             bond_forces(a["pos"], a["vel"], a["omega"], a["radius"], a["bond_i"], a["bond_j"], a["bond_state"],
-                        a["bond_intact"], a["bond_law"], 0.0, fb[0], tb[0])
+                        a["bond_intact"], a["bond_law"], 0.0, fb[0], tb[0], self._dirty[0])
+        force, torque = fb[0].copy(), tb[0].copy()
         for t in range(1, fb.shape[0]):
-            fb[0] += fb[t]
-            tb[0] += tb[t]
+            force += fb[t]
+            torque += tb[t]
             wb[0] += wb[t]
+        self.force, self.torque = force, torque
         self._raise_fault(err)
         self._sync_forces()
         self._forces_valid = True
 
     def _sync_forces(self):
-        self.force = self._fbuf[0]
-        self.torque = self._tbuf[0]
         self.wall_force = self._wbuf[0]
 
     # ----------------------------------------------------------------- faults
@@ -606,7 +615,7 @@ class Simulation:
             t0 = _time.perf_counter()
             k, self._drifted = advance(target, self.step, self.dt, self.gravity[0], self.gravity[1],
                                        self.gravity[2], self._drifted, *self._kernel_args(),
-                                       self._chunks, fb, tb, wb, err)
+                                       self._chunks, fb, tb, wb, self._dirty, self.force, self.torque, err)
             self.compute_seconds += _time.perf_counter() - t0
             self.step += k
             done += k
