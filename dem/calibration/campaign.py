@@ -41,6 +41,7 @@ from typing import Callable, Iterator, Mapping, Protocol
 
 import numpy as np
 
+from ..experiments.common import to_jsonable
 from .designs import Design, box_behnken, derive_seed, plackett_burman, replicate_runs, \
     select_next_range, steepest_ascent, STEEPEST_MODES
 from .factors import FactorSpace, reference_factors
@@ -299,24 +300,8 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def _jsonable(value):
-    """Convert numpy scalars/arrays and NaN/inf into plain JSON-friendly values."""
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    return value
-
-
 def dumps(value) -> str:
-    return json.dumps(_jsonable(value), sort_keys=True)
+    return json.dumps(to_jsonable(value), sort_keys=True)
 
 
 class CampaignStore:

@@ -16,7 +16,8 @@ from typing import Callable
 
 import numpy as np
 
-from .campaign import FIDELITY_PRESETS, SyntheticResponse, _jsonable
+from ..experiments.common import to_jsonable
+from .campaign import FIDELITY_PRESETS, SyntheticResponse
 from .factors import FactorSpace, parse_factor_spec, reference_factors
 from .responses import dem_available
 
@@ -144,7 +145,7 @@ def _columns(table: dict[str, np.ndarray], response: str, factors: str | None):
 
 
 def _print_json(data) -> None:
-    print(json.dumps(_jsonable(data), indent=2, sort_keys=False))
+    print(json.dumps(to_jsonable(data), indent=2, sort_keys=False))
 
 
 def _positive_int(text: str) -> int:

@@ -36,8 +36,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from .campaign import (FIDELITY_PRESETS, Campaign, CampaignConfig, InProcessExecutor,
-                       _jsonable, load_summary)
+from ..experiments.common import to_jsonable
+from .campaign import FIDELITY_PRESETS, Campaign, CampaignConfig, InProcessExecutor, load_summary
 
 CAMPAIGN_FILE = "campaign.h5"
 SUMMARY_FILE = "summary.json"
@@ -173,7 +173,7 @@ def _plots(summary: dict, job_dir: Path) -> list[str]:
 def job_summary(final: dict, summary: dict, response_name: str, job_wall_s: float) -> dict:
     """The job's JSON summary from the campaign's final answer and its file summary."""
     failed = sum(int(s.get("runs_failed") or 0) for s in summary["stages"].values())
-    return _jsonable({
+    return to_jsonable({
         "verified_angle_deg": final["measured_mean"],
         "verified_sd_deg": final.get("measured_sd"),
         "verified_runs_deg": final.get("measured"),
