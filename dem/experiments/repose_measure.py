@@ -350,7 +350,8 @@ def plot_repose(result: ReposeResult, png_path, title: str | None = None) -> str
     ax.set_ylabel("height above table [mm]")
     ax.set_aspect("equal")
     ax.set_title(title or f"pile silhouette, view azimuth {result.azimuth_deg:.0f}°")
-    ax.legend(loc="upper right", fontsize=8)
+    # below the axes: on a narrow (equal-aspect) pile inside the axes it would cover the angle text
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=8)
     fig.tight_layout()
     fig.savefig(png_path)
     plt.close(fig)
