@@ -24,7 +24,7 @@ from numba import njit, prange
 
 from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_tangential
 from ..contact.jkr import jkr_break_overlap, jkr_contact_radius, jkr_force, jkr_pull_off_force
-from ..contact.eepa import eepa_k1_hertz, eepa_min_force, eepa_normal_force
+from ..contact.eepa import LOADING, eepa_k1_hertz, eepa_min_force, eepa_normal_force
 from ..contact.rolling import cdt_torque, epsd_torque
 from ..geometry.stl import closest_point_on_triangle_xyz
 from ..geometry.walls import MESH, PLANE, REVOLUTION
@@ -90,7 +90,7 @@ def normal_law(delta, e_star, r_star, gamma, ep, H, k):
         f_el, dp, branch = eepa_normal_force(delta, H[k, H_A], k1, lam, n, ep[2], ep[3], ep[4],
                                              eepa_min_force(ep[2], ep[5], math.sqrt(r_star * delta)))
         H[k, H_A] = dp
-        slope = n * delta ** (n - 1.0) * (k1 if branch == 1 else k1 / (1.0 - lam))
+        slope = n * delta ** (n - 1.0) * (k1 if branch == LOADING else k1 / (1.0 - lam))
         f_base = max(f_el - ep[2], 0.0)
         return f_el, f_base, slope, f_base
     f_el, sn, a = hertz_normal(delta, e_star, r_star)
