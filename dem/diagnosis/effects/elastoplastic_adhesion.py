@@ -3,7 +3,10 @@
 Law: :mod:`dem.contact.eepa` (Morrissey 2013; Thakur et al. 2014).  Prior: from the elastic,
 non-adhesive limit (lambda_p = 0, f0 = 0, which is Hertz) to the earlier Hu set's values
 (lambda_p = 0.6, f0 = -0.002 N; slope exponent 1.5, tensile exponent 1, tangential stiffness
-multiplier 0.4 held at Hu's values).  The JKR cohesion of the baseline is kept.
+multiplier 0.4 held at Hu's values).  On the DEM the EEPA law replaces Hertz + JKR on the
+particle pairs (the baseline's surface energy G becomes EEPA's adhesion floor, walls stay
+Hertz), so strength 0 is Hertz without cohesion, not the baseline: the candidate is a change of
+contact law.  The surrogate keeps the baseline's cohesion and adds EEPA's terms to it.
 """
 from . import Effect, EffectParameter
 
