@@ -350,9 +350,10 @@ def plot_repose(result: ReposeResult, png_path, title: str | None = None) -> str
     ax.set_ylabel("height above table [mm]")
     ax.set_aspect("equal")
     ax.set_title(title or f"pile silhouette, view azimuth {result.azimuth_deg:.0f}°")
-    # below the axes: on a narrow (equal-aspect) pile inside the axes it would cover the angle text
-    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=8)
-    fig.tight_layout()
+    # at the foot of the figure: inside the (equal-aspect) axes it can cover the angle text,
+    # just below them it can cover the axis label of a flat pile
+    fig.legend(*ax.get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
     fig.savefig(png_path)
     plt.close(fig)
     return str(png_path)
