@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from ..contact.bonds import bond_breaks, bond_force_on_i, bond_geometry, bond_stresses, bond_update
-from .kernel import BLOCK_SHIFT
+from .kernel import BLOCK_SHIFT, apply_pair
 
 #: bond state row: normal force, shear force (3), twisting moment, bending moment (3)
 B_FN, B_FSX, B_FSY, B_FSZ, B_MN, B_MSX, B_MSY, B_MSZ = range(8)
@@ -126,23 +126,7 @@ def bond_forces(pos, vel, omega, radius, bond_i, bond_j, state, intact, law, dt,
         fx, fy, fz = bond_force_on_i(fn, fsx, fsy, fsz, nx, ny, nz)
         dirty[i >> BLOCK_SHIFT] = 1
         dirty[j >> BLOCK_SHIFT] = 1
-        F[i, 0] += fx
-        F[i, 1] += fy
-        F[i, 2] += fz
-        F[j, 0] -= fx
-        F[j, 1] -= fy
-        F[j, 2] -= fz
-        # shear force at the bond plane: tau = -cr (n x Fs) on both; moments +M on i, -M on j
-        tx = ny * fsz - nz * fsy
-        ty = nz * fsx - nx * fsz
-        tz = nx * fsy - ny * fsx
-        mx = mn * nx + msx
-        my = mn * ny + msy
-        mz = mn * nz + msz
-        TQ[i, 0] += mx - cri * tx
-        TQ[i, 1] += my - cri * ty
-        TQ[i, 2] += mz - cri * tz
-        TQ[j, 0] -= mx + crj * tx
-        TQ[j, 1] -= my + crj * ty
-        TQ[j, 2] -= mz + crj * tz
+        # shear force at the bond plane, moments +M on i and -M on j
+        apply_pair(i, j, fx, fy, fz, fsx, fsy, fsz, mn * nx + msx, mn * ny + msy, mn * nz + msz,
+                   nx, ny, nz, cri, crj, F, TQ)
     return broke

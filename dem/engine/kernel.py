@@ -134,6 +134,28 @@ def contact_law(delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, e_star, tr, beta, 
 
 
 @njit(cache=True, inline="always")
+def apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, rx, ry, rz, nx, ny, nz, cri, crj, F, TQ):
+    """Add a pair interaction to both bodies: force f on i and -f on j; the torque of its
+    tangential part ft acting at the contact plane, tau = -cr (n x ft) on both bodies (n from j
+    to i, lever arms cri, crj); and a moment r on i, -r on j (rolling resistance, bond moments)."""
+    F[i, 0] += fx
+    F[i, 1] += fy
+    F[i, 2] += fz
+    F[j, 0] -= fx
+    F[j, 1] -= fy
+    F[j, 2] -= fz
+    tx = ny * ftz - nz * fty
+    ty = nz * ftx - nx * ftz
+    tz = nx * fty - ny * ftx
+    TQ[i, 0] += rx - cri * tx
+    TQ[i, 1] += ry - cri * ty
+    TQ[i, 2] += rz - cri * tz
+    TQ[j, 0] -= rx + crj * tx
+    TQ[j, 1] -= ry + crj * ty
+    TQ[j, 2] -= rz + crj * tz
+
+
+@njit(cache=True, inline="always")
 def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
                  E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step):
     """Forces between particles i and j (neighbour entry k), added to F and TQ."""
@@ -185,22 +207,7 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
         omega[i, 2] - omega[j, 2], e_star, TR[mi, mj], BETA[mi, mj], MU[mi, mj], MUR[mi, mj], gamma,
         EPA[mi, mj], RMODEL[mi, mj], RDAMP[mi, mj], r_star, mass[i] * mass[j] / (mass[i] + mass[j]),
         inertia[i] * inertia[j] / (inertia[i] + inertia[j]), dt, hist, k)
-    F[i, 0] += fx
-    F[i, 1] += fy
-    F[i, 2] += fz
-    F[j, 0] -= fx
-    F[j, 1] -= fy
-    F[j, 2] -= fz
-    # torque of the tangential force: tau = -cr (n x Ft) on both bodies; rolling +/- r
-    tx = ny * ftz - nz * fty
-    ty = nz * ftx - nx * ftz
-    tz = nx * fty - ny * ftx
-    TQ[i, 0] += rx - cri * tx
-    TQ[i, 1] += ry - cri * ty
-    TQ[i, 2] += rz - cri * tz
-    TQ[j, 0] -= rx + crj * tx
-    TQ[j, 1] -= ry + crj * ty
-    TQ[j, 2] -= rz + crj * tz
+    apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, rx, ry, rz, nx, ny, nz, cri, crj, F, TQ)
 
 
 @njit(cache=True, inline="always")
