@@ -20,7 +20,7 @@ import numpy as np
 from numba import njit
 
 from ..contact.bonds import bond_breaks, bond_force_on_i, bond_geometry, bond_stresses, bond_update
-from .kernel import BLOCK_SHIFT, apply_pair
+from .kernel import BLOCK_SHIFT, apply_pair, contact_point_velocity
 
 #: bond state row: normal force, shear force (3), twisting moment, bending moment (3)
 B_FN, B_FSX, B_FSY, B_FSZ, B_MN, B_MSX, B_MSY, B_MSZ = range(8)
@@ -95,12 +95,7 @@ def bond_forces(pos, vel, omega, radius, bond_i, bond_j, state, intact, law, dt,
         delta = ri + rj - d
         cri = ri - 0.5 * delta           # lever arms to the bond's centre plane
         crj = rj - 0.5 * delta
-        wsx = cri * omega[i, 0] + crj * omega[j, 0]
-        wsy = cri * omega[i, 1] + crj * omega[j, 1]
-        wsz = cri * omega[i, 2] + crj * omega[j, 2]
-        vx = vel[i, 0] - vel[j, 0] - (wsy * nz - wsz * ny)
-        vy = vel[i, 1] - vel[j, 1] - (wsz * nx - wsx * nz)
-        vz = vel[i, 2] - vel[j, 2] - (wsx * ny - wsy * nx)
+        vx, vy, vz = contact_point_velocity(i, j, nx, ny, nz, cri, crj, vel, omega)
         rb, area, inertia, polar = bond_geometry(ri, rj, lam)
         fn, fsx, fsy, fsz, mn, msx, msy, msz = bond_update(
             state[b, B_FN], state[b, B_FSX], state[b, B_FSY], state[b, B_FSZ], state[b, B_MN],

@@ -134,6 +134,18 @@ def contact_law(delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, e_star, tr, beta, 
 
 
 @njit(cache=True, inline="always")
+def contact_point_velocity(i, j, nx, ny, nz, cri, crj, vel, omega):
+    """Velocity of i's contact point relative to j's, v_i - v_j - (cri w_i + crj w_j) x n, with n
+    from j to i and lever arms cri, crj to the contact plane."""
+    wsx = cri * omega[i, 0] + crj * omega[j, 0]
+    wsy = cri * omega[i, 1] + crj * omega[j, 1]
+    wsz = cri * omega[i, 2] + crj * omega[j, 2]
+    return (vel[i, 0] - vel[j, 0] - (wsy * nz - wsz * ny),
+            vel[i, 1] - vel[j, 1] - (wsz * nx - wsx * nz),
+            vel[i, 2] - vel[j, 2] - (wsx * ny - wsy * nx))
+
+
+@njit(cache=True, inline="always")
 def apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, rx, ry, rz, nx, ny, nz, cri, crj, F, TQ):
     """Add a pair interaction to both bodies: force f on i and -f on j; the torque of its
     tangential part ft acting at the contact plane, tau = -cr (n x ft) on both bodies (n from j
@@ -196,12 +208,7 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     # relative velocity of the contact point (i relative to j) and relative spin
     cri = ri - 0.5 * delta
     crj = rj - 0.5 * delta
-    wsx = cri * omega[i, 0] + crj * omega[j, 0]
-    wsy = cri * omega[i, 1] + crj * omega[j, 1]
-    wsz = cri * omega[i, 2] + crj * omega[j, 2]
-    vrx = vel[i, 0] - vel[j, 0] - (wsy * nz - wsz * ny)
-    vry = vel[i, 1] - vel[j, 1] - (wsz * nx - wsx * nz)
-    vrz = vel[i, 2] - vel[j, 2] - (wsx * ny - wsy * nx)
+    vrx, vry, vrz = contact_point_velocity(i, j, nx, ny, nz, cri, crj, vel, omega)
     fx, fy, fz, ftx, fty, ftz, rx, ry, rz = contact_law(
         delta, nx, ny, nz, vrx, vry, vrz, omega[i, 0] - omega[j, 0], omega[i, 1] - omega[j, 1],
         omega[i, 2] - omega[j, 2], e_star, TR[mi, mj], BETA[mi, mj], MU[mi, mj], MUR[mi, mj], gamma,
