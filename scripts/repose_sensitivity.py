@@ -1,7 +1,7 @@
 """One funnel repose run with changed factors or preset fields (the sensitivity runs of
 docs/convergence.md).
 
-    python scripts/repose_sensitivity.py NAME FIDELITY [A..G=value ...] [preset_field=value ...] [--out DIR]
+    python scripts/repose_sensitivity.py NAME FIDELITY [A..G=value ...] [preset_field=value ...] [--out DIR] [--seed K]
 
 Factors not given take the xia2025 values; preset fields are those of
 :class:`dem.experiments.fidelity.AorPreset` (e.g. ``drop_height_m=0.02``, ``n_particles=6000``).
@@ -26,6 +26,11 @@ def main(argv):
         k = argv.index("--out")
         out_dir = Path(argv[k + 1])
         argv = argv[:k] + argv[k + 2:]
+    seed = 0
+    if "--seed" in argv:
+        k = argv.index("--seed")
+        seed = int(argv[k + 1])
+        argv = argv[:k] + argv[k + 2:]
     if len(argv) < 2:
         raise SystemExit(__doc__)
     name, fid = argv[0], get_fidelity(argv[1])
@@ -42,10 +47,10 @@ def main(argv):
     params = {"factors": {**load_parameters("xia2025").factors, **factors}}
     out = out_dir / f"{name}.h5"
     t0 = time.time()
-    r = run_aor(params, fid, seed=0, out=out)
+    r = run_aor(params, fid, seed=seed, out=out)
     details = json.loads(read_group(out, "summary")["details_json"])
     m = json.loads(read_group(out, "measurement")["json"])
-    print(json.dumps({"case": name, "factors": factors, "preset": preset,
+    print(json.dumps({"case": name, "seed": seed, "factors": factors, "preset": preset,
                       "angle_deg": round(r["angle_of_repose_deg"], 2), "left_deg": round(r["left_deg"], 2),
                       "right_deg": round(r["right_deg"], 2), "sim_time_s": round(r["sim_time_s"], 3),
                       "wall_time_s": round(time.time() - t0, 1), "at_rest": details["at_rest"],

@@ -85,6 +85,26 @@ def test_aor_response_keeps_each_run_file_and_raises_on_nan(tmp_path, monkeypatc
     assert not list(runs.glob("pb_005*")) and not list(runs.glob(".*"))  # nothing half-kept
 
 
+def test_aor_response_keeps_the_file_of_a_run_without_a_pile(tmp_path, monkeypatch):
+    import dem.experiments.angle_of_repose as aor
+    from dem.calibration.campaign import UndefinedResponse
+
+    def clogged(params, fidelity, seed, out, progress=None, should_stop=None,
+                checkpoint_dir=None, threads=1):
+        out = Path(out)
+        for suffix in (".h5", ".xdmf"):
+            out.with_suffix(suffix).write_text(suffix)
+        raise aor.NoPile(f"98 % of the material is still in the funnel (run file: {out})")
+
+    monkeypatch.setattr(aor, "run_aor", clogged)
+    response = AorResponse("quick").for_campaign(tmp_path / "camp.h5")
+    with pytest.raises(UndefinedResponse, match="still in the funnel") as err:
+        response(dict(PAPER_FACTORS), 3, "steepest:002-r0")
+    runs = tmp_path / "camp.runs"
+    assert sorted(p.name for p in runs.iterdir()) == ["steepest_002-r0.h5", "steepest_002-r0.xdmf"]
+    assert str(runs / "steepest_002-r0.h5") in str(err.value)
+
+
 def test_aor_response_quick_dem_run(tmp_path):
     """One real quick-fidelity funnel run (measured on one core: 23 s with the compiled
     kernels cached, 43 s when it compiles them; up to 110 s on a shared, loaded machine)."""

@@ -196,3 +196,27 @@ def test_held_in_funnel_fraction_counts_material_above_the_outlet_band():
     pos[3:, 2] = 0.05
     assert held_in_funnel_fraction(pos, geom) == pytest.approx(0.3)
     assert held_in_funnel_fraction(np.zeros((0, 3)), geom) == 0.0
+
+
+def test_a_funnel_still_holding_the_material_is_no_pile_and_its_file_is_kept(tmp_path):
+    """Stopped while the material is still in the funnel (a stand-in for a clogged funnel):
+    no angle, NoPile raised, and the run's file written with the reason and a NaN angle."""
+    import dataclasses
+    from dem.experiments.angle_of_repose import HELD_IN_FUNNEL_MAX, NoPile
+    fid = get_fidelity("quick")
+    fid = dataclasses.replace(fid, aor=dataclasses.replace(fid.aor, n_particles=60, max_sim_s=0.03))
+    out = tmp_path / "held.h5"
+    with pytest.raises(NoPile, match="still in the funnel"):
+        run_aor("xia2025", fid, 0, out)
+    details = json.loads(read_group(out, "summary")["details_json"])
+    assert details["held_in_funnel_fraction"] > HELD_IN_FUNNEL_MAX and not details["at_rest"]
+    assert "still in the funnel" in json.loads(read_group(out, "measurement")["json"])["no_pile"]
+    assert math.isnan(json.loads(read_group(out, "summary")["json"])["angle_of_repose_deg"] or math.nan)
+    assert not out.with_suffix(".png").exists() and out.with_suffix(".xdmf").exists()
+
+
+def test_the_outlet_scales_with_the_coarse_graining():
+    from dem.experiments.fidelity import PAPER_OUTLET_RADIUS_M
+    for name in ("quick", "standard", "paper"):
+        p = get_fidelity(name).aor
+        assert p.outlet_radius_m == pytest.approx(PAPER_OUTLET_RADIUS_M * p.size_scale)

@@ -15,7 +15,8 @@ Two optional hooks of the campaign protocol are used here:
 A run that fails (the DEM blows up, the pile cannot be measured, the angle is not finite)
 raises, so the campaign records the run as failed and retries it when resumed. A run whose
 material never reaches the table (a clogged funnel: :class:`dem.experiments.angle_of_repose.NoPile`)
-has no angle at all; it raises :class:`dem.calibration.campaign.UndefinedResponse`, which the
+(or one that ends with most of the material still in the funnel) has no angle at all; its run
+file is kept, and it raises :class:`dem.calibration.campaign.UndefinedResponse`, which the
 steepest-ascent stage records as an undefined level and the other stages treat as a failure. A run's
 files appear only when the run is complete: they are written in a hidden folder and moved
 into place, the ``.h5`` last. A DEM run interrupted mid-way (worker killed) resumes from
@@ -90,7 +91,7 @@ class AorResponse:
 
     def run(self, factors: Mapping[str, float], seed: int, run_id: str | None = None) -> dict:
         """Run the DEM once; return the experiment's summary dict (raises on failure)."""
-        from dem.experiments.angle_of_repose import run_aor
+        from dem.experiments.angle_of_repose import NoPile, run_aor
 
         name = run_file_name(run_id) if run_id else f"aor-seed{int(seed)}"
         if self.runs_dir is None:
@@ -107,13 +108,16 @@ class AorResponse:
         staging.mkdir()
         checkpoint.mkdir(exist_ok=True)
         try:
-            result = run_aor(self.parameters(factors), self.fidelity, int(seed),
-                             staging / f"{name}.h5", should_stop=self.should_stop,
-                             checkpoint_dir=checkpoint, threads=int(self.threads))
+            try:
+                result = run_aor(self.parameters(factors), self.fidelity, int(seed),
+                                 staging / f"{name}.h5", should_stop=self.should_stop,
+                                 checkpoint_dir=checkpoint, threads=int(self.threads))
+            except NoPile as exc:   # a complete run without a pile: its file is kept to look at
+                _move_into_place(staging, runs)
+                shutil.rmtree(checkpoint, ignore_errors=True)
+                raise NoPile(str(exc).replace(str(staging / f"{name}.h5"), str(runs / f"{name}.h5"))) from None
             _check_angle(result)
-            # The .h5 moves last: its presence marks a complete run.
-            for item in sorted(staging.iterdir(), key=lambda p: p.suffix == ".h5"):
-                os.replace(item, runs / item.name)
+            _move_into_place(staging, runs)
             result = dict(result, png=str(runs / f"{name}.png"), file=str(runs / f"{name}.h5"))
             shutil.rmtree(checkpoint, ignore_errors=True)
             return result
@@ -132,6 +136,13 @@ class AorResponse:
             return _check_angle(self.run(factors, seed, run_id))
         except NoPile as exc:    # the material did not reach the table: no angle exists
             raise UndefinedResponse(str(exc)) from exc
+
+
+def _move_into_place(staging: Path, runs: Path) -> None:
+    """Move a finished run's files from ``staging`` to ``runs``; the .h5 moves last (its
+    presence marks a complete run)."""
+    for item in sorted(staging.iterdir(), key=lambda p: p.suffix == ".h5"):
+        os.replace(item, runs / item.name)
 
 
 def _check_angle(result: Mapping) -> float:

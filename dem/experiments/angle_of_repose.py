@@ -11,7 +11,11 @@ or at ``max_sim_s`` (then ``at_rest`` is false in the result file).  KE and M ar
 pile: particles below 80 % of the outlet height within 1.5 x the radius that holds 90 % of them,
 so the odd particle that bounced off and rolls away on the (unbounded) table does not hold the
 run open.  ``held_in_funnel_fraction`` in the result file's details says how much material is
-still above that height at the end (a pile grown up to the outlet, or a clogged funnel).
+still above that height at the end (a pile grown up to the outlet, or a clogged funnel).  Above
+``HELD_IN_FUNNEL_MAX`` (25 %) the run has no angle: most of the pour never formed the pile, and
+what lies under the outlet (a few particles, or a tower up to it) is not the paper's cone.  Such
+a run, like one where fewer than 20 particles reach the table, raises :class:`NoPile` after its
+result file is written (summary angle NaN, the reason in ``measurement/json``).
 
 Measurement (:func:`dem.experiments.repose_measure.measure_repose`): front-view silhouette of the
 particles below the funnel -> contour -> a line fitted to each flank between 15 % and 85 % of the
@@ -45,6 +49,7 @@ AOR_FIELDS = ("angle_of_repose_deg", "left_deg", "right_deg", "particles", "sim_
               "wall_time_s", "png")
 OUTPUT_DT_S = 0.01       # energy series and rest check interval
 PILE_TOP_FRACTION = 0.8  # the pile region ends (the funnel's begins) at this fraction of the outlet height
+HELD_IN_FUNNEL_MAX = 0.25  # above this fraction held at the end, the run is "no pile" (clogged or backed up)
 FRAME_DT_S = 0.1         # particle snapshots for ParaView
 
 
@@ -133,6 +138,11 @@ class NoPile(ValueError):
 
 
 def _measure(positions, radii, geom, pixel_size):
+    held = held_in_funnel_fraction(positions, geom)
+    if held > HELD_IN_FUNNEL_MAX:
+        raise NoPile(f"{100 * held:.0f} % of the material is still in the funnel at the end (more than "
+                     f"{100 * HELD_IN_FUNNEL_MAX:.0f} %): the funnel clogged or the pile grew up to the "
+                     f"outlet, so there is no pile of the poured material to measure")
     pos, rad = _pile_particles(positions, radii, geom)
     if pos.shape[0] < 20:
         raise NoPile(f"only {pos.shape[0]} particles reached the table: no pile to measure "
@@ -189,31 +199,41 @@ def run_aor(params="xia2025", fidelity="standard", seed: int = 0, out="aor.h5", 
     if progress:
         progress(0.96, "measure")
     snap = col.snapshots[-1][3]
-    res = _measure(snap["position"], snap["radius"], geom, p.pixel_size_m)
-    png = out.with_suffix(".png")
     out.parent.mkdir(parents=True, exist_ok=True)
-    plot_repose(res, png, title=f"{ps.name}, fidelity {fid.name}, seed {seed}: pile at t = {sim.time:.2f} s")
-    summary = {"angle_of_repose_deg": res.angle_deg, "left_deg": res.left_deg, "right_deg": res.right_deg,
-               "particles": particle_count(sim), "sim_time_s": sim.time,
-               "wall_time_s": time.perf_counter() - t_wall, "png": str(png)}
+    try:
+        res, no_pile = _measure(snap["position"], snap["radius"], geom, p.pixel_size_m), None
+    except NoPile as exc:    # an outcome: the run's file is still written, then NoPile is raised
+        res, no_pile = None, str(exc)
+    png = out.with_suffix(".png")
+    if res is not None:
+        plot_repose(res, png, title=f"{ps.name}, fidelity {fid.name}, seed {seed}: pile at t = {sim.time:.2f} s")
+    nan = float("nan")
+    summary = {"angle_of_repose_deg": res.angle_deg if res else nan, "left_deg": res.left_deg if res else nan,
+               "right_deg": res.right_deg if res else nan, "particles": particle_count(sim),
+               "sim_time_s": sim.time, "wall_time_s": time.perf_counter() - t_wall,
+               "png": str(png) if res else None}
     details = {"at_rest": bool(rest["at_rest"]), "rms_speed_m_s": rest["rms_speed_m_s"],
                "spheres": sim.n, "clumps": sim.n_clumps, "dt_s": sim.dt, "steps": sim.step,
                "compute_s": sim.compute_seconds, "resumed_from_s": resumed_from,
-               "pile_particles": res.n_particles, "measured_paper_deg": 32.86,
-               "held_in_funnel_fraction": held_in_funnel_fraction(snap["position"], geom)}
+               "pile_particles": res.n_particles if res else 0, "measured_paper_deg": 32.86,
+               "held_in_funnel_fraction": held_in_funnel_fraction(snap["position"], geom),
+               "no_pile": no_pile}
+    measurement = (res.to_dict() if res else {"no_pile": no_pile})
     meta = {"kind": "aor", "spec": {"params": ps.to_dict(), "fidelity": fid.name, "seed": int(seed)},
             "seed": int(seed), "threads": int(threads), "fidelity": fid.to_dict(),
             "simulated_params": sim_ps.to_dict()}
     with ResultWriter(out, meta) as w:
         col.write(w)
         w.set_group("geometry", {"json": json.dumps(to_jsonable(geom))})
-        w.set_group("measurement", {"json": json.dumps(to_jsonable(res.to_dict())),
-                                    "angle_deg": res.angle_deg, "left_deg": res.left_deg,
-                                    "right_deg": res.right_deg})
+        w.set_group("measurement", {"json": json.dumps(to_jsonable(measurement)),
+                                    "angle_deg": summary["angle_of_repose_deg"],
+                                    "left_deg": summary["left_deg"], "right_deg": summary["right_deg"]})
         w.set_group("summary", {"json": json.dumps(to_jsonable(summary)),
                                 "details_json": json.dumps(to_jsonable(details))})
     if ck is not None and ck.exists():
         ck.unlink()
+    if no_pile is not None:
+        raise NoPile(f"{no_pile} (run file: {out})")
     return to_jsonable(summary)
 
 

@@ -18,6 +18,8 @@ states which it pulls and by how much:
   a hole wall (coarser contours), and the single-particle Bond number falls by 1/s.
 * **fewer particles / smaller geometry**: a smaller pile (fewer particles than the paper) or a
   smaller drop height; a smaller plug-tray cell (quick only; it limits the allowed depth).
+  The funnel outlet scales with s (``PAPER_OUTLET_RADIUS_M`` x s): a bottleneck a few particle
+  diameters wide must stay as many diameters wide, or cohesive material arches over it.
 * **faster press** ``press_speedup`` = k: the head moves k times faster than requested (the
   requested speed is recorded and the ANOVA uses it as the factor level).  Justified only by the
   speed independence of Z_S (paper: p = 0.53 for speed; see docs/convergence.md for the check).
@@ -80,22 +82,29 @@ class Fidelity:
 
 _PAPER_CELL = dict(cell_top_m=47e-3, cell_bottom_m=23e-3, cell_depth_m=45e-3)
 
+# The funnel outlet radius at the paper's particle size (the reference does not give it; 10 mm
+# = 25 peat diameters across the outlet).  Coarse-grained presets scale it with the particles,
+# so that the outlet stays as many particle diameters wide: with the 10 mm outlet kept at 2x
+# coarse-graining, cohesive runs clogged the funnel (docs/calibration.md, docs/convergence.md).
+PAPER_OUTLET_RADIUS_M = 10e-3
+
 PRESETS: dict[str, Fidelity] = {
     "quick": Fidelity(
         name="quick",
-        aor=AorPreset(size_scale=3.0, n_particles=600, drop_height_m=0.08, outlet_radius_m=12e-3,
+        aor=AorPreset(size_scale=3.0, n_particles=600, drop_height_m=0.08, outlet_radius_m=3 * PAPER_OUTLET_RADIUS_M,
                       funnel_height_m=50e-3, funnel_half_angle_deg=30.0, generation_s=0.08,
                       rest_speed_m_s=0.01, max_sim_s=1.0, pixel_size_m=0.5e-3),
         press=PressPreset(size_scale=2.0, cell_top_m=24e-3, cell_bottom_m=14e-3, cell_depth_m=10e-3,
                           fill_fraction=0.9, head_radius_m=9e-3, head_gap_m=1.0e-3, press_speedup=20.0,
                           max_depth_mm=5.0, rest_speed_m_s=0.02, settle_max_s=0.3, rest_max_s=0.03),
         cost="about 15-40 s per run on one core after compilation",
-        changes=("smoke test only: 600 particles coarse-grained 3x, 80 mm drop; pressing in a "
+        changes=("smoke test only: 600 particles coarse-grained 3x, 80 mm drop, outlet radius 30 mm "
+                 "(10 mm x 3); pressing in a "
                  "24/14 x 10 mm cell (depth <= 5 mm) with 2x coarse-grained particles at 20x speed"),
     ),
     "standard": Fidelity(
         name="standard",
-        aor=AorPreset(size_scale=2.0, n_particles=3000, drop_height_m=0.150, outlet_radius_m=10e-3,
+        aor=AorPreset(size_scale=2.0, n_particles=3000, drop_height_m=0.150, outlet_radius_m=2 * PAPER_OUTLET_RADIUS_M,
                       funnel_height_m=60e-3, funnel_half_angle_deg=30.0, generation_s=0.3,
                       rest_speed_m_s=0.01, max_sim_s=2.5, pixel_size_m=0.25e-3),
         press=PressPreset(size_scale=2.5, **_PAPER_CELL, fill_fraction=0.85, head_radius_m=20e-3,
@@ -103,12 +112,13 @@ PRESETS: dict[str, Fidelity] = {
                           rest_speed_m_s=0.01, settle_max_s=0.6, rest_max_s=0.05),
         cost="a few minutes per repose test and per pressing run on 1-2 cores (docs/convergence.md)",
         changes=("repose: 3000 particles coarse-grained 2x (a pile ~1/3 of the paper's volume), "
+                 "outlet radius 20 mm (10 mm x 2), "
                  "the paper's 150 mm drop, generated over 0.3 s instead of 2.5 s; pressing: the "
                  "paper-sized 47/23 x 45 mm cell, particles coarse-grained 2.5x, head 20x faster"),
     ),
     "paper": Fidelity(
         name="paper",
-        aor=AorPreset(size_scale=1.0, n_particles=90_000, drop_height_m=0.150, outlet_radius_m=10e-3,
+        aor=AorPreset(size_scale=1.0, n_particles=90_000, drop_height_m=0.150, outlet_radius_m=PAPER_OUTLET_RADIUS_M,
                       funnel_height_m=80e-3, funnel_half_angle_deg=30.0, generation_s=2.5,
                       rest_speed_m_s=0.005, max_sim_s=6.0, pixel_size_m=0.1e-3),
         press=PressPreset(size_scale=1.0, **_PAPER_CELL, fill_fraction=0.85, head_radius_m=20e-3,
