@@ -140,6 +140,21 @@ def _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h):
 
 
 @njit(cache=True, inline="always")
+def _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h):
+    """:func:`_half_kick` with the force and torque of particle i given as values and
+    a = h / m, b = h / I precomputed."""
+    vel[i, 0] += a * fx
+    vel[i, 1] += a * fy
+    vel[i, 2] += a * fz
+    omega[i, 0] += b * tx
+    omega[i, 1] += b * ty
+    omega[i, 2] += b * tz
+    vel[i, 0] += h * gx
+    vel[i, 1] += h * gy
+    vel[i, 2] += h * gz
+
+
+@njit(cache=True, inline="always")
 def _drift(i, pos, vel, pos_build, dt, err, step):
     """x += dt v for particle i; flags a non-finite position; returns |x - x_build|^2."""
     d2 = 0.0
@@ -160,9 +175,11 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
                      gx, gy, gz, h, dt, start_next, pos_build, err, step):
     """One fused pass per particle (a single parallel region, one task per chunk):
 
-    sum the per-thread force buffers into ``force`` / ``torque`` (in thread
-    order; a buffer's row counts when it is the chunk's own or its block is
-    flagged in ``dirty``, see :mod:`dem.engine.kernel`); second half kick of
+    sum the per-thread force buffers (in thread order; a buffer's row counts
+    when it is the chunk's own or its block is flagged in ``dirty``, see
+    :mod:`dem.engine.kernel`); store the sums in ``force`` / ``torque`` where
+    they are read later (clump members; every particle on the last step of a
+    call, for the next call's first half kick and the caller); second half kick of
     this step; and, if ``start_next``, the first half kick and the drift of the
     next step.  Returns the largest displacement since the last list build (0
     when no drift was done).  Clump members are only summed here; their clumps
@@ -183,17 +200,20 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
                     tx += tbuf[u, i, 0]
                     ty += tbuf[u, i, 1]
                     tz += tbuf[u, i, 2]
-            force[i, 0] = fx
-            force[i, 1] = fy
-            force[i, 2] = fz
-            torque[i, 0] = tx
-            torque[i, 1] = ty
-            torque[i, 2] = tz
-            if clump[i] >= 0:
-                continue
-            _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h)
+            if clump[i] >= 0 or not start_next:   # read later: by the clump pass or the next start
+                force[i, 0] = fx
+                force[i, 1] = fy
+                force[i, 2] = fz
+                torque[i, 0] = tx
+                torque[i, 1] = ty
+                torque[i, 2] = tz
+                if clump[i] >= 0:
+                    continue
+            a = h / mass[i]        # once for both half kicks (the same value: bit for bit as two)
+            b = h / inertia[i]
+            _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h)
             if start_next:
-                _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h)
+                _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h)
                 m = max(m, _drift(i, pos, vel, pos_build, dt, err, step))
         chunk_max[t] = m
     return math.sqrt(chunk_max.max())
