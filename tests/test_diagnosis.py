@@ -1,5 +1,6 @@
 """Diagnosis machinery on the surrogate simulator: localisation, ranking, twins, outputs, CLI."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -155,3 +156,57 @@ def test_validation_study_all_strengths_and_noise(sim, tmp_path):
     (tmp_path / "validation.json").write_text(json.dumps({k: v[k] for k in ("confusion", "by_noise")}))
     assert v["by_noise"]["0.1"]["accuracy"] >= 0.9
     assert v["false_attributions_for_none"] == 0
+
+
+class _CountingSimulator:
+    """A stand-in simulator that counts its calls (the profile is the surrogate's)."""
+
+    name, fidelity = "counting", "quick"
+
+    def __init__(self):
+        self.calls = 0
+        self.inner = SurrogateSimulator()
+
+    def __call__(self, condition, params, effect="none", effect_params=None, seed=0):
+        self.calls += 1
+        return self.inner(condition, params, effect, effect_params, seed)
+
+
+def test_a_stored_simulator_resumes_without_rerunning(tmp_path):
+    store = tmp_path / "results"
+    first = CachedSimulator(_CountingSimulator(), store=store)
+    a = first((5.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.3}, seed=1)
+    b = first((10.0, 6.0), "xia2025", "none", None, seed=1)
+    assert first.runs == 2 and len(list(store.glob("*.json"))) == 2
+    assert not list(store.glob(".*"))                       # no partial file left behind
+    again = CachedSimulator(_CountingSimulator(), store=store)   # a new process, same store
+    assert again((5.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.3}, seed=1) == a
+    assert again((10.0, 6.0), "xia2025", "none", None, seed=1) == b
+    assert again.inner.calls == 0 and again.reused == 2
+    again((5.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.31}, seed=1)  # another value
+    again((5.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.3}, seed=2)   # another seed
+    assert again.inner.calls == 2
+    # a damaged record is ignored and recomputed, not trusted
+    for f in store.glob("*.json"):
+        f.write_text("{not json")
+    third = CachedSimulator(_CountingSimulator(), store=store)
+    third((5.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.3}, seed=1)
+    assert third.inner.calls == 1 and third.reused == 0
+
+
+def test_dem_run_files_are_named_by_their_inputs(tmp_path, monkeypatch):
+    """A resumed diagnosis writes a run's file under the same name, another run under another."""
+    from dem.diagnosis.simulators import DemSimulator
+    import dem.experiments.pressing as pressing
+    outs = []
+
+    def fake_press(depth_mm, speed_mm_s, params, fidelity, seed, out, simulation_options=None, **kw):
+        outs.append(Path(out).name)
+        return {"sample_x_mm": [0.0], "sample_depth_mm": [1.0], "mean_depth_mm": 1.0}
+
+    monkeypatch.setattr(pressing, "run_press", fake_press)
+    for _ in range(2):
+        sim = DemSimulator("quick", work_dir=tmp_path)
+        sim((4.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.3}, seed=0)
+    DemSimulator("quick", work_dir=tmp_path)((4.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.4}, seed=0)
+    assert outs[0] == outs[1] != outs[2] and outs[0].startswith("press_wall_friction_d4_v6_s0_")

@@ -44,8 +44,9 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
     spec: ``measured`` ("reference" or rows {depth_mm, speed_mm_s, ZE_mm, ...}), ``params``,
     ``fidelity``, ``seed``, ``effects`` (None = all), ``holdout_depth_mm`` (None = each depth in
     turn), optional ``simulator`` ("dem", default, or "surrogate").  Writes ``diagnosis.h5``, its
-    PNGs and ``diagnosis.json`` in ``job_dir``; returns the JSON summary.  Simulator runs are
-    deterministic, so a re-queued job simply recomputes (``checkpoint_dir`` unused).
+    PNGs and ``diagnosis.json`` in ``job_dir``; returns the JSON summary.  Each finished DEM
+    run is kept in ``checkpoint_dir``/results, so a re-queued job reuses it instead of
+    recomputing.
     """
     from .data import from_rows, reference_measured
     from .diagnose import diagnose as _diagnose
@@ -58,7 +59,8 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
     name = spec.get("simulator", "dem")
     kw = {} if name == "surrogate" else {"work_dir": job_dir / "runs", "threads": int(spec.get("threads", 1)),
                                         "should_stop": should_stop}
-    sim = CachedSimulator(make_simulator(name, spec.get("fidelity", "standard"), **kw))
+    store = Path(checkpoint_dir) / "results" if (checkpoint_dir and name != "surrogate") else None
+    sim = CachedSimulator(make_simulator(name, spec.get("fidelity", "standard"), **kw), store=store)
     hd = spec.get("holdout_depth_mm")
     holdout = None if hd is None else [("depth", float(hd))]
     try:

@@ -79,8 +79,11 @@ def _floats(text, what):
 
 def _simulator(args, work):
     from .simulators import CachedSimulator, make_simulator
-    kw = {} if args.simulator == "surrogate" else {"work_dir": work, "threads": args.threads}
-    return CachedSimulator(make_simulator(args.simulator, args.fidelity, **kw))
+    if args.simulator == "surrogate":
+        return CachedSimulator(make_simulator(args.simulator, args.fidelity))
+    # DEM runs are kept in <out stem>_runs/results: the same command started again resumes
+    return CachedSimulator(make_simulator(args.simulator, args.fidelity, work_dir=work, threads=args.threads),
+                           store=Path(work) / "results")
 
 
 def _effects(text):
@@ -147,6 +150,8 @@ def cmd_diagnose(args) -> int:
     else:
         print(f"{pub['localisation']['summary']}")
         print(f"best effect: {pub['best_effect']} ({pub['simulator']}); results in {out} and {json_path}")
+    if sim.store is not None:
+        print(f"{sim.runs} simulator runs, {sim.reused} reused from {sim.store}", file=sys.stderr)
     return 0
 
 

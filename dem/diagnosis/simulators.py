@@ -12,15 +12,19 @@ effect_params, seed) -> profile dict``.
   the seven effects today) raise :class:`SimulatorUnavailable` naming what is missing, before
   anything runs.  Nothing else is simulated in their place.
 * :class:`CachedSimulator` — memoises any simulator by (condition, parameters, effect, values,
-  seed) and counts the runs.
+  seed) and counts the runs; with a ``store`` folder every result is also kept on disk (one
+  JSON file per run, written atomically), so a diagnosis or validation that is killed and
+  started again with the same store reuses every run it had finished.
 
 A profile dict has ``sample_x_mm``, ``sample_depth_mm``, ``mean_depth_mm``, ``centre_depth_mm``,
 ``end_depth_mm`` and optionally ``loaded_sample_depth_mm``.
 """
 from __future__ import annotations
 
+import hashlib
 import inspect
 import json
+import os
 import tempfile
 from pathlib import Path
 
@@ -135,7 +139,10 @@ class DemSimulator:
                                        f"not wired yet; refusing to simulate a substitute")
         kwargs = {"simulation_options": opts}
         self._n += 1
-        out = self.work_dir / f"press_{effect}_{self._n:04d}_d{c.depth_mm:g}_v{c.speed_mm_s:g}.h5"
+        # the file name follows from the run's inputs, so a resumed diagnosis finds the same name
+        tag = _digest([self.fidelity, load_parameters(params).to_dict(), effect,
+                       sorted((effect_params or {}).items()), c.depth_mm, c.speed_mm_s, int(seed)])[:10]
+        out = self.work_dir / f"press_{effect}_d{c.depth_mm:g}_v{c.speed_mm_s:g}_s{int(seed)}_{tag}.h5"
         r = pressing.run_press(c.depth_mm, c.speed_mm_s, load_parameters(opts.parameters), self.fidelity,
                                int(seed), out, should_stop=self.should_stop, cache_dir=self.cache_dir,
                                threads=self.threads, **kwargs)
@@ -147,15 +154,22 @@ class DemSimulator:
                 "end_depth_mm": 0.5 * (z[0] + z[-1]), "h5": str(out), "seed": int(seed)}
 
 
-class CachedSimulator:
-    """Memoise a simulator; ``runs`` counts the underlying calls."""
+def _digest(obj) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
 
-    def __init__(self, inner):
+
+class CachedSimulator:
+    """Memoise a simulator; ``runs`` counts the underlying calls, ``reused`` the results read
+    back from ``store`` (a folder; None keeps them in memory only)."""
+
+    def __init__(self, inner, store=None):
         self.inner = inner
         self.name = getattr(inner, "name", "custom")
         self.fidelity = getattr(inner, "fidelity", None)
         self.cache: dict = {}
         self.runs = 0
+        self.reused = 0
+        self.store = Path(store) if store is not None else None
 
     @staticmethod
     def _key(c, params, effect, effect_params, seed):
@@ -163,12 +177,46 @@ class CachedSimulator:
         e = json.dumps({k: round(float(v), 12) for k, v in sorted((effect_params or {}).items())})
         return (c, p, effect, e, int(seed))
 
+    def _stored_key(self, key) -> str:
+        c, p, effect, e, seed = key
+        return json.dumps({"simulator": self.name, "fidelity": self.fidelity, "depth_mm": c.depth_mm,
+                           "speed_mm_s": c.speed_mm_s, "params": json.loads(p), "effect": effect,
+                           "effect_params": json.loads(e), "seed": seed}, sort_keys=True)
+
+    def _load(self, key):
+        if self.store is None:
+            return None
+        text = self._stored_key(key)
+        path = self.store / f"{_digest(text)[:24]}.json"
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return None
+        return record["result"] if record.get("key") == text else None
+
+    def _save(self, key, result) -> None:
+        if self.store is None:
+            return
+        self.store.mkdir(parents=True, exist_ok=True)
+        text = self._stored_key(key)
+        path = self.store / f"{_digest(text)[:24]}.json"
+        fd, tmp = tempfile.mkstemp(dir=self.store, prefix=".", suffix=".partial")
+        with os.fdopen(fd, "w") as f:
+            json.dump({"key": text, "result": result}, f)
+        os.replace(tmp, path)       # a killed run never leaves a half-written result behind
+
     def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
         c = _cond(condition)
         key = self._key(c, params, effect, effect_params, seed)
         if key not in self.cache:
-            self.cache[key] = self.inner(c, params, effect, effect_params, seed)
-            self.runs += 1
+            stored = self._load(key)
+            if stored is not None:
+                self.cache[key] = stored
+                self.reused += 1
+            else:
+                self.cache[key] = self.inner(c, params, effect, effect_params, seed)
+                self.runs += 1
+                self._save(key, self.cache[key])
         return self.cache[key]
 
     def __getattr__(self, item):
