@@ -210,3 +210,34 @@ def test_dem_run_files_are_named_by_their_inputs(tmp_path, monkeypatch):
         sim((4.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.3}, seed=0)
     DemSimulator("quick", work_dir=tmp_path)((4.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.4}, seed=0)
     assert outs[0] == outs[1] != outs[2] and outs[0].startswith("press_wall_friction_d4_v6_s0_")
+
+
+def test_heldout_from_the_grid_needs_no_further_runs_and_finds_the_same_effect():
+    data = make_twin("material_stiffness", 1.0, 0.1, 11, CachedSimulator(SurrogateSimulator()))
+    by_runs, by_grid = CachedSimulator(SurrogateSimulator()), CachedSimulator(SurrogateSimulator())
+    r_runs = diagnose(data, by_runs, effects=["material_stiffness", "wall_friction"])
+    r_grid = diagnose(data, by_grid, effects=["material_stiffness", "wall_friction"], heldout_from="grid")
+    assert r_grid["best_effect"] == r_runs["best_effect"] == "material_stiffness"
+    assert r_grid["heldout_from"] == "grid" and by_grid.runs < by_runs.runs
+    # 9 conditions x (baseline + 16 + 5 grid points), nothing more
+    assert by_grid.runs == 9 * (1 + 16 + 5)
+    top = r_grid["ranking"][0]
+    assert top["heldout_rmse_after_mm"] < top["heldout_rmse_before_mm"]
+    with pytest.raises(ValueError, match="heldout_from"):
+        diagnose(data, by_grid, effects=["wall_friction"], heldout_from="interpolated")
+
+
+def test_pooled_speeds_run_each_depth_once_and_label_the_profile():
+    from dem.diagnosis.simulators import SpeedPooledSimulator
+    counting = _CountingSimulator()
+    pooled = SpeedPooledSimulator(CachedSimulator(counting), 6.0)
+    profs = [pooled((d, v), "xia2025", "none", None, seed=0) for d in (5.0, 10.0, 15.0) for v in (4.0, 6.0, 8.0)]
+    assert counting.calls == 3 and pooled.runs == 3
+    assert [p["speed_mm_s"] for p in profs[:3]] == [4.0, 6.0, 8.0]
+    assert all(p["simulated_speed_mm_s"] == 6.0 for p in profs)
+    assert profs[0]["sample_depth_mm"] == profs[2]["sample_depth_mm"]
+    v = validate(pooled, effects=["wall_friction"], strengths=(1.0,), noise_levels_mm=(0.1,), seeds=(1,),
+                 heldout_from="grid")
+    assert v["pooled_speed_mm_s"] == 6.0 and v["heldout_from"] == "grid"
+    with pytest.raises(ValueError, match="pool_speeds"):
+        SpeedPooledSimulator(counting, 0.0)

@@ -27,6 +27,9 @@ def _add_common(p, out_help, required=True):
                    help="dem (default) or the reduced-order surrogate hole model")
     p.add_argument("--out", required=required, default=None, help=out_help)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--pool-speeds", type=float, default=None, metavar="MM_S",
+                   help="simulate every condition at this press speed and use the profile for all speeds "
+                        "of its depth (a third of the runs; only where speed does not move the hole)")
 
 
 def register(subparsers) -> None:
@@ -41,6 +44,9 @@ def register(subparsers) -> None:
     p.add_argument("--effects", default=None, help="comma-separated candidates (default: all)")
     p.add_argument("--holdout", default=None, help="depth=<mm> or speed=<mm/s> (default: each depth in turn)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--heldout-from", default="runs", choices=["runs", "grid"],
+                   help="predict held-out conditions by new runs at the fitted values (default) or from "
+                        "the candidate's interpolated grid runs (no further runs)")
     p.add_argument("--json", action="store_true", help="print the JSON summary")
     _add_common(p, "diagnosis HDF5 file (PNGs and a .json are written beside it)", required=False)
     p.set_defaults(func=cmd_diagnose)
@@ -63,6 +69,10 @@ def register(subparsers) -> None:
     v.add_argument("--noise-mm", default="0.1,0.3")
     v.add_argument("--seeds", default="1")
     v.add_argument("--holdout", default=None)
+    v.add_argument("--heldout-from", default="runs", choices=["runs", "grid"])
+    v.add_argument("--depths", default="5,10,15",
+                   help="twin pressing depths [mm] (default: the paper's grid; fidelity quick allows <= 5 mm)")
+    v.add_argument("--speeds", default="4,6,8", help="twin pressing speeds [mm/s]")
     v.add_argument("--json", action="store_true")
     _add_common(v, "validation JSON file")
     v.set_defaults(func=cmd_validate)
@@ -79,11 +89,13 @@ def _floats(text, what):
 
 def _simulator(args, work):
     from .simulators import CachedSimulator, make_simulator
+    from .simulators import SpeedPooledSimulator
     if args.simulator == "surrogate":
-        return CachedSimulator(make_simulator(args.simulator, args.fidelity))
-    # DEM runs are kept in <out stem>_runs/results: the same command started again resumes
-    return CachedSimulator(make_simulator(args.simulator, args.fidelity, work_dir=work, threads=args.threads),
-                           store=Path(work) / "results")
+        sim = CachedSimulator(make_simulator(args.simulator, args.fidelity))
+    else:    # DEM runs are kept in <out stem>_runs/results: the same command started again resumes
+        sim = CachedSimulator(make_simulator(args.simulator, args.fidelity, work_dir=work, threads=args.threads),
+                              store=Path(work) / "results")
+    return sim if args.pool_speeds is None else SpeedPooledSimulator(sim, args.pool_speeds)
 
 
 def _effects(text):
@@ -138,7 +150,7 @@ def cmd_diagnose(args) -> int:
     try:
         effects, skipped = _check_dem(sim, effects, args.params, data.keys())
         result = diagnose(data, sim, args.params, effects, parse_holdout(args.holdout), args.seed,
-                          progress=_progress)
+                          progress=_progress, heldout_from=args.heldout_from)
         result["skipped_effects"] = skipped
     except SimulatorUnavailable as exc:
         raise ValueError(str(exc)) from None
@@ -197,12 +209,15 @@ def cmd_validate(args) -> int:
     effects = _effects(args.effects)
     from .simulators import SimulatorUnavailable
     try:
-        from .twin import GRID_DEPTHS_MM, GRID_SPEEDS_MM_S
-        effects, skipped = _check_dem(sim, effects, args.params,
-                                      [(d, v) for d in GRID_DEPTHS_MM for v in GRID_SPEEDS_MM_S])
+        depths, speeds = _floats(args.depths, "depths"), _floats(args.speeds, "speeds")
+        if not depths or not speeds:
+            raise ValueError("--depths and --speeds need at least one value each")
+        effects, skipped = _check_dem(sim, effects, args.params, [(d, v) for d in depths for v in speeds])
         v = validate(sim, args.params, effects, _floats(args.strengths, "strengths"),
                      _floats(args.noise_mm, "noise-mm"), [int(s) for s in _floats(args.seeds, "seeds")],
-                     parse_holdout(args.holdout), progress=_progress)
+                     parse_holdout(args.holdout), progress=_progress, depths_mm=depths, speeds_mm_s=speeds,
+                     heldout_from=args.heldout_from)
+        v["skipped_effects"] = skipped
     except SimulatorUnavailable as exc:
         raise ValueError(str(exc)) from None
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,10 @@ The pressing simulator is injected (``simulate(condition, params, effect, effect
    0, .15, .5, 1), every observation is interpolated over the grid (cubic where the grid allows)
    and the training sum of squares is minimised with L-BFGS-B inside the prior box.  Held-out
    conditions (leave one depth out, all ways, unless a holdout is given) are predicted by running
-   the simulator at each fold's fitted values.  Evidence per candidate: held-out RMSE before /
+   the simulator at each fold's fitted values (``heldout_from = "runs"``, the default), or by
+   the candidate's interpolated grid response at those values (``"grid"``: no further runs;
+   the grid covers every condition, so this is the simulator's own response surface, and it
+   saves 4 x (conditions) runs per candidate on the DEM).  Evidence per candidate: held-out RMSE before /
    after, the fraction of the held-out gap closed (1 - RMSE_after / RMSE_before), AICc of the fit
    to all data against the baseline's (Burnham & Anderson 2002: a candidate with delta AICc > -10
    has no strong support), and the cosine between its sensitivity pattern dZ/du at u = 0 and the
@@ -299,10 +302,16 @@ def _mean_abs_dz(ctx, pred, idx):
     return float(np.mean([abs(np.mean(v)) for v in by.values()])) if by else None
 
 
+HELDOUT_FROM = ("runs", "grid")
+
+
 def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, holdout=None, seed: int = 0,
-             progress=None, should_stop=None) -> dict:
+             progress=None, should_stop=None, heldout_from: str = "runs") -> dict:
     """Run the diagnosis (module docstring).  ``effects``: names (default: every candidate);
-    ``holdout``: None (leave each depth out) or [(factor, level)] from :func:`parse_holdout`."""
+    ``holdout``: None (leave each depth out) or [(factor, level)] from :func:`parse_holdout`;
+    ``heldout_from``: "runs" or "grid" (module docstring, step 3)."""
+    if heldout_from not in HELDOUT_FROM:
+        raise ValueError(f"heldout_from = {heldout_from!r} is not allowed; allowed: {', '.join(HELDOUT_FROM)}")
     t0 = time.perf_counter()
     names = [e.name for e in list_effects()] if not effects else list(effects)
     cands = [get_effect(n) for n in names if n != "none"]
@@ -329,7 +338,10 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
         for label, tr, te, held in fold_idx:
             u, _ = cand.fit(tr, y)
             vals = eff.from_unit(u)
-            pred_te = predict([ctx.obs[i] for i in te], ctx.profiles(eff.name, vals, held))
+            if heldout_from == "grid":
+                pred_te = cand.response(u)[te]
+            else:
+                pred_te = predict([ctx.obs[i] for i in te], ctx.profiles(eff.name, vals, held))
             fold_preds = np.concatenate([fold_preds, pred_te])
             fold_fits.append({"fold": label, "fitted_parameters": vals,
                               "heldout_rmse_before_mm": _rmse(base[te] - y[te]),
@@ -337,7 +349,8 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
         after = fold_preds - y[held_all]
         u_all, _ = cand.fit(all_idx, y)
         vals_all = eff.from_unit(u_all)
-        full_pred = predict(ctx.obs, ctx.profiles(eff.name, vals_all))
+        full_pred = (cand.response(u_all) if heldout_from == "grid"
+                     else predict(ctx.obs, ctx.profiles(eff.name, vals_all)))
         sse_full = float(((full_pred - y) ** 2).sum())
         k = eff.n_parameters
         aicc = _aicc(sse_full, n, k)
@@ -406,6 +419,7 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
             "params": load_parameters(params).name, "seed": int(seed), "measured": measured.source,
             "n_observations": n, "folds": [f[0] for f in folds], "localisation": loc, "ranking": ranking,
             "best_effect": best, "how_far": how_far, "simulator_runs": getattr(simulate, "runs", None),
+            "heldout_from": heldout_from, "pooled_speed_mm_s": getattr(simulate, "pooled_speed_mm_s", None),
             "wall_time_s": time.perf_counter() - t0,
             "_arrays": {"observations": ctx.obs, "measured": y, "baseline": base, "details": details,
                         "baseline_profiles": ctx.baseline_profiles, "heldout_index": held_all}}

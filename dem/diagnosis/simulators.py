@@ -16,6 +16,12 @@ effect_params, seed) -> profile dict``.
   JSON file per run, written atomically), so a diagnosis or validation that is killed and
   started again with the same store reuses every run it had finished.
 
+* :class:`SpeedPooledSimulator` — simulates every condition at one press speed and hands the
+  profile to all speeds of that depth (a third of the DEM runs on the paper's 3 x 3 grid).  Only
+  where speed does not move the hole: the paper's ANOVA gives p = 0.53 for speed, and here 10x
+  instead of 20x press speed-up moved Z_S by +0.15 +- 0.25 mm (docs/convergence.md).  Results
+  say so (``pooled_speed_mm_s``).
+
 A profile dict has ``sample_x_mm``, ``sample_depth_mm``, ``mean_depth_mm``, ``centre_depth_mm``,
 ``end_depth_mm`` and optionally ``loaded_sample_depth_mm``.
 """
@@ -34,8 +40,8 @@ from .data import Condition
 from .effects import get_effect
 from .options import unsupported_by_engine
 
-__all__ = ["SimulatorUnavailable", "SurrogateSimulator", "DemSimulator", "CachedSimulator", "make_simulator",
-           "SIMULATORS"]
+__all__ = ["SimulatorUnavailable", "SurrogateSimulator", "DemSimulator", "CachedSimulator",
+           "SpeedPooledSimulator", "make_simulator", "SIMULATORS"]
 
 SIMULATORS = ("dem", "surrogate")
 
@@ -221,6 +227,34 @@ class CachedSimulator:
 
     def __getattr__(self, item):
         if item in ("repose_angle_deg", "check", "check_conditions"):
+            return getattr(self.inner, item)
+        raise AttributeError(item)
+
+
+class SpeedPooledSimulator:
+    """Every condition run at ``speed_mm_s`` (module docstring); wrap a :class:`CachedSimulator`
+    so that the speeds of one depth share one run."""
+
+    def __init__(self, inner, speed_mm_s: float):
+        if not (isinstance(speed_mm_s, (int, float)) and 0 < speed_mm_s <= 100):
+            raise ValueError(f"pool_speeds = {speed_mm_s!r} is outside the allowed range (0, 100] mm/s")
+        self.inner = inner
+        self.pooled_speed_mm_s = float(speed_mm_s)
+        self.name = getattr(inner, "name", "custom")
+        self.fidelity = getattr(inner, "fidelity", None)
+
+    def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
+        c = _cond(condition)
+        prof = dict(self.inner(Condition(c.depth_mm, self.pooled_speed_mm_s), params, effect, effect_params, seed))
+        prof["speed_mm_s"] = c.speed_mm_s
+        prof["simulated_speed_mm_s"] = self.pooled_speed_mm_s
+        return prof
+
+    def check_conditions(self, conditions) -> None:
+        self.inner.check_conditions([(_cond(c).depth_mm, self.pooled_speed_mm_s) for c in conditions])
+
+    def __getattr__(self, item):
+        if item in ("repose_angle_deg", "check", "runs", "reused", "store"):
             return getattr(self.inner, item)
         raise AttributeError(item)
 

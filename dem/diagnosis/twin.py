@@ -69,8 +69,11 @@ def make_twin(effect: str, strength=None, noise_mm: float = 0.1, seed: int = 0, 
 
 
 def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noise_levels_mm=(0.1, 0.3),
-             seeds=(1,), holdout=None, progress=None, should_stop=None) -> dict:
-    """Blind diagnosis of twins of every effect (module docstring)."""
+             seeds=(1,), holdout=None, progress=None, should_stop=None, depths_mm=GRID_DEPTHS_MM,
+             speeds_mm_s=GRID_SPEEDS_MM_S, heldout_from: str = "runs") -> dict:
+    """Blind diagnosis of twins of every effect (module docstring); the twins are made on
+    ``depths_mm`` x ``speeds_mm_s``, the diagnoses predict held-out conditions from
+    ``heldout_from`` (see :func:`dem.diagnosis.diagnose.diagnose`)."""
     t0 = time.perf_counter()
     names = list(effects) if effects else [e.name for e in list_effects()]
     if "none" not in names:
@@ -87,8 +90,9 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
             raise Stopped()
         if progress:
             progress(i / len(cases), f"twin {truth} strength {s:g} noise {noise:g} mm")
-        data, clean = make_twin(truth, s, noise, seed, simulate, params, return_clean=True)
-        r = diagnose(data, simulate, params, effects=names, holdout=holdout)
+        data, clean = make_twin(truth, s, noise, seed, simulate, params, return_clean=True,
+                                depths_mm=depths_mm, speeds_mm_s=speeds_mm_s)
+        r = diagnose(data, simulate, params, effects=names, holdout=holdout, heldout_from=heldout_from)
         arr = r["_arrays"]
         obs, held = arr["observations"], arr["heldout_index"]
         y_clean = predict(obs, clean)
@@ -131,7 +135,9 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
             "accuracy": float(np.mean([x["correct"] for x in results])),
             "false_attributions_for_none": sum(1 for x in results if x["truth"] == "none" and not x["correct"]),
             "cases": results, "strengths": list(strengths), "noise_levels_mm": list(noise_levels_mm),
-            "seeds": list(seeds), "wall_time_s": time.perf_counter() - t0}
+            "seeds": list(seeds), "depths_mm": list(depths_mm), "speeds_mm_s": list(speeds_mm_s),
+            "heldout_from": heldout_from, "pooled_speed_mm_s": getattr(simulate, "pooled_speed_mm_s", None),
+            "simulator_runs": getattr(simulate, "runs", None), "wall_time_s": time.perf_counter() - t0}
 
 
 def confusion_table(v: dict) -> str:
