@@ -99,8 +99,9 @@ def test_pair_list_matches_brute_force():
     rad = rng.uniform(1e-4, 3e-4, 400)
     clump = np.full(400, -1)
     skin = 2e-4
-    start, nbr, _, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
-                                    np.zeros((0, 8)), np.zeros(0, np.uint8), np.full(400, -1))
+    start, nbr, hist, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
+                                       np.zeros((0, 8)), np.zeros(0, np.uint8), np.full(400, -1), 3)
+    assert hist.shape == (nbr.shape[0], 3)
     got = {(i, int(j)) for i in range(400) for j in nbr[start[i]:start[i + 1]]}
     d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
     cut = rad[:, None] + rad[None] + skin
@@ -189,6 +190,21 @@ def test_checkpoint_restart_equals_uninterrupted(tmp_path):
     second.run(steps=2300, output_every=700, on_output=lambda s: None)
     assert np.array_equal(ref.a["pos"], second.a["pos"])
     assert np.array_equal(ref.a["omega"], second.a["omega"])
+
+
+def test_pair_history_is_as_wide_as_the_laws_need():
+    from dem.engine.kernel import HIST, HIST_SHEAR
+    hertz, jkr = drop_sim(), drop_sim(surface_energy=0.4)
+    hertz.run(steps=200)
+    jkr.run(steps=200)
+    assert hertz._nl[2].shape[1] == HIST_SHEAR and jkr._nl[2].shape[1] == HIST
+    # a narrow history restored into a simulation with JKR is widened (contact radius column)
+    state, scalars = hertz.checkpoint_state()
+    wide = drop_sim(surface_energy=0.4)
+    wide.restore_state(state, scalars)
+    assert wide._nl[2].shape[1] == HIST
+    np.testing.assert_array_equal(wide._nl[2][:, :HIST_SHEAR], hertz._nl[2])
+    wide.run(steps=50)
 
 
 def test_unsafe_time_step_refused():

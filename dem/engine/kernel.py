@@ -34,6 +34,10 @@ from ..geometry.walls import MESH, PLANE, REVOLUTION
 # H_A is the JKR contact radius, or the EEPA plastic overlap of an EEPA pair
 H_SX, H_SY, H_SZ, H_MX, H_MY, H_MZ, H_A, H_FLAG = 0, 1, 2, 3, 4, 5, 6, 7
 HIST = 8
+#: width of a pair's history row when no pair law needs more than the shear spring (Hertz or
+#: no-slip Mindlin with CDT or no rolling resistance): 3 instead of HIST columns, so the list's
+#: history takes 24 instead of 64 bytes per entry (see :func:`pair_history_width`)
+HIST_SHEAR = 3
 #: the EEPA row of a pair that is not EEPA (walls): slope exponent 0
 NO_EEPA = np.zeros(6)
 
@@ -51,9 +55,17 @@ ERR_NONE, ERR_NAN, ERR_OVERLAP, ERR_LIST_FULL = 0, 1, 2, 3
 MAX_OVERLAP_FRACTION = 0.5
 
 
+def pair_history_width(gamma, eepa, roll_model) -> int:
+    """Columns of the pair history: HIST if any pair has JKR cohesion (contact radius), the
+    EEPA law (plastic overlap) or EPSD rolling (rolling spring), else HIST_SHEAR."""
+    needs_more = (np.any(np.asarray(gamma) > 0.0) or np.any(np.asarray(eepa)[..., 0] > 0.0)
+                  or np.any(np.asarray(roll_model) == 2))
+    return HIST if needs_more else HIST_SHEAR
+
+
 @njit(cache=True, inline="always")
 def _reset(H, k):
-    for c in range(HIST):
+    for c in range(H.shape[1]):
         H[k, c] = 0.0
 
 

@@ -98,8 +98,9 @@ def _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_ite
 
 
 @njit(parallel=True, cache=True)
-def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_touch, old_index):
-    """New half list (start, nbr, hist, touch) with the old contact history carried over.
+def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_touch, old_index, width):
+    """New half list (start, nbr, hist, touch) with the old contact history carried over;
+    ``hist`` has ``width`` columns (:func:`dem.engine.kernel.pair_history_width`).
 
     ``old_index[i]`` is particle i's index in the old list (-1 if new), so the
     particles may have been reordered since.  A pair stored the other way
@@ -116,7 +117,9 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
     for i in range(n):
         counts[i + 1] += counts[i]
     nbr = np.empty(counts[n], dtype=np.int32)
-    hist = np.zeros((counts[n], HIST))
+    hist = np.zeros((counts[n], width))
+    ncopy = min(width, old_hist.shape[1])
+    nsign = min(6, ncopy)
     touch = np.zeros(counts[n], dtype=np.uint8)
     for i in prange(n):
         _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, nbr, counts[i])
@@ -133,9 +136,9 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
             for ko in range(old_start[a], old_start[a + 1]):
                 if old_nbr[ko] == b:
                     touch[k] = old_touch[ko]
-                    for c in range(HIST):
+                    for c in range(ncopy):
                         hist[k, c] = old_hist[ko, c]
-                    for c in range(6):              # shear and rolling springs are directed
+                    for c in range(nsign):          # shear and rolling springs are directed
                         hist[k, c] *= sign
                     break
     return counts, nbr, hist, touch

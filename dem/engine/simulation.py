@@ -24,7 +24,8 @@ from ..particles import ClumpTemplate
 from .integrator import (drift_clumps, finish_and_start, kick_clumps, members_max_displacement, rotation_matrix,
                          start_step)
 from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
-from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces)
+from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces,
+                     pair_history_width)
 from .neighbours import (balanced_chunks, build_mesh_candidates, build_pair_list, build_wall_mask,
                          spatial_order)
 
@@ -448,13 +449,15 @@ class Simulation:
         if old is None:
             old = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32), np.zeros((0, HIST)),
                    np.zeros(0, dtype=np.uint8))
+        p = self.pair
         old_index = np.arange(self.n, dtype=np.int64)
         old_index[n_old:] = -1
         if self.sort_every and self.rebuilds % self.sort_every == 0 and self.n > 1:
             order = spatial_order(self.a["pos"], 2.0 * float(self.a["radius"].max()) + skin)
             self._permute(order)
             old_index = old_index[order]
-        self._nl = build_pair_list(self.a["pos"], self.a["radius"], self.a["clump"], skin, *old, old_index)
+        self._nl = build_pair_list(self.a["pos"], self.a["radius"], self.a["clump"], skin, *old, old_index,
+                                   pair_history_width(p["gamma"], p["eepa"], p["roll_model"]))
         wa = self._wall_arrays
         wa["wall_off_build"][:] = wa["wall_off"]
         tri_off = wa["wall_off"][wa["tri_wall"]] if wa["tri"].shape[0] else np.zeros((0, 3))
@@ -521,6 +524,16 @@ class Simulation:
                 a["bond_i"], a["bond_j"], a["bond_state"], a["bond_intact"], a["bond_law"],
                 p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["eepa"],
                 p["roll_model"], p["roll_damp"])
+
+    def _wide_enough(self, hist):
+        """A copy of the pair history with at least the columns this simulation's laws need."""
+        p = self.pair
+        need = pair_history_width(p["gamma"], p["eepa"], p["roll_model"])
+        if hist.shape[1] >= need:
+            return hist.copy()
+        wide = np.zeros((hist.shape[0], need))
+        wide[:, : hist.shape[1]] = hist
+        return wide
 
     def _initial_forces(self):
         """Forces at the current state without advancing the contact history."""
@@ -703,7 +716,7 @@ class Simulation:
         self.threads = int(scalars["threads"])
         self._build_wall_arrays()
         self._wall_arrays["wall_off_build"][:] = state["wall_off_build"]
-        self._nl = (state["nl_start"].copy(), state["nl_nbr"].copy(), state["nl_hist"].copy(),
+        self._nl = (state["nl_start"].copy(), state["nl_nbr"].copy(), self._wide_enough(state["nl_hist"]),
                     state["nl_touch"].copy())
         self._mc = (state["mc_start"].copy(), state["mc_tri"].copy())
         self._wall_mask = state["wall_mask"].copy()
