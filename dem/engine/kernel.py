@@ -371,12 +371,12 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 dirty[t, j >> BLOCK_SHIFT] = 1
         # walls and meshes
         for i in range(lo, hi):
-            ri = radius[i]
-            k = mc_start[i]                 # this particle's candidate triangles, grouped by wall
-            kend = mc_start[i + 1]
             mask = wall_mask[i]
             if mask == 0:
                 continue
+            ri = radius[i]
+            k = mc_start[i]                 # this particle's candidate triangles, grouped by wall
+            kend = mc_start[i + 1]
             for w in range(nwall):
                 if not (mask >> w) & 1:
                     continue
