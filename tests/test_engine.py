@@ -71,6 +71,20 @@ def test_jkr_pins():
         assert a >= (math.pi * GAMMA * R * R / (4 * E)) ** (1 / 3)
 
 
+def test_jkr_contact_radius_solves_the_overlap_from_any_start():
+    """Newton on sqrt(a): delta(a) = delta to rounding, on the stable branch, from a cold start,
+    a warm start on either side of the root, and next to the break overlap."""
+    rng = np.random.default_rng(3)
+    a_m = (math.pi * GAMMA * R * R / (4 * E)) ** (1 / 3)
+    dc = jkr_break_overlap(E, R, GAMMA)
+    for delta in np.r_[rng.uniform(dc, 2e-5, 200), dc * np.array([0.999999, 0.9999, 0.99])]:
+        cold = jkr_contact_radius(delta, E, R, GAMMA, 0.0)
+        assert cold >= a_m
+        assert jkr_overlap(cold, E, R, GAMMA) == pytest.approx(delta, abs=1e-12 * max(abs(delta), abs(dc)))
+        for guess in (0.9 * cold, 1.1 * cold, 1.0001 * cold):
+            assert jkr_contact_radius(delta, E, R, GAMMA, guess) == pytest.approx(cold, rel=1e-12)
+
+
 def test_jkr_reduces_to_hertz_without_adhesion():
     a = jkr_contact_radius(1e-6, E, R, 1e-12, 0.0)
     assert a == pytest.approx(math.sqrt(R * 1e-6), rel=1e-3)

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 
@@ -64,25 +65,29 @@ def jkr_pull_off_force(r_star, gamma):
 def jkr_contact_radius(delta, e_star, r_star, gamma, a_guess):
     """Contact radius on the stable branch for overlap ``delta`` (Newton).
 
-    ``a_guess`` (e.g. last step's value, 0 if none) speeds convergence; any
-    start right of a_m converges because delta(a) is convex and increasing
-    there."""
+    Newton runs on s = sqrt(a), for which delta(s) = s^4 / R* - c s with
+    c = sqrt(4 pi gamma / E*): a polynomial, so an iteration needs one division
+    and no square root.  delta(s) is convex, with its minimum at
+    s_m = (c R* / 4)^(1/3) (a_m = s_m^2), so any start right of s_m converges.
+    ``a_guess`` (e.g. last step's value, 0 if none) speeds convergence."""
     c = math.sqrt(4.0 * math.pi * gamma / e_star)
-    a_m = (0.25 * c * r_star) ** (2.0 / 3.0)
+    inv_r = 1.0 / r_star
+    s_m = np.cbrt(0.25 * c * r_star)
+    a_m = s_m * s_m
     a0 = math.sqrt(2.0 * r_star * abs(delta))
-    a1 = (2.0 * c * r_star) ** (2.0 / 3.0)
-    a = a0 if a0 > a1 else a1          # f(a) >= 0 here: a safe start from the right
+    a1 = 4.0 * a_m                     # (2 c R*)^(2/3): with a0, f >= 0 here, a safe start from the right
+    a = a0 if a0 > a1 else a1
     if a_guess > 1.02 * a_m and a_guess < a:
         a = a_guess
+    s = math.sqrt(a)
     for _ in range(50):
-        sa = math.sqrt(a)
-        f = a * a / r_star - c * sa - delta
-        df = 2.0 * a / r_star - 0.5 * c / sa
-        step = f / df
-        a_new = a - step
-        if a_new < a_m:
-            a_new = 0.5 * (a + a_m)
-        if abs(a_new - a) <= 1e-13 * a:
-            return a_new
-        a = a_new
-    return a
+        s2 = s * s
+        f = s2 * s2 * inv_r - c * s - delta
+        df = 4.0 * s2 * s * inv_r - c
+        s_new = s - f / df
+        if s_new < s_m:
+            s_new = 0.5 * (s + s_m)
+        if abs(s_new - s) <= 1e-8 * s:     # quadratic convergence: s_new is then good to ~1e-16
+            return s_new * s_new
+        s = s_new
+    return s * s
