@@ -869,8 +869,10 @@ def load_summary(path) -> dict:
         summary = {"config": json.loads(h5.attrs["config"]),
                    "status": str(h5.attrs.get("status", "")),
                    "wall_time_s": float(h5.attrs.get("wall_time_s", 0.0)),
+                   "created_utc": str(h5.attrs.get("created_utc", "")) or None,
                    "final": _json_attr(h5, "final"), "stages": {}}
         n_done = n_total = 0
+        last_finished = ""
         for name in sorted(h5["stages"], key=stage_order):
             group = h5["stages"][name]
             entry = {"kind": str(group.attrs.get("kind", "")),
@@ -879,6 +881,8 @@ def load_summary(path) -> dict:
                      "arrays": {k: group[k][()] for k in group if isinstance(group[k], h5py.Dataset)}}
             if "runs" in group:
                 statuses = [group["runs"][k].attrs["status"] for k in group["runs"]]
+                finished = [str(group["runs"][k].attrs.get("finished_utc", "")) for k in group["runs"]]
+                last_finished = max([last_finished, *finished])
                 entry["runs_done"] = sum(s in ("done", "undefined") for s in statuses)
                 entry["runs_total"] = len(statuses)
                 entry["runs_failed"] = sum(s == "error" for s in statuses)
@@ -887,6 +891,7 @@ def load_summary(path) -> dict:
                 n_total += entry["runs_total"]
             summary["stages"][name] = entry
         summary["runs_done"], summary["runs_total"] = n_done, n_total
+        summary["last_run_finished_utc"] = last_finished or None
     return summary
 
 

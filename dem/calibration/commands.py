@@ -401,7 +401,9 @@ def cmd_report(args) -> int:
         _print_json(brief)
         return 0
     print(f"campaign {args.campaign}: {summary['status']}, {summary['runs_done']}/"
-          f"{summary['runs_total']} runs done, wall time {summary['wall_time_s']:.1f} s")
+          f"{summary['runs_total']} runs done, wall time {summary['wall_time_s']:.1f} s"
+          + (" (of the sessions that have ended; started " + str(summary.get("created_utc")) + ", last run "
+             "finished " + str(summary.get("last_run_finished_utc")) + ")" if summary["status"] == "running" else ""))
     for name, s in brief["stages"].items():
         runs = f"{s['runs_done']}/{s['runs_total']} runs" if s["runs_total"] is not None else "model"
         failed = f", {s['runs_failed']} failed" if s.get("runs_failed") else ""
