@@ -10,20 +10,17 @@ centre depth, particles, wall time) and a summary line with the mean and its sta
 """
 import dataclasses
 import json
-import math
 import sys
 from pathlib import Path
 
+from _script_args import mean_and_se, pop_option
 from dem.experiments.fidelity import get_fidelity
 from dem.experiments.pressing import run_press
 
 
 def main(argv):
-    out_dir = Path("runs/press_grain_check")
-    if "--out" in argv:
-        k = argv.index("--out")
-        out_dir = Path(argv[k + 1])
-        argv = argv[:k] + argv[k + 2:]
+    out, argv = pop_option(argv, "--out", "runs/press_grain_check")
+    out_dir = Path(out)
     if len(argv) < 5:
         raise SystemExit(__doc__)
     fid = get_fidelity(argv[0])
@@ -39,9 +36,7 @@ def main(argv):
                           "centre_depth_mm": r["centre_depth_mm"], "measured_mean_depth_mm": r["measured_mean_depth_mm"],
                           "max_force_N": r["max_force_N"], "particles": r["particles"],
                           "wall_time_s": r["wall_time_s"]}), flush=True)
-    n = len(zs)
-    mean = sum(zs) / n
-    se = math.sqrt(sum((z - mean) ** 2 for z in zs) / (n - 1) / n) if n > 1 else float("nan")
+    mean, se = mean_and_se(zs)
     print(json.dumps({"summary": f"Z_S at size_scale {scale:g}", "mean_depth_mm": zs, "mean_mm": mean,
                       "standard_error_mm": se, "seeds": seeds}), flush=True)
 

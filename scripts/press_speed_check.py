@@ -11,20 +11,17 @@ error.
 """
 import dataclasses
 import json
-import math
 import sys
 from pathlib import Path
 
+from _script_args import mean_and_se, pop_option
 from dem.experiments.fidelity import get_fidelity
 from dem.experiments.pressing import run_press
 
 
 def main(argv):
-    out_dir = Path("runs/press_speed_check")
-    if "--out" in argv:
-        k = argv.index("--out")
-        out_dir = Path(argv[k + 1])
-        argv = argv[:k] + argv[k + 2:]
+    out, argv = pop_option(argv, "--out", "runs/press_speed_check")
+    out_dir = Path(out)
     if len(argv) < 6:
         raise SystemExit(__doc__)
     fid = get_fidelity(argv[0])
@@ -42,9 +39,7 @@ def main(argv):
                               "centre_depth_mm": r["centre_depth_mm"], "wall_time_s": r["wall_time_s"]}),
                   flush=True)
         diffs.append(zs[sb] - zs[sa])
-    n = len(diffs)
-    mean = sum(diffs) / n
-    se = math.sqrt(sum((d - mean) ** 2 for d in diffs) / (n - 1) / n) if n > 1 else float("nan")
+    mean, se = mean_and_se(diffs)
     print(json.dumps({"summary": f"Z_S(x{sb:g}) - Z_S(x{sa:g})", "paired_differences_mm": diffs,
                       "mean_mm": mean, "standard_error_mm": se, "seeds": seeds}), flush=True)
 

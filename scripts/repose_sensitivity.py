@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+from _script_args import pop_option
 from dem.experiments.angle_of_repose import run_aor
 from dem.experiments.fidelity import get_fidelity
 from dem.io import read_group
@@ -21,16 +22,9 @@ from dem.parameter_sets import load_parameters
 
 
 def main(argv):
-    out_dir = Path("runs/repose_sensitivity")
-    if "--out" in argv:
-        k = argv.index("--out")
-        out_dir = Path(argv[k + 1])
-        argv = argv[:k] + argv[k + 2:]
-    seed = 0
-    if "--seed" in argv:
-        k = argv.index("--seed")
-        seed = int(argv[k + 1])
-        argv = argv[:k] + argv[k + 2:]
+    out, argv = pop_option(argv, "--out", "runs/repose_sensitivity")
+    seed, argv = pop_option(argv, "--seed", 0)
+    out_dir, seed = Path(out), int(seed)
     if len(argv) < 2:
         raise SystemExit(__doc__)
     name, fid = argv[0], get_fidelity(argv[1])
