@@ -221,6 +221,34 @@ def test_pair_history_is_as_wide_as_the_laws_need():
     wide.run(steps=50)
 
 
+def test_restart_with_loaded_contact_history_is_bit_for_bit(tmp_path):
+    """As above, but later in a run, when the shear and rolling springs and the JKR contact
+    radii are loaded (the test is sensitive: the same restart with the history zeroed differs)."""
+    from dem.io import read_checkpoint, write_checkpoint
+
+    def make():
+        sim = drop_sim(surface_energy=0.4, rolling_model="epsd", n=200, seed=2)
+        sim.a["vel"][:] = np.random.default_rng(5).normal(0, 0.15, (sim.n, 3))
+        return sim
+    ref = make()
+    ref.run(duration=0.02)
+    write_checkpoint(tmp_path / "ck.h5", *ref.checkpoint_state())
+    hist = ref._nl[2]
+    assert np.count_nonzero(hist[:, :3]) > 0 and np.count_nonzero(hist[:, 3:6]) > 0
+    ref.run(steps=3000)
+    state, scalars = read_checkpoint(tmp_path / "ck.h5")
+    resumed = make()
+    resumed.restore_state(state, scalars)
+    resumed.run(steps=3000)
+    assert np.array_equal(ref.a["pos"], resumed.a["pos"]) and np.array_equal(ref.a["omega"], resumed.a["omega"])
+    state, scalars = read_checkpoint(tmp_path / "ck.h5")
+    state["nl_hist"][:] = 0.0
+    forgetful = make()
+    forgetful.restore_state(state, scalars)
+    forgetful.run(steps=3000)
+    assert not np.array_equal(ref.a["pos"], forgetful.a["pos"])
+
+
 def test_unsafe_time_step_refused():
     sim = Simulation(table(), dt=1e-5, threads=1)
     with pytest.raises(SimulationError, match="dt = 1e-05 s is unsafe"):
