@@ -123,6 +123,32 @@ def test_pair_list_matches_brute_force():
     assert got == want
 
 
+def test_pair_list_on_a_sparse_domain_hashes_its_cells_and_misses_nothing():
+    """A cluster plus strays a metre away (a pile and the particles that bounced off it): the
+    bounding box holds far more cells than the particles, so the cells are hashed instead of
+    enlarged; no pair may be lost or listed twice, and a cell keeps its requested size."""
+    from dem.engine.neighbours import bin_particles
+    rng = np.random.default_rng(5)
+    pos = np.concatenate([rng.uniform(0, 4e-3, (300, 3)), rng.uniform(-1.0, 1.0, (20, 3)),
+                          [[0.7, 0.7, 0.7], [0.7, 0.7, 0.7 + 4e-4]]])
+    n = len(pos)
+    rad = rng.uniform(1e-4, 3e-4, n)
+    clump = np.full(n, -1)
+    skin = 2e-4
+    cell = 2 * rad.max() + skin
+    lo, dims, n_buckets, hashed, start_b, items, item_key = bin_particles(pos, cell, 4 * n + 64)
+    assert hashed and n_buckets >= 2 * n and n_buckets & (n_buckets - 1) == 0
+    assert np.unique(item_key, return_counts=True)[1].max() < 60   # cells of the requested size
+    start, nbr, _, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
+                                       np.zeros((0, 8)), np.zeros(0, np.uint8), np.full(n, -1), 3)
+    got = [(i, int(j)) for i in range(n) for j in nbr[start[i]:start[i + 1]]]
+    assert len(got) == len(set(got))
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    cut = rad[:, None] + rad[None] + skin
+    want = {(i, j) for i in range(n) for j in range(i + 1, n) if d[i, j] < cut[i, j]}
+    assert set(got) == want and (n - 2, n - 1) in want
+
+
 # ------------------------------------------------------------ dynamics
 def drop_sim(threads=1, n=120, seed=0, **kw):
     sim = Simulation(table(**kw), threads=threads)

@@ -3,8 +3,9 @@
 The list holds, for every particle i, the particles j > i (not of the same
 clump) with |x_i - x_j| < r_i + r_j + skin.  It stays valid until some particle
 has moved more than skin/2 since the build.  Building costs O(N): a counting
-sort of the particles into cubic cells of edge >= 2 r_max + skin, then a scan of
-the 27 surrounding cells.  Contact history moves with the pair on a rebuild.
+sort of the particles into cubic cells of edge 2 r_max + skin (hashed into ~2 n
+buckets when the bounding box holds too many cells), then a scan of the 27
+surrounding cells.  Contact history moves with the pair on a rebuild.
 """
 from __future__ import annotations
 
@@ -17,11 +18,32 @@ from ..geometry.walls import PLANE, REVOLUTION
 from .kernel import HIST, revolution_distance
 
 
+MAX_CELLS_PER_AXIS = 1 << 20
+HASH_MULTIPLIER = -7046029254386353131   # 0x9E3779B97F4A7C15 (Fibonacci hashing) as a signed int64
+
+
+@njit(cache=True, inline="always")
+def _cell_key(cx, cy, cz, dims):
+    return (cz * dims[1] + cy) * dims[0] + cx
+
+
+@njit(cache=True, inline="always")
+def _bucket(key, n_buckets, hashed):
+    """Bucket of a cell: the cell itself on a dense grid, a multiplicative hash otherwise."""
+    if hashed:
+        return ((key * HASH_MULTIPLIER) >> 17) & (n_buckets - 1)
+    return key
+
+
 @njit(cache=True)
 def bin_particles(pos, cell_size, max_cells):
-    """Counting sort into a cell grid covering the particles' bounding box.
+    """Counting sort into cubic cells of edge ``cell_size`` over the particles' bounding box.
 
-    Returns (lo, cell_size, dims, cell_start, cell_items)."""
+    If the box holds more than ``max_cells`` cells (a tall, sparse domain such as a funnel
+    above a table, or a particle that bounced far away), the cells are hashed into a
+    power-of-two table of >= 2 n buckets instead of enlarged, so a cell never holds more
+    particles than a cell of the requested size.  Returns (lo, dims, n_buckets, hashed,
+    bucket_start, bucket_items, item_key); ``item_key`` is each listed particle's cell."""
     n = pos.shape[0]
     lo = np.empty(3)
     hi = np.empty(3)
@@ -40,36 +62,41 @@ def bin_particles(pos, cell_size, max_cells):
             lo[c] = 0.0
             hi[c] = 0.0
     dims = np.empty(3, dtype=np.int64)
-    while True:
-        total = 1
-        for c in range(3):
-            dims[c] = max(1, int((hi[c] - lo[c]) / cell_size) + 1)
-            total *= dims[c]
-        if total <= max_cells:
-            break
-        cell_size *= 1.26
-    cell_of = np.empty(n, dtype=np.int64)
-    counts = np.zeros(total + 1, dtype=np.int64)
+    total = 1.0
+    for c in range(3):
+        dims[c] = min(max(1, int((hi[c] - lo[c]) / cell_size) + 1), MAX_CELLS_PER_AXIS)
+        total *= dims[c]
+    hashed = total > max_cells
+    if hashed:
+        n_buckets = 1
+        while n_buckets < 2 * n:
+            n_buckets *= 2
+    else:
+        n_buckets = int(total)
+    key_of = np.empty(n, dtype=np.int64)
+    counts = np.zeros(n_buckets + 1, dtype=np.int64)
     for i in range(n):
         cx = min(int((pos[i, 0] - lo[0]) / cell_size), dims[0] - 1)
         cy = min(int((pos[i, 1] - lo[1]) / cell_size), dims[1] - 1)
         cz = min(int((pos[i, 2] - lo[2]) / cell_size), dims[2] - 1)
-        c = (cz * dims[1] + cy) * dims[0] + cx
-        cell_of[i] = c
-        counts[c + 1] += 1
-    for c in range(total):
+        key_of[i] = _cell_key(cx, cy, cz, dims)
+        counts[_bucket(key_of[i], n_buckets, hashed) + 1] += 1
+    for c in range(n_buckets):
         counts[c + 1] += counts[c]
     fill = counts[:-1].copy()
     items = np.empty(n, dtype=np.int64)
+    item_key = np.empty(n, dtype=np.int64)
     for i in range(n):
-        c = cell_of[i]
-        items[fill[c]] = i
-        fill[c] += 1
-    return lo, cell_size, dims, counts, items
+        b = _bucket(key_of[i], n_buckets, hashed)
+        items[fill[b]] = i
+        item_key[fill[b]] = key_of[i]
+        fill[b] += 1
+    return lo, dims, n_buckets, hashed, counts, items, item_key
 
 
 @njit(cache=True)
-def _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, out, base):
+def _scan(i, pos, radius, clump, skin, lo, cell_size, dims, n_buckets, hashed, cell_start, cell_items,
+          item_key, out, base):
     """Count (out is None-like: size 0) or write the neighbours j > i of i."""
     cx = min(int((pos[i, 0] - lo[0]) / cell_size), dims[0] - 1)
     cy = min(int((pos[i, 1] - lo[1]) / cell_size), dims[1] - 1)
@@ -79,8 +106,11 @@ def _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_ite
     for z in range(max(cz - 1, 0), min(cz + 2, dims[2])):
         for y in range(max(cy - 1, 0), min(cy + 2, dims[1])):
             for x in range(max(cx - 1, 0), min(cx + 2, dims[0])):
-                c = (z * dims[1] + y) * dims[0] + x
+                key = _cell_key(x, y, z, dims)
+                c = _bucket(key, n_buckets, hashed)
                 for s in range(cell_start[c], cell_start[c + 1]):
+                    if hashed and item_key[s] != key:   # another cell in the same bucket
+                        continue
                     j = cell_items[s]
                     if j <= i:
                         continue
@@ -109,11 +139,13 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
     rmax = 0.0
     for i in range(n):
         rmax = max(rmax, radius[i])
-    lo, cell_size, dims, cell_start, cell_items = bin_particles(pos, 2.0 * rmax + skin, 4 * n + 64)
+    cell_size = 2.0 * rmax + skin
+    lo, dims, n_buckets, hashed, cell_start, cell_items, item_key = bin_particles(pos, cell_size, 4 * n + 64)
     counts = np.zeros(n + 1, dtype=np.int64)
     empty = np.empty(0, dtype=np.int32)
     for i in prange(n):
-        counts[i + 1] = _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, empty, 0)
+        counts[i + 1] = _scan(i, pos, radius, clump, skin, lo, cell_size, dims, n_buckets, hashed, cell_start,
+                             cell_items, item_key, empty, 0)
     for i in range(n):
         counts[i + 1] += counts[i]
     nbr = np.empty(counts[n], dtype=np.int32)
@@ -122,7 +154,8 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
     nsign = min(6, ncopy)
     touch = np.zeros(counts[n], dtype=np.uint8)
     for i in prange(n):
-        _scan(i, pos, radius, clump, skin, lo, cell_size, dims, cell_start, cell_items, nbr, counts[i])
+        _scan(i, pos, radius, clump, skin, lo, cell_size, dims, n_buckets, hashed, cell_start, cell_items,
+              item_key, nbr, counts[i])
         oi = old_index[i]
         if oi < 0:
             continue
