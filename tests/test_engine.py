@@ -216,6 +216,51 @@ def test_spatial_sorting_keeps_contact_history():
     assert not np.array_equal(a.a["id"], np.arange(a.n))      # it did reorder
 
 
+def test_removing_a_far_particle_keeps_the_rest_and_its_contact_history():
+    # a cohesive bed with one extra sphere high above it: removing that sphere mid-run must leave
+    # the bed's motion as if it had never been there (history carried across the re-indexing;
+    # dropping the springs and JKR radii would move the bed by ~1e-5 m within 0.02 s)
+    def make():
+        sim = drop_sim(surface_energy=0.4, n=200, seed=2)
+        sim.a["vel"][:] = np.random.default_rng(5).normal(0, 0.15, (sim.n, 3))
+        sim.add_spheres([[3e-3, 3e-3, 0.029]], 3e-4, "substrate")
+        return sim
+    a, b = make(), make()
+    a.run(duration=0.01)
+    b.run(duration=0.01)
+    far = int(np.argmax(a.a["pos"][:, 2]))
+    assert a.a["id"][far] == 200
+    assert a.remove_particles([far]) == 1 and a.n == 200
+    a.run(duration=0.01)
+    b.run(duration=0.01)
+    pa = a.a["pos"][np.argsort(a.a["id"])]
+    pb = b.a["pos"][np.argsort(b.a["id"])][:200]
+    np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-9)
+
+
+def test_removing_a_clump_member_removes_the_whole_clump():
+    sim = Simulation(table(), threads=1)
+    sim.add_wall(Plane())
+    flake = perlite_flake()
+    sim.add_spheres([[5e-3, 0, 1e-3]], 4e-4, "substrate")
+    sim.add_clumps(flake, [[0, 0, 3e-3], [0, 0, 8e-3], [0, 0, 13e-3]], "substrate")
+    m = flake.radii.size
+    sim.run(duration=0.01)
+    middle = int(np.nonzero(sim.a["clump"] == 1)[0][0])
+    assert sim.remove_particles(np.arange(sim.n) == middle) == m
+    assert sim.n == 1 + 2 * m and sim.n_clumps == 2
+    a = sim.a
+    for b in range(2):
+        members = a["member_idx"][a["member_start"][b]:a["member_start"][b + 1]]
+        assert members.size == m and np.all(a["clump"][members] == b)
+    assert np.sum(a["clump"] < 0) == 1
+    with pytest.raises(ValueError, match="select"):
+        sim.remove_particles([sim.n])
+    sim.run(duration=0.1)                # the others fall and rest on the floor
+    assert sim.kinetic_energy() < 1e-9
+    assert (sim.a["pos"][:, 2] - sim.a["radius"]).min() == pytest.approx(0.0, abs=2e-5)
+
+
 def test_checkpoint_restart_equals_uninterrupted(tmp_path):
     from dem.io import read_checkpoint, write_checkpoint
     ref = drop_sim(surface_energy=0.4)

@@ -363,6 +363,70 @@ class Simulation:
         a["bond_law"] = law.as_array()
         return int(bi.size)
 
+    def remove_particles(self, select) -> int:
+        """Delete the selected spheres (``select``: (n,) bool or indices); a clump goes as a whole
+        when any of its members is selected, a bond when either end goes.  The contact history of
+        the pairs that remain is kept (it moves with the pair at the next list build), so a
+        settled, cohesive bed can be struck off without being shaken.  Returns the number of
+        spheres removed."""
+        a, n = self.a, self.n
+        sel = np.zeros(n, dtype=bool)
+        idx = np.asarray(select)
+        if idx.dtype == bool:
+            if idx.shape != (n,):
+                raise ValueError(f"select: a bool mask must have shape ({n},), got {idx.shape}")
+            sel |= idx
+        else:
+            idx = idx.astype(np.int64).ravel()
+            if idx.size and (idx.min() < 0 or idx.max() >= n):
+                raise ValueError(f"select: sphere indices must lie in [0, {n - 1}]")
+            sel[idx] = True
+        gone_body = np.zeros(self.n_clumps, dtype=bool)
+        gone_body[np.unique(a["clump"][sel & (a["clump"] >= 0)])] = True
+        if gone_body.any():
+            sel |= (a["clump"] >= 0) & gone_body[np.maximum(a["clump"], 0)]
+        if not sel.any():
+            return 0
+        keep = np.nonzero(~sel)[0]
+        new_of_old = np.full(n, -1, dtype=np.int64)
+        new_of_old[keep] = np.arange(keep.size)
+        body_keep = np.nonzero(~gone_body)[0]
+        new_body = np.full(self.n_clumps, -1, dtype=np.int64)
+        new_body[body_keep] = np.arange(body_keep.size)
+        starts, members, offsets = [0], [], []
+        for b in body_keep:
+            s0, s1 = a["member_start"][b], a["member_start"][b + 1]
+            members.append(new_of_old[a["member_idx"][s0:s1]])
+            offsets.append(a["member_offset"][s0:s1])
+            starts.append(starts[-1] + s1 - s0)
+        for k in _PARTICLE_FIELDS:
+            a[k] = np.ascontiguousarray(a[k][keep])
+        free = a["clump"] < 0
+        if self.n_clumps:
+            a["clump"] = np.where(free, -1, new_body[np.maximum(a["clump"], 0)])
+        for k in _BODY_FIELDS:
+            a[k] = np.ascontiguousarray(a[k][body_keep])
+        a["member_start"] = np.array(starts, dtype=np.int64)
+        a["member_idx"] = np.concatenate(members).astype(np.int64) if members else np.zeros(0, dtype=np.int64)
+        a["member_offset"] = np.ascontiguousarray(np.concatenate(offsets)) if offsets else np.zeros((0, 3))
+        if a["bond_i"].size:
+            bk = (new_of_old[a["bond_i"]] >= 0) & (new_of_old[a["bond_j"]] >= 0)
+            a["bond_i"], a["bond_j"] = new_of_old[a["bond_i"][bk]], new_of_old[a["bond_j"][bk]]
+            a["bond_state"] = np.ascontiguousarray(a["bond_state"][bk])
+            a["bond_intact"] = np.ascontiguousarray(a["bond_intact"][bk])
+        self.force = np.ascontiguousarray(self.force[keep])
+        self.torque = np.ascontiguousarray(self.torque[keep])
+        self._wall_hist = np.ascontiguousarray(self._wall_hist[keep])
+        self._fbuf = None
+        self._lists_valid = False
+        self._drifted = False
+        # the kept forces stay valid: they lack nothing but the removed particles' pushes for one
+        # half kick (recomputing them now would mix the half-step velocities' damping in)
+        if self.n and getattr(self, "_nl", None) is not None:
+            self._old_index = keep   # new i was old i = keep[i]: the rebuild carries its history
+            self._rebuild()
+        return int(sel.sum())
+
     @property
     def n_bonds(self) -> int:
         """Intact bonds."""
@@ -450,8 +514,13 @@ class Simulation:
             old = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32), np.zeros((0, HIST)),
                    np.zeros(0, dtype=np.uint8))
         p = self.pair
+        # old_index[i]: particle i's row in the old list (-1: not in it); rows move on a removal
         old_index = np.arange(self.n, dtype=np.int64)
-        old_index[n_old:] = -1
+        moved = getattr(self, "_old_index", None)
+        if moved is not None:                   # set by remove_particles just before
+            old_index = moved.astype(np.int64)
+            self._old_index = None
+        old_index[old_index >= n_old] = -1
         if self.sort_every and self.rebuilds % self.sort_every == 0 and self.n > 1:
             order = spatial_order(self.a["pos"], 2.0 * float(self.a["radius"].max()) + skin)
             self._permute(order)
