@@ -103,7 +103,7 @@ def test_epsd_rolling_runs_from_the_parameter_set():
 
 def test_bed_cache_key_follows_the_options_that_change_the_bed():
     ps, sim_ps = scaled_parameters("xia2025", FID.press.size_scale, FID.cohesion_scaling)
-    legacy = cache_key("bed-v1", {k: getattr(FID.press, k) for k in pressing.BED_FIELDS}, FID.cohesion_scaling,
+    legacy = cache_key(pressing.BED_VERSION, {k: getattr(FID.press, k) for k in pressing.BED_FIELDS}, FID.cohesion_scaling,
                        sim_ps.to_dict(), 3)
     assert pressing.bed_key(FID, sim_ps, 3) == legacy                    # default beds keep their key
     keys = {"default": legacy}

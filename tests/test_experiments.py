@@ -164,6 +164,24 @@ def test_press_reuses_the_settled_bed(press_runs):
     assert d2["bed"] == d5["bed"]
 
 
+def test_bed_is_struck_off_level_before_pressing(press_runs):
+    # rained 20 % high from a prism (not from above the inclined walls), struck off at the fill
+    # height: material was removed, no sphere centre is left above the strike, and the surface is
+    # level (the rained bowls of the earlier filling had a relief of -0.7 to -1.5 mm at quick)
+    from dem.experiments.common import read_checkpoint
+    runs, cache = press_runs
+    details = json.loads(read_group(runs[5.0][0], "summary")["details_json"])
+    bed = details["bed"]
+    p = get_fidelity("quick").press
+    assert bed["struck_off_at_m"] == pytest.approx(p.fill_fraction * p.cell_depth_m)
+    assert bed["removed_spheres"] > 0 and bed["rained_surface_z_m"] > bed["struck_off_at_m"]
+    assert abs(bed["surface_z_m"] - bed["struck_off_at_m"]) < 1.5e-3
+    state, _ = read_checkpoint(details["bed_checkpoint"])
+    free = state["sim/clump"] < 0
+    assert state["sim/pos"][free, 2].max() < bed["struck_off_at_m"] + 0.5e-3   # settled, not re-heaped
+    assert abs(bed["surface_relief_mm"]) < 0.7
+
+
 def test_hole_centre_depth_grows_with_pressing_depth(press_runs):
     runs, _ = press_runs
     c2, c5 = runs[2.0][1]["centre_depth_mm"], runs[5.0][1]["centre_depth_mm"]

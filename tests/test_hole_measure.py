@@ -3,6 +3,7 @@ synthetic beds with a conical hole of known depth cut out."""
 
 import json
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -16,6 +17,7 @@ from dem.experiments.hole_measure import (
     plot_force_displacement,
     plot_hole_profiles,
     sampling_points_mm,
+    slab_surface_height,
     slice_profile,
     surface_height,
     two_way_anova,
@@ -132,10 +134,29 @@ def test_hole_with_surface_from_outer_annulus_and_before_bed():
     a = measure_hole(ph, rh, 10, speed_mm_s=4)  # surface from the pressed bed's outer annulus
     b = measure_hole(ph, rh, 10, speed_mm_s=4, positions_before=p, radii_before=r)
     assert a.surface_source.startswith("pressed bed")
-    assert b.surface_source == "bed before pressing"
+    assert b.surface_source.startswith("bed before pressing")
     assert abs(a.mean_depth_mm - b.mean_depth_mm) < 0.2
     expect = cone_depth_mm(np.array(a.sample_x_mm), 10.0).mean()
     assert abs(a.mean_depth_mm - expect) < 0.5
+
+
+def test_unpressed_coarse_bed_reads_zero_depth_from_its_own_contour(monkeypatch):
+    # coarse rough beds (spheres 2-4 mm across) that were never pressed: measured against their
+    # own slice contour they read Z_S ~ 0; against the column-top median they read ~0.6 mm high
+    monkeypatch.setattr(sys.modules[__name__], "R_MIN", 1.0e-3)
+    monkeypatch.setattr(sys.modules[__name__], "R_MAX", 2.0e-3)
+    own, columns = [], []
+    for seed in range(6):
+        p, r = bed(seed=seed, fill=1.5)
+        own.append(measure_hole(p, r, 10, positions_before=p, radii_before=r).mean_depth_mm)
+        columns.append(measure_hole(p, r, 10, surface_z=surface_height(p, r)).mean_depth_mm)
+    assert abs(np.mean(own)) < 0.25
+    assert np.mean(columns) < -0.3
+    hole_radius = 10e-3 * math.tan(HALF)
+    assert measure_hole(p, r, 10, positions_before=p, radii_before=r).surface_z_mm == pytest.approx(
+        slab_surface_height(p, r, radius=hole_radius) * 1e3)
+    with pytest.raises(ValueError, match="radius"):
+        slab_surface_height(p, r, radius=0.0)
 
 
 def test_hole_off_axis_and_unmeasured_condition():

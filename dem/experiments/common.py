@@ -55,6 +55,20 @@ def rms_speed(sim) -> float:
     return math.sqrt(2.0 * sim.kinetic_energy() / m) if m > 0 else 0.0
 
 
+def translational_rms_speed(sim) -> float:
+    """sqrt(2 KE_t / M) with the translational kinetic energy only [m/s]: the rest criterion of
+    a bed, whose shape is at rest even while a rattler spins in place (a sphere held by a single
+    adhesive contact under about zero load has no friction to stop its spin)."""
+    a = sim.a
+    free = a["clump"] < 0
+    m = float(a["mass"][free].sum() + a["body_mass"].sum())
+    if m <= 0:
+        return 0.0
+    ke = np.sum(a["mass"][free] * np.sum(a["vel"][free] ** 2, axis=1))
+    ke += np.sum(a["body_mass"] * np.sum(a["body_vel"] ** 2, axis=1))
+    return math.sqrt(float(ke) / m)
+
+
 def particle_count(sim) -> int:
     """Particles as the paper counts them: free spheres plus clumps."""
     return int((sim.a["clump"] < 0).sum()) + sim.n_clumps

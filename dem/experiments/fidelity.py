@@ -57,7 +57,7 @@ class PressPreset:
     cell_top_m: float            # inner width at the top (square)
     cell_bottom_m: float         # inner width at the bottom
     cell_depth_m: float
-    fill_fraction: float         # bulk fill height / cell depth aimed at by the raining
+    fill_fraction: float         # struck-off surface height / cell depth (the bed is rained 20 % higher, then struck off)
     head_radius_m: float         # cone base radius (100 deg cone: height = R / tan 50 deg)
     head_gap_m: float            # tip above the undisturbed surface at the start
     press_speedup: float         # simulated head speed = press_speedup x requested speed

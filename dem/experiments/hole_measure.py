@@ -16,8 +16,12 @@ onto the XOZ plane as a disc of radius r_eff = sqrt(r^2 - d^2), d = max(0, |c_y 
 largest cross-section inside the slab). The contour is the upper envelope of these discs on a fine
 x grid (default 0.1 mm, aligned so x = 0 is a node): z_top(x) = max (c_z + sqrt(r_eff^2 - (x -
 c_x)^2)). The undisturbed surface (``surface_height``) uses the same "top of the particles"
-convention: the median over 2 mm x 2 mm columns of the highest sphere top in each column, so the
-two heights share their bias.
+convention.  Given the bed before pressing, it is that bed's own slab contour
+(``slab_surface_height``): its mean height within the nominal hole radius over 8 orientations of
+the slab about the axis, so that a bed that was never pressed reads Z_S = 0 in expectation.
+Without it, the pressed bed's outer annulus is used: the median over 2 mm x 2 mm columns of the
+highest sphere top in each column (``surface_height``), which on a coarse bed can read up to ~1 mm
+off the contour's level.
 
 Slice effect: the slab's contour is the highest material anywhere in |y - y0| <= w, so even an
 ideal conical hole reads shallower than its axis-plane profile: depth(x) = D - sqrt(x^2 + w^2) /
@@ -45,6 +49,7 @@ __all__ = [
     "sampling_points_mm",
     "ideal_cone_slab_depth_mm",
     "surface_height",
+    "slab_surface_height",
     "slice_profile",
     "measure_hole",
     "measured_mean_depth_mm",
@@ -118,6 +123,32 @@ def surface_height(positions, radii, axis_xy=(0.0, 0.0), r_min: float = 0.0,
         raise ValueError(f"only {tops.size} surface columns in the annulus (need {min_cells}); "
                          f"widen it")
     return float(np.median(tops))
+
+
+def slab_surface_height(positions, radii, axis_xy=(0.0, 0.0), radius: float = 10e-3,
+                        slice_half_width: float = 1e-3, n_views: int = 8, dx: float = 0.1e-3) -> float:
+    """Undisturbed surface height [m] seen the way the hole is read: the mean height of the slab
+    contour (:func:`slice_profile`) within ``radius`` of the axis, over ``n_views`` orientations of
+    the slab about the axis (0 to 180 deg).  The hole measurement reads its sampling points from
+    the same contour, so an unpressed bed reads a mean depth of zero in expectation, whatever the
+    roughness of the surface and the size of its particles (a column statistic such as
+    :func:`surface_height` reads coarse beds up to ~1 mm high or low)."""
+    pos, rad = _check(positions, radii)
+    if not (radius > 0 and n_views >= 1):
+        raise ValueError(f"radius = {radius!r} must be > 0 and n_views = {n_views!r} >= 1")
+    x0, y0 = axis_xy
+    heights = []
+    for ang in np.linspace(0.0, math.pi, int(n_views), endpoint=False):
+        c, s = math.cos(ang), math.sin(ang)
+        q = pos.copy()
+        q[:, 0] = x0 + c * (pos[:, 0] - x0) + s * (pos[:, 1] - y0)
+        q[:, 1] = y0 - s * (pos[:, 0] - x0) + c * (pos[:, 1] - y0)
+        x, z = slice_profile(q, rad, axis_xy, slice_half_width, dx, x_range=(-radius, radius))
+        heights.append(z[np.isfinite(z) & (np.abs(x) <= radius + 1e-12)])
+    h = np.concatenate(heights)
+    if h.size < 2:
+        raise ValueError(f"no bed surface within {radius * 1e3:g} mm of the axis")
+    return float(h.mean())
 
 
 def slice_profile(positions, radii, axis_xy=(0.0, 0.0), slice_half_width: float = 1e-3,
@@ -242,7 +273,8 @@ def measure_hole(positions, radii, pressing_depth_mm: float, axis_xy=(0.0, 0.0),
     elif positions_before is not None:
         if radii_before is None:
             raise ValueError("positions_before needs radii_before")
-        surf, source = surface_height(positions_before, radii_before, axis_xy), "bed before pressing"
+        surf = slab_surface_height(positions_before, radii_before, axis_xy, hole_r, slice_half_width)
+        source = "bed before pressing: mean slice-contour height within the hole radius, 8 views"
     else:
         rmin = hole_r + 4e-3 if surface_r_min is None else surface_r_min
         surf = surface_height(pos, rad, axis_xy, r_min=rmin, r_max=surface_r_max)

@@ -7,9 +7,16 @@ tray cell, 47 x 47 mm at the top, 23 x 23 mm at the bottom, 45 mm deep (the pape
 numbers; holes reach +-16 mm at 15 mm depth, so the cell must be wider than 40 mm).  ``quick``
 uses a 24/14 x 10 mm cell and allows at most 5 mm depth.
 
-Bed: substrate (6 : 3 : 1 by mass) is generated at random, non-overlapping positions inside the
-cell and the space above it (the planes extend upwards), rains down and settles until the rms
-speed sqrt(2 KE / M) is below the preset's rest speed.  The settled bed is saved as a checkpoint
+Bed, filled the way a tray is filled by hand: substrate (6 : 3 : 1 by mass) is generated at
+random, non-overlapping positions inside the cell and the space above it (the planes extend
+upwards), 20 % more than the preset's fill height holds; it rains down and settles until the rms
+speed sqrt(2 KE / M) is below the preset's rest speed; then it is struck off level at the fill
+height (``fill_fraction`` x depth: the spheres whose centre lies above it are removed, a clump
+as a whole if any of its members does; the contact history of the rest is kept) and settles again.  Without the strike a
+rained bed was a bowl (rain from above the rim slid down the inclined walls; the raining region
+is now a vertical prism above the fill height): at ``standard`` it stood 5-10 mm higher at the
+walls than at the axis, and the hole measurement read Z_S = 2.6-4.1 mm on the bed before any
+pressing (docs/convergence.md).  The bed's info records its flatness (``surface_relief_mm``).  The settled bed is saved as a checkpoint
 in ``<cache_dir>/beds/bed_<key>.h5``, ``key`` a hash of the preset, the simulated parameter set
 and the seed; every pressing run at that fidelity, parameter set and seed starts from it.
 
@@ -21,8 +28,10 @@ continues until the bed is at rest after the head has left (or ``rest_max_s``). 
 force on the head (``sim.wall_force``) is recorded against the tip depth.
 
 Measurement: :func:`dem.experiments.hole_measure.measure_hole` on the final bed, the undisturbed
-surface taken from the bed before pressing: 2 mm slice on the XOZ plane, sampling points every
-2 mm, Z_S, and Z_E / dZ from the paper's Table 2 where measured.
+surface taken from the bed before pressing (its own slice contour within the hole radius,
+:func:`dem.experiments.hole_measure.slab_surface_height`; the head's depth counts from the same
+level): 2 mm slice on the XOZ plane, sampling points every 2 mm, Z_S, and Z_E / dZ from the
+paper's Table 2 where measured.
 
 Simulation options (``simulation_options=``, a :class:`dem.diagnosis.effects.SimulationOptions`
 or a dict of its fields, e.g. from a candidate effect of the gap diagnosis): the run is built
@@ -55,11 +64,11 @@ from ..geometry.stl import cone_head_triangles, read_stl
 from ..geometry.walls import Plane, TriangleMesh
 from ..io import ResultWriter, is_complete, read_checkpoint, read_group, read_metadata, read_snapshot
 from .common import (Collector, Stopped, cache_key, default_cache_dir, load_checkpoint, particle_count,
-                     run_stage, save_checkpoint, scaled_parameters, to_jsonable)
+                     run_stage, save_checkpoint, scaled_parameters, to_jsonable, translational_rms_speed)
 from .fidelity import get_fidelity
 from .angle_of_repose import _seed
 from .hole_measure import (DEFAULT_HEAD_ANGLE_DEG, measure_hole, plot_force_displacement,
-                           plot_hole_profiles, surface_height, two_way_anova)
+                           plot_hole_profiles, slab_surface_height, surface_height, two_way_anova)
 
 __all__ = ["PyramidRegion", "cell_walls", "settled_bed", "run_press", "run_press_grid", "run_press_job",
            "run_press_grid_job", "measure_press_file", "PRESS_FIELDS", "validate_press_input"]
@@ -69,17 +78,24 @@ PRESS_FIELDS = ("sample_x_mm", "sample_depth_mm", "mean_depth_mm", "centre_depth
 GRID_DEPTHS_MM = (5.0, 10.0, 15.0)
 GRID_SPEEDS_MM_S = (4.0, 6.0, 8.0)
 SOLID_FRACTION_GUESS = 0.45     # bulk solid fraction assumed to size the fill (result measured)
+OVERFILL = 0.2                  # rain 20 % more than the struck-off height holds
+STRIKE_SETTLE_MAX_S = 0.1       # settling after the strike-off, at most
 BED_OUTPUT_DT_S = 0.01
 
 
 @dataclass
 class PyramidRegion:
-    """Random points inside the (upward-extended) truncated pyramid between z_lo and z_hi."""
+    """Random points inside the (upward-extended) truncated pyramid between z_lo and z_hi, its
+    half-width capped at ``max_half_m``: above the height where the cell is that wide the region
+    is a vertical prism, so what falls from there lands evenly over the surface instead of on the
+    inclined walls (rain from the wider, extended pyramid slid down the walls and heaped the
+    substrate there: a bowl 5-10 mm deep at ``standard``)."""
 
     bottom_half_m: float
     slope: float                 # half-width growth per metre of height
     z_lo: float
     z_hi: float
+    max_half_m: float = math.inf
 
     def sample(self, rng, margin):
         if self.z_hi - self.z_lo <= 2 * margin:
@@ -87,7 +103,7 @@ class PyramidRegion:
         z = rng.uniform(self.z_lo + margin, self.z_hi - margin)
         # distance to an inclined face = (half(z) - |x|) cos(alpha); keep it above margin
         cos_a = 1.0 / math.sqrt(1.0 + self.slope ** 2)
-        half = self.bottom_half_m + self.slope * z - margin / cos_a
+        half = min(self.bottom_half_m + self.slope * z, self.max_half_m) - margin / cos_a
         if z < margin or half <= 0:
             return None
         return np.array([rng.uniform(-half, half), rng.uniform(-half, half), z])
@@ -165,6 +181,7 @@ def validate_press_input(depth_mm, speed_mm_s, fid):
         raise ValueError(f"speed_mm_s = {speed_mm_s!r} is outside the allowed range (0, 100] mm/s")
 
 
+BED_VERSION = "bed-v2"   # v2: rained from a prism above the fill height, struck off level
 BED_FIELDS = ("size_scale", "cell_top_m", "cell_bottom_m", "cell_depth_m", "fill_fraction", "rest_speed_m_s",
               "settle_max_s")
 
@@ -175,9 +192,9 @@ def bed_key(fid, sim_ps, seed, opts=None) -> str:
     press speed-up reuses the bed).  ``opts = None`` gives the key of the default bed."""
     bed = {k: getattr(fid.press, k) for k in BED_FIELDS}
     if opts is None:
-        return cache_key("bed-v1", bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed))
+        return cache_key(BED_VERSION, bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed))
     from ..diagnosis.options import bed_options
-    return cache_key("bed-v1", bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed),
+    return cache_key(BED_VERSION, bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed),
                      {"simulation_options": bed_options(opts)})
 
 
@@ -197,10 +214,12 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
         return path, json.loads(scalars["extra"])
     t0 = time.perf_counter()
     sim = _new_sim(sim_ps, p, threads, opts)
-    fill_h = p.fill_fraction * p.cell_depth_m
-    mass = SOLID_FRACTION_GUESS * _pyramid_volume(p, fill_h) * sim.pair["density"][0]
+    strike_h = p.fill_fraction * p.cell_depth_m
+    rain_h = (1.0 + OVERFILL) * strike_h
+    mass = SOLID_FRACTION_GUESS * _pyramid_volume(p, rain_h) * sim.pair["density"][0]
     slope = (p.cell_top_m - p.cell_bottom_m) / (2 * p.cell_depth_m)
-    region = PyramidRegion(p.cell_bottom_m / 2, slope, 0.0, 2.2 * fill_h)
+    region = PyramidRegion(p.cell_bottom_m / 2, slope, 0.0, 2.2 * rain_h,
+                           max_half_m=p.cell_bottom_m / 2 + slope * strike_h)
     # one factory per template (largest first), so the 6 : 3 : 1 mass ratio holds exactly
     tpls = _bed_templates(p, opts)
     wsum = sum(t.fraction for t in tpls)
@@ -212,30 +231,45 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
         sim.add_factory(facs[-1])
     col = Collector()
     partial = beds / f"bed_{fid.name}_{key}.filling.h5"
+    stage, extra = ("fill", {})
     if partial.exists():
-        load_checkpoint(partial, sim, col)
+        stage, extra = load_checkpoint(partial, sim, col)
     for f in facs:
         f.prime(sim)
     sim._check_dt()
     every = max(1, int(round(BED_OUTPUT_DT_S / sim.dt)))
-    fall = math.sqrt(2 * 2.2 * fill_h / 9.81)
-    run_stage(sim, p.settle_max_s - sim.time, every, progress=progress, stage="fill cell", frac0=0.0,
-              frac1=1.0, should_stop=should_stop, rest_speed=p.rest_speed_m_s, rest_after_s=0.04 + fall,
-              rest_checks=3, checkpoint=lambda: save_checkpoint(partial, sim, col, "fill"))
+    fall = math.sqrt(2 * 2.2 * rain_h / 9.81)
+    if stage == "fill":
+        run_stage(sim, p.settle_max_s - sim.time, every, progress=progress, stage="fill cell", frac0=0.0,
+                  frac1=0.8, should_stop=should_stop, rest_speed=p.rest_speed_m_s, speed_fn=translational_rms_speed, rest_after_s=0.04 + fall,
+                  rest_checks=3, checkpoint=lambda: save_checkpoint(partial, sim, col, "fill"))
+        got = sum(f.inserted_mass for f in facs)
+        if got < 0.99 * mass:
+            raise RuntimeError(f"bed: only {got / mass:.0%} of the fill mass fitted into the insertion region")
+        rained = surface_height(sim.a["pos"], sim.a["radius"], (0.0, 0.0))
+        extra = {"rained_surface_z_m": rained, "removed_spheres": sim.remove_particles(_above(sim, strike_h)),
+                 "struck_at_s": sim.time}
+        save_checkpoint(partial, sim, col, "struck", extra)
+    # after the strike-off: settle again (what stood on the removed material relaxes)
+    run_stage(sim, STRIKE_SETTLE_MAX_S - (sim.time - extra["struck_at_s"]), every, progress=progress,
+              stage="strike off", frac0=0.8, frac1=1.0, should_stop=should_stop,
+              rest_speed=p.rest_speed_m_s, speed_fn=translational_rms_speed, rest_after_s=extra["struck_at_s"] + 0.01, rest_checks=3,
+              checkpoint=lambda: save_checkpoint(partial, sim, col, "struck", extra))
     pos, rad = sim.a["pos"], sim.a["radius"]
     surf = surface_height(pos, rad, (0.0, 0.0))
-    info = {"surface_z_m": surf, "particles": particle_count(sim), "spheres": sim.n, "clumps": sim.n_clumps,
+    info = {"surface_z_m": surf, "struck_off_at_m": strike_h, "particles": particle_count(sim),
+            "spheres": sim.n, "clumps": sim.n_clumps,
             "fill_sim_time_s": sim.time, "fill_wall_time_s": time.perf_counter() - t0, "dt_s": sim.dt,
-            "rms_speed_m_s": math.sqrt(2 * sim.kinetic_energy() / max(1e-30, _total_mass(sim))),
+            "rms_speed_m_s": translational_rms_speed(sim),
+            "rms_speed_with_rotation_m_s": math.sqrt(2 * sim.kinetic_energy() / max(1e-30, _total_mass(sim))),
             "inserted": {f.templates[0].name: f.inserted_count for f in facs},
             "inserted_mass_kg": {f.templates[0].name: f.inserted_mass for f in facs},
+            "removed_spheres": extra["removed_spheres"], "rained_surface_z_m": extra["rained_surface_z_m"],
+            "surface_relief_mm": surface_relief_mm(pos, rad, p, surf),
             "params": ps.name, "fidelity": fid.name, "seed": int(seed)}
     if opts is not None:
         from ..diagnosis.options import bed_options
         info["simulation_options"] = bed_options(opts)
-    got = sum(f.inserted_mass for f in facs)
-    if got < 0.99 * mass:
-        raise RuntimeError(f"bed: only {got / mass:.0%} of the fill mass fitted into the insertion region")
     if surf > p.cell_depth_m:
         raise RuntimeError(f"bed: surface {surf * 1e3:.1f} mm is above the cell rim "
                            f"({p.cell_depth_m * 1e3:g} mm); lower fill_fraction")
@@ -243,6 +277,25 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
     if partial.exists():
         partial.unlink()
     return path, info
+
+
+def _above(sim, z):
+    """What a level strike at height z scrapes off: the spheres whose centre lies above z, with
+    the whole clump of any such member (:meth:`Simulation.remove_particles`)."""
+    return sim.a["pos"][:, 2] > z
+
+
+def surface_relief_mm(pos, rad, p, surface_z: float) -> float:
+    """Flatness of a bed [mm]: the mean height of its slice contour (8 orientations about the
+    axis) in the central third of the cell minus that in the outer band (up to 2 mm from the
+    walls); 0 for a level surface, negative for a bowl."""
+    a = p.cell_bottom_m / 2 + (p.cell_top_m - p.cell_bottom_m) / (2 * p.cell_depth_m) * surface_z
+    centre = slab_surface_height(pos, rad, (0.0, 0.0), a / 3)
+    whole = slab_surface_height(pos, rad, (0.0, 0.0), a - 2e-3)
+    # the contour is sampled evenly in x, so the outer band's mean follows from the two means
+    w_c, w_all = a / 3, a - 2e-3
+    outer = (whole * w_all - centre * w_c) / (w_all - w_c)
+    return (centre - outer) * 1e3
 
 
 def _total_mass(sim):
@@ -302,7 +355,9 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
     sim.threads = int(threads)
     t_bed = sim.time
     bed_pos, bed_rad = sim.a["pos"].copy(), sim.a["radius"].copy()
-    surf = bed["surface_z_m"]
+    # the surface the depth is counted from: the one the hole measurement reads (hole_measure)
+    hole_r = depth_mm * 1e-3 * math.tan(math.radians(head_angle_deg) / 2)
+    surf = slab_surface_height(bed_pos, bed_rad, (0.0, 0.0), hole_r)
     tip0 = max(surf + p.head_gap_m, _clear_tip_z(bed_pos, bed_rad, head_angle_deg, p.head_radius_m) + 1e-4)
     v = speed_mm_s * 1e-3 * p.press_speedup
     travel = tip0 - (surf - depth_mm * 1e-3)
@@ -343,7 +398,7 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
     rest_every = max(1, int(round(0.005 / sim.dt)))
     rest = run_stage(sim, max(0.0, t_back + p.rest_max_s - sim.time), rest_every, on_output,
                      progress=sub(0.9, 0.97), stage="rest after pressing", should_stop=should_stop,
-                     rest_speed=p.rest_speed_m_s, rest_after_s=t_back + 0.01, rest_checks=2,
+                     rest_speed=p.rest_speed_m_s, speed_fn=translational_rms_speed, rest_after_s=t_back + 0.01, rest_checks=2,
                      checkpoint=checkpoint)
     col.snapshot(sim, "final")
     if progress:
