@@ -15,7 +15,7 @@ from dem.factory import BoxRegion, Factory, Template
 from dem.geometry.motion import VelocityProfile
 from dem.geometry.stl import cone_head_triangles
 from dem.geometry.walls import Box, ConeFrustum, Cylinder, Plane, TriangleMesh
-from dem.materials import STEEL, SUBSTRATE, Interaction, InteractionTable, damping_ratio
+from dem.materials import STEEL, SUBSTRATE, Interaction, InteractionTable, Material, damping_ratio
 from dem.particles import ClumpTemplate, perlite_flake
 
 E, R, GAMMA = 1.67e7, 2e-4, 0.43
@@ -318,6 +318,24 @@ def test_restart_with_loaded_contact_history_is_bit_for_bit(tmp_path):
     forgetful.restore_state(state, scalars)
     forgetful.run(steps=3000)
     assert not np.array_equal(ref.a["pos"], forgetful.a["pos"])
+
+
+def test_time_step_follows_the_critical_material_not_the_smallest_sphere():
+    # a small soft sphere and a larger, 25x stiffer one: the stiff one has the shorter Rayleigh
+    # time (r sqrt(rho / G): 2 x 1/5) and must set dt
+    from dem.materials import rayleigh_time
+    stiff = Material("stiff", shear_modulus=250e6, poisson_ratio=0.4, density=632.0)
+    t = InteractionTable([SUBSTRATE, stiff, STEEL])
+    for a in ("substrate", "stiff"):
+        for b in ("substrate", "stiff"):
+            t.set(a, b, Interaction(0.5, 0.5, 0.05))
+    sim = Simulation(t, threads=1)
+    sim.add_spheres([[0, 0, 0]], 1e-4, "substrate")
+    sim.add_spheres([[1e-3, 0, 0]], 2e-4, "stiff")
+    expect = rayleigh_time(2e-4, stiff)
+    assert expect < rayleigh_time(1e-4, SUBSTRATE)
+    assert sim.rayleigh_time() == pytest.approx(expect)
+    assert sim.dt == pytest.approx(sim.dt_safety * expect)
 
 
 def test_unsafe_time_step_refused():

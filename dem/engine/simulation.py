@@ -438,18 +438,24 @@ class Simulation:
 
     # -------------------------------------------------------------- time step
     def rayleigh_time(self, radius: float | None = None, material: int | None = None) -> float:
-        """Rayleigh time of the smallest particle (or of a given radius/material).
+        """Shortest Rayleigh time over the particles present: per material, that of its smallest
+        particle (materials may differ in stiffness and density, so the smallest particle is
+        not always the critical one); or that of a given radius/material.
 
         With EEPA pairs in the table the time is shortened by sqrt(1 - lambda_p,max):
         the un/reloading branch is 1 / (1 - lambda_p) times stiffer than Hertz."""
-        if radius is None:
-            if self.n == 0:
-                return math.inf
-            i = int(np.argmin(self.a["radius"]))
-            radius, material = float(self.a["radius"][i]), int(self.a["material"][i])
         ep = self.pair["eepa"]
         lam = float(ep[..., 1][ep[..., 0] > 0.0].max(initial=0.0))
-        return rayleigh_time(radius, self.table.materials[material]) * math.sqrt(1.0 - lam)
+        if radius is not None:
+            return rayleigh_time(radius, self.table.materials[material]) * math.sqrt(1.0 - lam)
+        if self.n == 0:
+            return math.inf
+        mats = self.a["material"]
+        t_r = math.inf
+        for m in np.unique(mats):
+            r_min = float(self.a["radius"][mats == m].min())
+            t_r = min(t_r, rayleigh_time(r_min, self.table.materials[int(m)]))
+        return t_r * math.sqrt(1.0 - lam)
 
     def _check_dt(self, radius=None, material=None):
         t_r = self.rayleigh_time(radius, material)
