@@ -181,7 +181,7 @@ def validate_press_input(depth_mm, speed_mm_s, fid):
         raise ValueError(f"speed_mm_s = {speed_mm_s!r} is outside the allowed range (0, 100] mm/s")
 
 
-BED_VERSION = "bed-v2"   # v2: rained from a prism above the fill height, struck off level
+BED_VERSION = "bed-v3"   # v2: rained from a prism, struck off level; v3: dt from the critical material
 BED_FIELDS = ("size_scale", "cell_top_m", "cell_bottom_m", "cell_depth_m", "fill_fraction", "rest_speed_m_s",
               "settle_max_s")
 
@@ -352,6 +352,7 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
     sim = _new_sim(sim_ps, p, threads, opts)
     state, scalars = read_checkpoint(bed_path)
     load_checkpoint(bed_path, sim, Collector())
+    sim._check_dt()          # a bed built with too long a time step for its materials is refused
     sim.threads = int(threads)
     t_bed = sim.time
     bed_pos, bed_rad = sim.a["pos"].copy(), sim.a["radius"].copy()
