@@ -241,3 +241,38 @@ def test_pooled_speeds_run_each_depth_once_and_label_the_profile():
     assert v["pooled_speed_mm_s"] == 6.0 and v["heldout_from"] == "grid"
     with pytest.raises(ValueError, match="pool_speeds"):
         SpeedPooledSimulator(counting, 0.0)
+
+
+class _FaultingSimulator(_CountingSimulator):
+    """The surrogate, except that peat softer than 3 MPa stops with a fault (as the DEM's
+    exploding overlap does for a very soft peat under the quick press)."""
+
+    def __call__(self, condition, params, effect="none", effect_params=None, seed=0):
+        from dem.diagnosis.simulators import RunFault
+        if (effect_params or {}).get("peat_shear_modulus_Pa", 1e9) < 3e6:
+            self.calls += 1
+            raise RunFault("exploding overlap between particle 19 and particle 47")
+        return super().__call__(condition, params, effect, effect_params, seed)
+
+
+def test_a_faulting_grid_value_bounds_the_candidate_and_is_stored(tmp_path):
+    from dem.diagnosis.simulators import RunFault
+    data = make_twin("material_stiffness", 0.5, 0.0, 11, CachedSimulator(SurrogateSimulator()))
+    store = tmp_path / "results"
+    sim = CachedSimulator(_FaultingSimulator(), store=store)
+    r = diagnose(data, sim, effects=["material_stiffness", "wall_friction"], heldout_from="grid")
+    row = next(x for x in r["ranking"] if x["effect"] == "material_stiffness")
+    ev = row["evidence"]
+    # the softest peat level (u = 1 on its axis, 2 MPa) faulted at every perlite level; it and
+    # nothing else left the grid: 3 x 4 levels remain, and the fit stays inside them
+    assert len(ev["run_faults"]) == 4 and all("exploding overlap" in f["fault"] for f in ev["run_faults"])
+    assert ev["grid_runs"] == 12 and ev["strongest_run_unit"] == [0.5, 1.0]
+    assert row["fitted_parameters"]["peat_shear_modulus_Pa"]["value"] >= 3e6 * (1 - 1e-9)
+    assert r["best_effect"] == "material_stiffness"      # the twin's value (u = 0.5) is inside the range
+    # the faults are stored: a second diagnosis on the same store simulates nothing
+    again = CachedSimulator(_FaultingSimulator(), store=store)
+    diagnose(data, again, effects=["material_stiffness", "wall_friction"], heldout_from="grid")
+    assert again.inner.calls == 0
+    with pytest.raises(RunFault, match="exploding overlap"):
+        again((5.0, 6.0), "xia2025", "material_stiffness",
+              {"peat_shear_modulus_Pa": 2e6, "perlite_shear_modulus_Pa": 1e7}, seed=0)

@@ -45,6 +45,7 @@ from ..parameter_sets import load_parameters
 from .data import Condition, MeasuredData
 from .effects import get_effect, list_effects
 from .localise import localise
+from .simulators import RunFault
 
 __all__ = ["Observation", "build_observations", "predict", "diagnose", "parse_holdout",
            "REPOSE_MEASURED_DEG", "REPOSE_SD_DEG", "AICC_THRESHOLD"]
@@ -198,7 +199,13 @@ class _Constrained:
 
 
 class _Candidate:
-    """Grid evaluations and the interpolated response of one effect."""
+    """Grid evaluations and the interpolated response of one effect.
+
+    A grid point the simulator cannot run (:class:`RunFault`, e.g. the DEM's exploding overlap
+    for a very soft peat) takes its axis level and every stronger level of that axis out of the
+    candidate's range: the fit is bounded by the strongest value that ran (``hi``), and the
+    faults are reported.  A candidate left with fewer than two levels on an axis raises the fault.
+    """
 
     def __init__(self, effect, ctx):
         self.effect, self.ctx = effect, ctx
@@ -207,16 +214,36 @@ class _Candidate:
         axis = np.array(GRID_1D if k == 1 else GRID_2D, float)
         axis[0] = max(axis[0], lo)
         self.lo = lo
-        self.axes = [axis] * k
-        mesh = np.stack(np.meshgrid(*self.axes, indexing="ij"), axis=-1).reshape(-1, k)
-        vals = np.stack([ctx.run_all(effect.name, u) for u in mesh])          # (m, n_obs)
+        mesh = np.stack(np.meshgrid(*([axis] * k), indexing="ij"), axis=-1).reshape(-1, k)
+        runs, self.faults = [], []
+        for u in mesh:
+            try:
+                runs.append(ctx.run_all(effect.name, u))
+            except RunFault as fault:
+                runs.append(None)
+                self.faults.append({"unit_coordinates": [float(x) for x in u],
+                                    "values": effect.from_unit(u), "fault": str(fault)})
+        keep = [np.ones(len(axis), bool) for _ in range(k)]
+        failed = [u for u, v in zip(mesh, runs) if v is None]
+        for u in sorted(failed, key=lambda u: -max(u)):
+            if all(keep[j][np.searchsorted(axis, u[j])] for j in range(k)):
+                j = int(np.argmax(u))                       # the strongest coordinate goes
+                keep[j] &= axis < u[j]
+                if keep[j].sum() < 2:
+                    raise RunFault(f"candidate {effect.name}: too few grid values run on its axis "
+                                   f"{effect.parameters[j].name}; {self.faults[0]['fault']}")
+        self.axes = [axis[m] for m in keep]
+        self.hi = np.array([a[-1] for a in self.axes])
+        inside = [i for i, u in enumerate(mesh) if all(keep[j][np.searchsorted(axis, u[j])] for j in range(k))]
+        mesh = mesh[inside]
+        vals = np.stack([runs[i] for i in inside])                                 # (m, n_obs)
         shape = tuple(len(a) for a in self.axes) + (vals.shape[1],)
-        method = "cubic" if len(axis) >= 4 else "linear"
+        method = "cubic" if min(len(a) for a in self.axes) >= 4 else "linear"
         self.interp = RegularGridInterpolator(self.axes, vals.reshape(shape), method=method)
         self.mesh, self.vals = mesh, vals
 
     def response(self, u) -> np.ndarray:
-        u = np.clip(np.asarray(u, float), self.lo, 1.0)
+        u = np.clip(np.asarray(u, float), self.lo, self.hi)
         return self.interp(u[None, :])[0]
 
     def fit(self, idx, y):
@@ -228,17 +255,18 @@ class _Candidate:
         starts = [self.mesh[int(np.argmin(grid_sse))], np.full(self.effect.n_parameters, 0.5)]
         best = None
         for s in starts:
-            r = minimize(sse, s, method="L-BFGS-B", bounds=[(self.lo, 1.0)] * self.effect.n_parameters)
+            r = minimize(sse, np.clip(s, self.lo, self.hi), method="L-BFGS-B",
+                         bounds=[(self.lo, h) for h in self.hi])
             if best is None or r.fun < best.fun:
                 best = r
-        return np.clip(best.x, self.lo, 1.0), float(best.fun)
+        return np.clip(best.x, self.lo, self.hi), float(best.fun)
 
     def jacobian(self, u, idx, h=1e-3):
         cols = []
         for j in range(len(u)):
             a, b = u.copy(), u.copy()
             a[j] = max(self.lo, u[j] - h)
-            b[j] = min(1.0, u[j] + h)
+            b[j] = min(self.hi[j], u[j] + h)
             cols.append((self.response(b)[idx] - self.response(a)[idx]) / (b[j] - a[j]))
         return np.stack(cols, axis=1)
 
@@ -366,7 +394,8 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
             sd_u = math.sqrt(cov[j, j]) if cov is not None and cov[j, j] >= 0 else None
             fitted[p.name] = {"value": vals_all[p.name], "sd": None if sd_u is None else abs(sd_u * p.dvalue_du(u_all[j])),
                               "unit": p.unit, "prior_range": list(p.prior_range), "unit_coordinate": float(u_all[j]),
-                              "at_prior_bound": bool(u_all[j] <= cand.lo + 1e-6 or u_all[j] >= 1 - 1e-6)}
+                              "at_prior_bound": bool(u_all[j] <= cand.lo + 1e-6 or u_all[j] >= 1 - 1e-6),
+                              "at_run_bound": bool(u_all[j] >= cand.hi[j] - 1e-6)}
         S = cand.sensitivity()
         cosines = [_cosine(S[:, j], target) for j in range(k)]
         if k > 1 and np.linalg.matrix_rank(S) == k:
@@ -391,7 +420,8 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
                 "squared_gap_closed_fraction": 1.0 - cv_after / cv_before if cv_before > 0 else 0.0,
                 "pattern_cosine": cosines, "pattern_match": multi,
                 "signature": eff.signature, "repose": repose, "folds": fold_fits,
-                "grid_runs": int(len(cand.mesh))}})
+                "grid_runs": int(len(cand.mesh)), "run_faults": cand.faults,
+                "strongest_run_unit": [float(h) for h in cand.hi]}})
         details[eff.name] = {"full_pred": full_pred, "fold_pred": _scatter(n, held_all, fold_preds, base),
                              "grid_u": cand.mesh, "grid_pred": cand.vals, "fitted_u": u_all}
     ranking.sort(key=lambda r: (not r["evidence"]["explains"], r["heldout_rmse_after_mm"],

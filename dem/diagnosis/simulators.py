@@ -14,7 +14,10 @@ effect_params, seed) -> profile dict``.
 * :class:`CachedSimulator` — memoises any simulator by (condition, parameters, effect, values,
   seed) and counts the runs; with a ``store`` folder every result is also kept on disk (one
   JSON file per run, written atomically), so a diagnosis or validation that is killed and
-  started again with the same store reuses every run it had finished.
+  started again with the same store reuses every run it had finished.  A run the DEM stops
+  with a fault (an exploding overlap: the contact law outside its range, e.g. a very soft peat
+  under the head) raises :class:`RunFault`; the store keeps the fault, so the same inputs are
+  not simulated again, and the diagnosis leaves such values out of the candidate's range.
 
 * :class:`SpeedPooledSimulator` — simulates every condition at one press speed and hands the
   profile to all speeds of that depth (a third of the DEM runs on the paper's 3 x 3 grid).  Only
@@ -40,7 +43,7 @@ from .data import Condition
 from .effects import get_effect
 from .options import unsupported_by_engine
 
-__all__ = ["SimulatorUnavailable", "SurrogateSimulator", "DemSimulator", "CachedSimulator",
+__all__ = ["SimulatorUnavailable", "RunFault", "SurrogateSimulator", "DemSimulator", "CachedSimulator",
            "SpeedPooledSimulator", "make_simulator", "SIMULATORS"]
 
 SIMULATORS = ("dem", "surrogate")
@@ -57,6 +60,11 @@ def _cond(condition) -> Condition:
         return Condition(float(condition["depth_mm"]), float(condition["speed_mm_s"]))
     d, v = condition
     return Condition(float(d), float(v))
+
+
+class RunFault(RuntimeError):
+    """The simulator ran the inputs and stopped with a fault (the DEM's SimulationError):
+    deterministic for the same inputs, so it is stored like a result."""
 
 
 class SurrogateSimulator:
@@ -149,9 +157,14 @@ class DemSimulator:
         tag = _digest([self.fidelity, load_parameters(params).to_dict(), effect,
                        sorted((effect_params or {}).items()), c.depth_mm, c.speed_mm_s, int(seed)])[:10]
         out = self.work_dir / f"press_{effect}_d{c.depth_mm:g}_v{c.speed_mm_s:g}_s{int(seed)}_{tag}.h5"
-        r = pressing.run_press(c.depth_mm, c.speed_mm_s, load_parameters(opts.parameters), self.fidelity,
-                               int(seed), out, should_stop=self.should_stop, cache_dir=self.cache_dir,
-                               threads=self.threads, **kwargs)
+        from ..engine.simulation import SimulationError
+        try:
+            r = pressing.run_press(c.depth_mm, c.speed_mm_s, load_parameters(opts.parameters), self.fidelity,
+                                   int(seed), out, should_stop=self.should_stop, cache_dir=self.cache_dir,
+                                   threads=self.threads, **kwargs)
+        except SimulationError as exc:
+            raise RunFault(f"DEM press {effect} {sorted((effect_params or {}).items())} at "
+                           f"{c.depth_mm:g} mm, {c.speed_mm_s:g} mm/s, seed {int(seed)}: {exc}") from None
         z = [float(v) for v in r["sample_depth_mm"]]
         return {"simulator": "dem", "fidelity": self.fidelity, "depth_mm": c.depth_mm,
                 "speed_mm_s": c.speed_mm_s, "sample_x_mm": [float(v) for v in r["sample_x_mm"]],
@@ -198,7 +211,11 @@ class CachedSimulator:
             record = json.loads(path.read_text())
         except (OSError, ValueError):
             return None
-        return record["result"] if record.get("key") == text else None
+        if record.get("key") != text:
+            return None
+        if "fault" in record:
+            return RunFault(record["fault"])
+        return record["result"]
 
     def _save(self, key, result) -> None:
         if self.store is None:
@@ -207,8 +224,9 @@ class CachedSimulator:
         text = self._stored_key(key)
         path = self.store / f"{_digest(text)[:24]}.json"
         fd, tmp = tempfile.mkstemp(dir=self.store, prefix=".", suffix=".partial")
+        record = {"key": text, "fault": str(result)} if isinstance(result, RunFault) else {"key": text, "result": result}
         with os.fdopen(fd, "w") as f:
-            json.dump({"key": text, "result": result}, f)
+            json.dump(record, f)
         os.replace(tmp, path)       # a killed run never leaves a half-written result behind
 
     def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
@@ -220,9 +238,14 @@ class CachedSimulator:
                 self.cache[key] = stored
                 self.reused += 1
             else:
-                self.cache[key] = self.inner(c, params, effect, effect_params, seed)
+                try:
+                    self.cache[key] = self.inner(c, params, effect, effect_params, seed)
+                except RunFault as fault:
+                    self.cache[key] = fault
                 self.runs += 1
                 self._save(key, self.cache[key])
+        if isinstance(self.cache[key], RunFault):
+            raise RunFault(str(self.cache[key]))
         return self.cache[key]
 
     def __getattr__(self, item):
