@@ -276,3 +276,16 @@ def test_a_faulting_grid_value_bounds_the_candidate_and_is_stored(tmp_path):
     with pytest.raises(RunFault, match="exploding overlap"):
         again((5.0, 6.0), "xia2025", "material_stiffness",
               {"peat_shear_modulus_Pa": 2e6, "perlite_shear_modulus_Pa": 1e7}, seed=0)
+
+
+def test_a_twin_the_simulator_cannot_run_is_reported_not_scored():
+    from dem.diagnosis.twin import validate
+    sim = CachedSimulator(_FaultingSimulator())
+    v = validate(sim, effects=["material_stiffness", "wall_friction"], strengths=(1.0,), noise_levels_mm=(0.1,),
+                 seeds=(1,), heldout_from="grid")
+    # the strongest stiffness twin (peat 2 MPa) faults; wall friction and none are diagnosed
+    assert [f["truth"] for f in v["twin_faults"]] == ["material_stiffness"]
+    assert "exploding overlap" in v["twin_faults"][0]["fault"]
+    assert sorted(c["truth"] for c in v["cases"]) == ["none", "wall_friction"]
+    assert sum(v["confusion"]["material_stiffness"].values()) == 0
+    assert v["by_noise"]["0.1"]["n"] == 2

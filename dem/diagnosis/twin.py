@@ -13,7 +13,9 @@ noise levels and seeds, and reports the confusion matrix, the identification acc
 level, false attributions when the truth is ``none``, and the gap closure: on the held-out
 conditions, ``gap_closed_fraction`` (against the noisy data, as the diagnosis reports it) and
 ``systematic_gap_closed_fraction`` = 1 - RMSE(prediction - noise-free twin) / RMSE(baseline -
-noise-free twin), the share of the effect's own gap that the diagnosis removes.
+noise-free twin), the share of the effect's own gap that the diagnosis removes.  A twin the
+simulator cannot run (:class:`~dem.diagnosis.simulators.RunFault`) is listed under
+``twin_faults`` and left out of the matrix and the scores, never counted as a hit or a miss.
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ import numpy as np
 from .data import Condition, MeasuredCondition, MeasuredData
 from .diagnose import diagnose, predict
 from .effects import get_effect, list_effects
+from .simulators import RunFault
 
 GRID_DEPTHS_MM = (5.0, 10.0, 15.0)
 GRID_SPEEDS_MM_S = (4.0, 6.0, 8.0)
@@ -83,15 +86,19 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
         st = strengths if get_effect(truth).n_parameters else [0.0] * len(strengths)
         for s_i, (s, noise, seed) in enumerate(itertools.product(st, noise_levels_mm, seeds)):
             cases.append((truth, s, noise, seed + (1000 * s_i if truth == "none" else 0)))
-    results = []
+    results, twin_faults = [], []
     for i, (truth, s, noise, seed) in enumerate(cases):
         if should_stop and should_stop():
             from .job import Stopped
             raise Stopped()
         if progress:
             progress(i / len(cases), f"twin {truth} strength {s:g} noise {noise:g} mm")
-        data, clean = make_twin(truth, s, noise, seed, simulate, params, return_clean=True,
-                                depths_mm=depths_mm, speeds_mm_s=speeds_mm_s)
+        try:
+            data, clean = make_twin(truth, s, noise, seed, simulate, params, return_clean=True,
+                                    depths_mm=depths_mm, speeds_mm_s=speeds_mm_s)
+        except RunFault as fault:
+            twin_faults.append({"truth": truth, "strength": s, "noise_mm": noise, "seed": seed, "fault": str(fault)})
+            continue
         r = diagnose(data, simulate, params, effects=names, holdout=holdout, heldout_from=heldout_from)
         arr = r["_arrays"]
         obs, held = arr["observations"], arr["heldout_index"]
@@ -134,7 +141,7 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
             "params": str(params), "labels": labels, "confusion": confusion, "by_noise": by_noise,
             "accuracy": float(np.mean([x["correct"] for x in results])),
             "false_attributions_for_none": sum(1 for x in results if x["truth"] == "none" and not x["correct"]),
-            "cases": results, "strengths": list(strengths), "noise_levels_mm": list(noise_levels_mm),
+            "cases": results, "twin_faults": twin_faults, "strengths": list(strengths), "noise_levels_mm": list(noise_levels_mm),
             "seeds": list(seeds), "depths_mm": list(depths_mm), "speeds_mm_s": list(speeds_mm_s),
             "heldout_from": heldout_from, "pooled_speed_mm_s": getattr(simulate, "pooled_speed_mm_s", None),
             "simulator_runs": getattr(simulate, "runs", None), "wall_time_s": time.perf_counter() - t0}
