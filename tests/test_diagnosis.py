@@ -289,3 +289,22 @@ def test_a_twin_the_simulator_cannot_run_is_reported_not_scored():
     assert sorted(c["truth"] for c in v["cases"]) == ["none", "wall_friction"]
     assert sum(v["confusion"]["material_stiffness"].values()) == 0
     assert v["by_noise"]["0.1"]["n"] == 2
+
+
+class _FaultingWallSimulator(_CountingSimulator):
+    """Every tray-wall friction but the baseline's stops with a fault."""
+
+    def __call__(self, condition, params, effect="none", effect_params=None, seed=0):
+        from dem.diagnosis.simulators import RunFault
+        if effect == "wall_friction" and effect_params and min(effect_params.values()) > 0.2500001:
+            raise RunFault("exploding overlap between particle 55 and particle 85")
+        return super().__call__(condition, params, effect, effect_params, seed)
+
+
+def test_a_candidate_whose_range_does_not_run_is_ranked_not_run():
+    data = make_twin("material_stiffness", 1.0, 0.1, 11, CachedSimulator(SurrogateSimulator()))
+    r = diagnose(data, CachedSimulator(_FaultingWallSimulator()), effects=["material_stiffness", "wall_friction"],
+                 heldout_from="grid")
+    wall = next(x for x in r["ranking"] if x["effect"] == "wall_friction")
+    assert "exploding overlap" in wall["evidence"]["not_run"] and not wall["evidence"]["explains"]
+    assert r["best_effect"] == "material_stiffness" and r["ranking"][0]["effect"] == "material_stiffness"

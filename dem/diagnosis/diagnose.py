@@ -204,7 +204,8 @@ class _Candidate:
     A grid point the simulator cannot run (:class:`RunFault`, e.g. the DEM's exploding overlap
     for a very soft peat) takes its axis level and every stronger level of that axis out of the
     candidate's range: the fit is bounded by the strongest value that ran (``hi``), and the
-    faults are reported.  A candidate left with fewer than two levels on an axis raises the fault.
+    faults are reported.  A candidate left with fewer than two levels on an axis raises the fault;
+    the diagnosis then ranks it as not run (``evidence["not_run"]``), never as the explanation.
     """
 
     def __init__(self, effect, ctx):
@@ -361,7 +362,15 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
     for ci, eff in enumerate(cands):
         if progress:
             progress(0.05 + 0.9 * ci / max(1, len(cands)), f"candidate {eff.name}")
-        cand = _Candidate(eff, ctx)
+        try:
+            cand = _Candidate(eff, ctx)
+        except RunFault as fault:      # too little of its range runs: ranked, never chosen
+            rb = _rmse(before)
+            ranking.append({"effect": eff.name, "fitted_parameters": {}, "heldout_rmse_before_mm": rb,
+                            "heldout_rmse_after_mm": rb, "gap_closed_fraction": 0.0,
+                            "evidence": {"explains": False, "n_parameters": eff.n_parameters,
+                                         "not_run": str(fault), "signature": eff.signature}})
+            continue
         fold_preds, fold_fits = np.empty(0), []
         for label, tr, te, held in fold_idx:
             u, _ = cand.fit(tr, y)
@@ -424,8 +433,8 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
                 "strongest_run_unit": [float(h) for h in cand.hi]}})
         details[eff.name] = {"full_pred": full_pred, "fold_pred": _scatter(n, held_all, fold_preds, base),
                              "grid_u": cand.mesh, "grid_pred": cand.vals, "fitted_u": u_all}
-    ranking.sort(key=lambda r: (not r["evidence"]["explains"], r["heldout_rmse_after_mm"],
-                                r["evidence"]["aicc"]))
+    ranking.sort(key=lambda r: (not r["evidence"]["explains"], "not_run" in r["evidence"],
+                                r["heldout_rmse_after_mm"], r["evidence"].get("aicc", math.inf)))
     best = next((r["effect"] for r in ranking if r["evidence"]["explains"]), "none")
     rb = _rmse(before)
     ranking.append({"effect": "none", "fitted_parameters": {}, "heldout_rmse_before_mm": rb,
