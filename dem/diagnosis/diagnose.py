@@ -225,9 +225,13 @@ class _Candidate:
                 self.faults.append({"unit_coordinates": [float(x) for x in u],
                                     "values": effect.from_unit(u), "fault": str(fault)})
         keep = [np.ones(len(axis), bool) for _ in range(k)]
+
+        def kept(u):
+            return all(keep[j][np.searchsorted(axis, u[j])] for j in range(k))
+
         failed = [u for u, v in zip(mesh, runs) if v is None]
         for u in sorted(failed, key=lambda u: -max(u)):
-            if all(keep[j][np.searchsorted(axis, u[j])] for j in range(k)):
+            if kept(u):
                 j = int(np.argmax(u))                       # the strongest coordinate goes
                 keep[j] &= axis < u[j]
                 if keep[j].sum() < 2:
@@ -235,7 +239,7 @@ class _Candidate:
                                    f"{effect.parameters[j].name}; {self.faults[0]['fault']}")
         self.axes = [axis[m] for m in keep]
         self.hi = np.array([a[-1] for a in self.axes])
-        inside = [i for i, u in enumerate(mesh) if all(keep[j][np.searchsorted(axis, u[j])] for j in range(k))]
+        inside = [i for i, u in enumerate(mesh) if kept(u)]
         mesh = mesh[inside]
         vals = np.stack([runs[i] for i in inside])                                 # (m, n_obs)
         shape = tuple(len(a) for a in self.axes) + (vals.shape[1],)
