@@ -25,7 +25,8 @@ def _opts(effect, strength=1.0, params="xia2025"):
 
 
 def _sim(opts):
-    ps, sim_ps = scaled_parameters("xia2025", FID.press.size_scale, FID.cohesion_scaling)
+    params = load_parameters(opts.parameters) if opts is not None else "xia2025"
+    ps, sim_ps = scaled_parameters(params, FID.press.size_scale, FID.cohesion_scaling)
     return pressing._new_sim(sim_ps, FID.press, 1, pressing._engine_options(opts, ps))
 
 
@@ -230,16 +231,8 @@ def test_each_wired_effect_changes_the_quick_dem_press(effect, strength, deep, t
     assert eff["sample_depth_mm"] != base["sample_depth_mm"]
 
 
-def test_quick_dem_press_with_eepa_runs_the_kernel_law(tmp_path):
-    """One quick DEM press (2 mm) with the EEPA effect at full strength: the particle pairs run
-    the EEPA law with the coarse-grained pull-off force, the steel and tray pairs stay Hertz."""
-    from dem.io import read_metadata
-    dem = DemSimulator("quick", work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
-    values = get_effect("elastoplastic_adhesion").strength_to_parameters(1.0)
-    prof = dem((2.0, 6.0), "xia2025", "elastoplastic_adhesion", values, seed=0)
-    assert np.all(np.isfinite(prof["sample_depth_mm"])) and prof["mean_depth_mm"] > 0
-    meta = read_metadata(prof["h5"])
-    pairs = meta["interaction_table"]["pairs"]
+def _assert_eepa_pairs(pairs, values):
+    """Particle pairs run EEPA with the coarse-grained pull-off force; steel and tray stay Hertz."""
     s2 = FID.press.size_scale ** 2
     for key, it in pairs.items():
         a, b = key.split("|")
@@ -249,6 +242,28 @@ def test_quick_dem_press_with_eepa_runs_the_kernel_law(tmp_path):
             assert it["normal_model"] == "eepa", key
             assert it["plasticity_ratio"] == pytest.approx(values["contact_plasticity_ratio"])
             assert it["pull_off_force"] == pytest.approx(values["pull_off_force_N"] * s2)
+
+
+def test_eepa_effect_builds_eepa_particle_pairs_and_hertz_walls():
+    """The interaction table of the pressing simulation with the EEPA effect at full strength
+    (the same table a press stores in its metadata; the press itself is the slow test below)."""
+    values = get_effect("elastoplastic_adhesion").strength_to_parameters(1.0)
+    pairs = _sim(_opts("elastoplastic_adhesion")).table.to_dict()["pairs"]
+    assert len(pairs) >= 6
+    _assert_eepa_pairs(pairs, values)
+
+
+@pytest.mark.slow
+def test_quick_dem_press_with_eepa_runs_the_kernel_law(tmp_path):
+    """One quick DEM press (2 mm) with the EEPA effect at full strength, through DemSimulator
+    (about 1 to 2 min of one core: kept out of CI; the kernel law itself is tested in
+    tests/test_eepa_kernel.py)."""
+    from dem.io import read_metadata
+    dem = DemSimulator("quick", work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
+    values = get_effect("elastoplastic_adhesion").strength_to_parameters(1.0)
+    prof = dem((2.0, 6.0), "xia2025", "elastoplastic_adhesion", values, seed=0)
+    assert np.all(np.isfinite(prof["sample_depth_mm"])) and prof["mean_depth_mm"] > 0
+    _assert_eepa_pairs(read_metadata(prof["h5"])["interaction_table"]["pairs"], values)
 
 
 def test_quick_dem_press_with_bonds_forms_and_breaks_them(tmp_path):
