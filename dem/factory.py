@@ -10,6 +10,9 @@ E[s^3]), draws a random position in its region and a random orientation, and
 keeps the candidate only if it overlaps no particle already present and none
 inserted in the same batch.  Insertion happens in batches every
 ``interval_s`` so that ``rate_per_s`` particles per second arrive on average.
+A factory ``paced_by`` another never runs ahead of it by more than ``pace_slack``
+of its total: factories of a mix stay mixed in time even when one of them (large
+clumps in a crowded region) finds room slowly.
 """
 from __future__ import annotations
 
@@ -107,8 +110,15 @@ class Factory:
     seed: int = 0
     velocity: tuple = (0.0, 0.0, 0.0)
     attempts_per_particle: int = 30
+    #: another factory whose progress caps this one's: this factory's inserted fraction of its
+    #: total stays within ``pace_slack`` of the leader's (keeps a mix of factories mixed in time
+    #: when the leader's large particles find room more slowly)
+    paced_by: "Factory | None" = field(default=None, repr=False)
+    pace_slack: float = 0.05
     inserted_count: int = 0
     inserted_mass: float = 0.0
+    #: particle ids this factory made, as half-open ranges [lo, hi) (one per batch)
+    id_ranges: list = field(default_factory=list)
     next_time: float | None = None
     _rng: np.random.Generator = field(default=None, repr=False)
 
@@ -163,6 +173,9 @@ class Factory:
             return 0
         elapsed = self.next_time - self.start_s + self.interval_s
         target = min(self.total, self.rate_per_s * elapsed)
+        lead = self.paced_by
+        if lead is not None and not lead.done:
+            target = min(target, self.total * (lead.inserted / lead.total + self.pace_slack))
         placed = self._insert_batch(sim, target)
         self.next_time += self.interval_s
         return placed
@@ -207,6 +220,7 @@ class Factory:
             placed += 1
         self.failed_attempts += failures
         vel = np.asarray(self.velocity, float)
+        id_lo = sim._next_id
         for k, tpl in enumerate(self.templates):
             mine = [s for s in spheres if s[0] == k]
             if mine:
@@ -217,18 +231,39 @@ class Factory:
                 sim.add_clumps(tpl.clump, np.array([c[1] for c in mine]), tpl.material,
                                orientations=np.array([c[2] for c in mine]), scales=np.array([c[3] for c in mine]),
                                velocities=vel)
+        if sim._next_id > id_lo:
+            self.id_ranges.append((int(id_lo), int(sim._next_id)))
         return placed
+
+    def owns(self, ids) -> np.ndarray:
+        """Which of the particle ``ids`` this factory inserted (boolean mask)."""
+        ids = np.asarray(ids)
+        mine = np.zeros(ids.shape, dtype=bool)
+        for lo, hi in self.id_ranges:
+            mine |= (ids >= lo) & (ids < hi)
+        return mine
+
+    def mass_present(self, sim) -> float:
+        """Mass [kg] of this factory's particles still in ``sim`` (a clump counted once, by
+        its body mass)."""
+        a = sim.a
+        mine = self.owns(a["id"])
+        free = mine & (a["clump"] < 0)
+        bodies = np.unique(a["clump"][mine & (a["clump"] >= 0)])
+        return float(a["mass"][free].sum() + a["body_mass"][bodies].sum())
 
     # --------------------------------------------------------- checkpoints
     def state_json(self) -> str:
         return json.dumps({"inserted_count": self.inserted_count, "inserted_mass": self.inserted_mass,
-                           "next_time": self.next_time, "rng": self._rng.bit_generator.state})
+                           "next_time": self.next_time, "rng": self._rng.bit_generator.state,
+                           "id_ranges": self.id_ranges})
 
     def load_state_json(self, text: str):
         d = json.loads(text)
         self.inserted_count, self.inserted_mass = d["inserted_count"], d["inserted_mass"]
         self.next_time = d["next_time"]
         self._rng.bit_generator.state = d["rng"]
+        self.id_ranges = [tuple(r) for r in d.get("id_ranges", [])]
 
 
 def _random_quaternion(rng):

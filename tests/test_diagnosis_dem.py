@@ -223,10 +223,11 @@ def test_each_wired_effect_changes_the_quick_dem_press(effect, strength, deep, t
     dem = DemSimulator(fid, work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
     eff = dem((5.0, 6.0), "xia2025", effect, get_effect(effect).strength_to_parameters(strength), seed=0)
     bed = json.loads(read_group(eff["h5"], "summary")["details_json"])["bed"]
-    if effect == "particle_shape":     # every peat particle is a clump, as every perlite flake
-        assert bed["clumps"] == bed["inserted"]["peat"] + bed["inserted"]["perlite"] > bed["inserted"]["perlite"]
+    # (the bed is struck off, so it holds fewer clumps than were inserted)
+    if effect == "particle_shape":     # every peat particle is a clump: more clumps than perlite flakes
+        assert bed["clumps"] > bed["inserted"]["perlite"]
         return
-    assert bed["clumps"] == bed["inserted"]["perlite"]
+    assert 0 < bed["clumps"] <= bed["inserted"]["perlite"]
     base = dem((5.0, 6.0), "xia2025", "none", {}, seed=0)
     assert eff["sample_depth_mm"] != base["sample_depth_mm"]
 

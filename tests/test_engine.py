@@ -456,6 +456,34 @@ def test_factory_count_rate_over_time():
     assert sim.n == 200
 
 
+def test_paced_factory_never_runs_ahead_of_its_leader():
+    # the leader inserts 20 spheres in 2 per batch; the follower could insert all 200 in its first
+    # batch, but stays within pace_slack of the leader's fraction until the leader is done
+    sim = Simulation(table(), threads=1)
+    sim.add_walls(Box((0, 0, 0), (0.04, 0.04, 0.05)))
+    region = BoxRegion((0, 0, 0.01), (0.04, 0.04, 0.05))
+    lead = Factory([Template("big", "substrate", diameter=2e-3)], region, total=20, by="count",
+                   rate_per_s=400, interval_s=0.005, seed=1)
+    follow = Factory([Template("small", "substrate", diameter=0.8e-3)], region, total=200, by="count",
+                     rate_per_s=1e6, interval_s=0.005, seed=2, paced_by=lead, pace_slack=0.05)
+    sim.add_factory(lead)
+    sim.add_factory(follow)
+    fractions = []
+    for _ in range(12):
+        sim.run(duration=0.005)
+        fractions.append((lead.inserted_count / 20, follow.inserted_count / 200))
+    during = [(a, b) for a, b in fractions if a < 1.0]
+    assert len(during) >= 5 and all(b <= a + 0.05 + 1e-12 for a, b in during)
+    assert all(b > 0 for a, b in during)                       # it does follow
+    assert follow.done and lead.done and sim.n == 220
+    # ownership: each factory knows its own particle ids, and the masses add up
+    assert lead.owns(sim.a["id"]).sum() == 20 and follow.owns(sim.a["id"]).sum() == 200
+    assert lead.mass_present(sim) + follow.mass_present(sim) == pytest.approx(sim.a["mass"].sum())
+    follow2 = Factory([Template("small", "substrate", diameter=0.8e-3)], region, total=200, seed=2)
+    follow2.load_state_json(follow.state_json())
+    assert follow2.id_ranges == follow.id_ranges
+
+
 def test_factory_mix_is_not_biased_in_a_crowded_region():
     # a small region filled densely: big particles must not be crowded out
     sim = Simulation(table(), threads=1)

@@ -180,6 +180,12 @@ def test_bed_is_struck_off_level_before_pressing(press_runs):
     free = state["sim/clump"] < 0
     assert state["sim/pos"][free, 2].max() < bed["struck_off_at_m"] + 0.5e-3   # settled, not re-heaped
     assert abs(bed["surface_relief_mm"]) < 0.7
+    # the struck bed keeps the 6 : 3 : 1 mix: perlite (the long flakes) is paced with the spheres
+    # when raining and struck by its centre (unpaced, it rained in last and the strike took 17 of
+    # its 19 flakes at quick, 75 of 105 at standard)
+    frac = bed["mass_fraction"]
+    assert sum(frac.values()) == pytest.approx(1.0)
+    assert 0.2 < frac["perlite"] < 0.4 and 0.5 < frac["peat"] < 0.7
 
 
 def test_hole_centre_depth_grows_with_pressing_depth(press_runs):

@@ -11,8 +11,10 @@ Bed, filled the way a tray is filled by hand: substrate (6 : 3 : 1 by mass) is g
 random, non-overlapping positions inside the cell and the space above it (the planes extend
 upwards), 20 % more than the preset's fill height holds; it rains down and settles until the rms
 speed sqrt(2 KE / M) is below the preset's rest speed; then it is struck off level at the fill
-height (``fill_fraction`` x depth: the spheres whose centre lies above it are removed, a clump
-as a whole if any of its members does; the contact history of the rest is kept) and settles again.  Without the strike a
+height (``fill_fraction`` x depth: the spheres and clumps whose centre lies above it are removed;
+the contact history of the rest is kept) and settles again.  The templates are inserted side by
+side, each factory paced by the one of the largest particle, so that the mix stays 6 : 3 : 1 in
+the struck bed (``mass_fraction`` in the bed's info).  Without the strike a
 rained bed was a bowl (rain from above the rim slid down the inclined walls; the raining region
 is now a vertical prism above the fill height): at ``standard`` it stood 5-10 mm higher at the
 walls than at the axis, and the hole measurement read Z_S = 2.6-4.1 mm on the bed before any
@@ -181,7 +183,8 @@ def validate_press_input(depth_mm, speed_mm_s, fid):
         raise ValueError(f"speed_mm_s = {speed_mm_s!r} is outside the allowed range (0, 100] mm/s")
 
 
-BED_VERSION = "bed-v3"   # v2: rained from a prism, struck off level; v3: dt from the critical material
+BED_VERSION = "bed-v4"   # v2: rained from a prism, struck off level; v3: dt from the critical material;
+#                          v4: templates paced by the largest, clumps struck by their centre
 BED_FIELDS = ("size_scale", "cell_top_m", "cell_bottom_m", "cell_depth_m", "fill_fraction", "rest_speed_m_s",
               "settle_max_s")
 
@@ -220,14 +223,16 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
     slope = (p.cell_top_m - p.cell_bottom_m) / (2 * p.cell_depth_m)
     region = PyramidRegion(p.cell_bottom_m / 2, slope, 0.0, 2.2 * rain_h,
                            max_half_m=p.cell_bottom_m / 2 + slope * strike_h)
-    # one factory per template (largest first), so the 6 : 3 : 1 mass ratio holds exactly
+    # one factory per template (largest first), so the 6 : 3 : 1 mass ratio holds exactly; the
+    # others are paced by the largest (a long flake finds room in the crowded region slowly, and
+    # without pacing it rained in last and lay on top, where the strike took 70-90 % of it)
     tpls = _bed_templates(p, opts)
     wsum = sum(t.fraction for t in tpls)
     facs = []
     for k, tpl in enumerate(sorted(tpls, key=lambda t: -t.bounding_radius(1.0))):
         m = mass * tpl.fraction / wsum
         facs.append(Factory([tpl], region, total=m, by="mass", rate_per_s=m / 0.03, interval_s=0.01,
-                            seed=_seed(seed, k)))
+                            seed=_seed(seed, k), paced_by=facs[0] if facs else None))
         sim.add_factory(facs[-1])
     col = Collector()
     partial = beds / f"bed_{fid.name}_{key}.filling.h5"
@@ -240,8 +245,10 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
     every = max(1, int(round(BED_OUTPUT_DT_S / sim.dt)))
     fall = math.sqrt(2 * 2.2 * rain_h / 9.81)
     if stage == "fill":
+        def filling_speed(s):       # never at rest while a factory still has material to insert
+            return translational_rms_speed(s) if all(f.done for f in facs) else math.inf
         run_stage(sim, p.settle_max_s - sim.time, every, progress=progress, stage="fill cell", frac0=0.0,
-                  frac1=0.8, should_stop=should_stop, rest_speed=p.rest_speed_m_s, speed_fn=translational_rms_speed, rest_after_s=0.04 + fall,
+                  frac1=0.8, should_stop=should_stop, rest_speed=p.rest_speed_m_s, speed_fn=filling_speed, rest_after_s=0.04 + fall,
                   rest_checks=3, checkpoint=lambda: save_checkpoint(partial, sim, col, "fill"))
         got = sum(f.inserted_mass for f in facs)
         if got < 0.99 * mass:
@@ -264,6 +271,7 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
             "rms_speed_with_rotation_m_s": math.sqrt(2 * sim.kinetic_energy() / max(1e-30, _total_mass(sim))),
             "inserted": {f.templates[0].name: f.inserted_count for f in facs},
             "inserted_mass_kg": {f.templates[0].name: f.inserted_mass for f in facs},
+            "mass_fraction": _mass_fractions(sim, facs),
             "removed_spheres": extra["removed_spheres"], "rained_surface_z_m": extra["rained_surface_z_m"],
             "surface_relief_mm": surface_relief_mm(pos, rad, p, surf),
             "params": ps.name, "fidelity": fid.name, "seed": int(seed)}
@@ -280,9 +288,23 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
 
 
 def _above(sim, z):
-    """What a level strike at height z scrapes off: the spheres whose centre lies above z, with
-    the whole clump of any such member (:meth:`Simulation.remove_particles`)."""
-    return sim.a["pos"][:, 2] > z
+    """What a level strike at height z scrapes off: the free spheres whose centre lies above z
+    and the clumps whose centre of mass does (all their members).  Judging a clump by its
+    centre, as a sphere, keeps the strike blind to particle size: by "any member above" a 13 mm
+    flake was taken whenever its tip reached the line."""
+    a = sim.a
+    above = a["pos"][:, 2] > z
+    member = a["clump"] >= 0
+    if member.any():
+        above[member] = a["body_pos"][a["clump"][member], 2] > z
+    return above
+
+
+def _mass_fractions(sim, facs) -> dict:
+    """Mass fraction of each template in the bed as it is now (after the strike)."""
+    present = {f.templates[0].name: f.mass_present(sim) for f in facs}
+    total = sum(present.values())
+    return {k: v / total for k, v in present.items()} if total > 0 else present
 
 
 def surface_relief_mm(pos, rad, p, surface_z: float) -> float:
