@@ -194,6 +194,27 @@ def test_a_stored_simulator_resumes_without_rerunning(tmp_path):
     assert third.inner.calls == 1 and third.reused == 0
 
 
+def test_a_stored_result_of_another_model_version_is_not_reused(tmp_path):
+    store = tmp_path / "results"
+    old, new = _CountingSimulator(), _CountingSimulator()
+    old.model_version, new.model_version = "bed-v3", "bed-v4"
+    CachedSimulator(old, store=store)((5.0, 6.0), "xia2025", "none", None, seed=1)
+    same = _CountingSimulator()
+    same.model_version = "bed-v3"
+    again = CachedSimulator(same, store=store)
+    again((5.0, 6.0), "xia2025", "none", None, seed=1)
+    assert same.calls == 0 and again.reused == 1
+    upgraded = CachedSimulator(new, store=store)
+    upgraded((5.0, 6.0), "xia2025", "none", None, seed=1)
+    assert new.calls == 1 and upgraded.reused == 0
+
+
+def test_the_dem_simulator_is_versioned_by_its_bed_recipe():
+    from dem.diagnosis.simulators import DemSimulator
+    from dem.experiments.pressing import BED_VERSION
+    assert DemSimulator("quick").model_version == BED_VERSION
+
+
 def test_dem_run_files_are_named_by_their_inputs(tmp_path, monkeypatch):
     """A resumed diagnosis writes a run's file under the same name, another run under another."""
     from dem.diagnosis.simulators import DemSimulator

@@ -101,6 +101,11 @@ class DemSimulator:
         self.progress, self.should_stop = progress, should_stop
         self._n = 0
 
+    @property
+    def model_version(self) -> str:
+        """The pressing bed's recipe version: stored results of another recipe are not reused."""
+        return self._pressing().BED_VERSION
+
     @staticmethod
     def _pressing():
         try:
@@ -197,10 +202,16 @@ class CachedSimulator:
         return (c, p, effect, e, int(seed))
 
     def _stored_key(self, key) -> str:
+        """The record's key: the run's inputs and, where the simulator has one, its
+        ``model_version`` (a result of another bed recipe is never reused)."""
         c, p, effect, e, seed = key
-        return json.dumps({"simulator": self.name, "fidelity": self.fidelity, "depth_mm": c.depth_mm,
-                           "speed_mm_s": c.speed_mm_s, "params": json.loads(p), "effect": effect,
-                           "effect_params": json.loads(e), "seed": seed}, sort_keys=True)
+        record = {"simulator": self.name, "fidelity": self.fidelity, "depth_mm": c.depth_mm,
+                  "speed_mm_s": c.speed_mm_s, "params": json.loads(p), "effect": effect,
+                  "effect_params": json.loads(e), "seed": seed}
+        version = getattr(self.inner, "model_version", None)
+        if version is not None:
+            record["model_version"] = version
+        return json.dumps(record, sort_keys=True)
 
     def _load(self, key):
         if self.store is None:
