@@ -305,6 +305,17 @@ def test_calibrate_and_report_cli(tmp_path, capsys):
     assert names == {"pb_pareto.png", "steepest_path.png", "surrogate_fit.png",
                      "ga_convergence.png", "parameters.png"}
     assert all((plots / n).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for n in names)
+    # --runs: every run of every stage, with its factors and response
+    assert dibble(["report", str(out), "--plots", str(plots), "--runs", "--json"]) == 0
+    brief = json.loads(capsys.readouterr().out)
+    runs = brief["runs"]
+    assert set(runs) == {n for n, st in brief["stages"].items() if st["runs_total"]}
+    assert len(runs["pb"]) == brief["stages"]["pb"]["runs_total"] >= 12
+    assert {r["status"] for r in runs["pb"]} == {"done"}
+    assert all(set(r["factors"]) == set("ABCDEFG") and np.isfinite(r["value"]) for r in runs["pb"])
+    assert runs["pb"][0]["run_id"] == "pb:000-r0" and runs["pb"][0]["elapsed_s"] >= 0
+    assert dibble(["report", str(out), "--plots", str(plots), "--runs"]) == 0
+    assert "runs of pb:" in capsys.readouterr().out
     assert dibble(["report", str(tmp_path / "missing.h5")]) == 2
     assert dibble(["calibrate", "--out", str(tmp_path / "x.h5"), "--response", "nope"]) == 2
     assert "--response must be one of synthetic" in capsys.readouterr().err

@@ -856,6 +856,18 @@ def stage_order(name: str) -> tuple[int, int]:
     return (int(round_text) if round_text.isdigit() else 0, position)
 
 
+def _run_record(key, attrs) -> dict:
+    """One run of a stage as plain data: id, status, factors, replicate, value, error, timing."""
+    spec = json.loads(attrs["spec"]) if "spec" in attrs else {}
+    value = attrs.get("value")
+    return {"run_id": spec.get("run_id", key), "status": str(attrs.get("status", "")),
+            "factors": spec.get("factors", {}), "replicate": spec.get("replicate"),
+            "value": float(value) if value is not None else None,
+            "error": str(attrs["error"]) if "error" in attrs else None,
+            "elapsed_s": float(attrs["elapsed_s"]) if "elapsed_s" in attrs else None,
+            "finished_utc": str(attrs.get("finished_utc", "")) or None}
+
+
 def load_summary(path) -> dict:
     """Everything :func:`dem.calibration.plots` and ``dibble report`` need, as plain data."""
     import h5py
@@ -880,6 +892,7 @@ def load_summary(path) -> dict:
                      "outputs": _json_attr(group, "outputs"),
                      "arrays": {k: group[k][()] for k in group if isinstance(group[k], h5py.Dataset)}}
             if "runs" in group:
+                entry["runs"] = [_run_record(k, group["runs"][k].attrs) for k in sorted(group["runs"])]
                 statuses = [group["runs"][k].attrs["status"] for k in group["runs"]]
                 finished = [str(group["runs"][k].attrs.get("finished_utc", "")) for k in group["runs"]]
                 last_finished = max([last_finished, *finished])

@@ -366,6 +366,22 @@ def _stored_config(path: Path):
 
 # --------------------------------------------------------------------------- report
 
+def _print_runs(runs_by_stage: dict) -> None:
+    """The runs of each stage, one line each: id, factors, response (or error), status, time."""
+    for name, runs in runs_by_stage.items():
+        print(f"runs of {name}:")
+        for r in runs:
+            factors = " ".join(f"{k}={v:.4g}" for k, v in r["factors"].items())
+            if r["value"] is not None:
+                result = f"{r['value']:.4g}"
+            elif r["error"]:
+                result = "error: " + r["error"].splitlines()[0][:60]
+            else:
+                result = "-"
+            took = f"{r['elapsed_s']:.0f} s" if r["elapsed_s"] is not None else ""
+            print(f"  {r['run_id']:<14} {factors}  -> {result:<10} {r['status']:<9} {took}")
+
+
 def cmd_report(args) -> int:
     from .campaign import load_summary
     from .plots import write_campaign_plots
@@ -397,6 +413,8 @@ def cmd_report(args) -> int:
         brief["surrogate"] = stages[sorted(sur, key=lambda n: (len(n), n))[-1]]["outputs"]
     if stages.get("bbd", {}).get("outputs"):
         brief["bbd_quadratic"] = stages["bbd"]["outputs"]["quadratic"]
+    if args.runs:
+        brief["runs"] = {n: s["runs"] for n, s in stages.items() if s.get("runs")}
     if args.json:
         _print_json(brief)
         return 0
@@ -429,6 +447,8 @@ def cmd_report(args) -> int:
         print(f"surrogate: {m['hidden_neurons']} hidden neurons, R2 train {m['r2_train']:.4f} / test "
               f"{m['r2_test']:.4f}, MSE train {m['mse_train']:.4g} / test {m['mse_test']:.4g}; "
               f"ensemble R2 test {m['ensemble_r2_test']:.4f}, MSE test {m['ensemble_mse_test']:.4g}")
+    if args.runs:
+        _print_runs(brief["runs"])
     final = summary["final"]
     if final:
         print(f"final: verified {final['measured_mean']:.4f} vs predicted {final['predicted']:.4f}"
@@ -542,5 +562,7 @@ def register(subparsers) -> None:
     rep = subparsers.add_parser("report", help="summary and plots of a campaign file")
     rep.add_argument("campaign", help="campaign HDF5 file")
     rep.add_argument("--plots", help="folder for the PNGs (default: <campaign>_plots)")
+    rep.add_argument("--runs", action="store_true",
+                     help="also list every run of every stage (factors, response, status, time)")
     rep.add_argument("--json", action="store_true")
     rep.set_defaults(func=cmd_report)
