@@ -209,13 +209,16 @@ def _deep_quick():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("effect, strength, deep", [
-    ("material_stiffness", 1.0, False), ("wall_friction", 1.0, False), ("rolling_model", 0.5, False),
+    ("material_stiffness", 0.25, False), ("wall_friction", 1.0, False), ("rolling_model", 0.5, False),
     ("particle_shape", 1.0, True)])
 def test_each_wired_effect_changes_the_quick_dem_press(effect, strength, deep, tmp_path):
     """Quick DEM presses (5 mm, one thread): the effect moves the hole away from the baseline run
     on the same seed (with the options ignored they would be bit-identical).  Clumped peat packs
     too loosely for the quick cell's 10 mm rim (surface 10.0-10.1 mm at aspect ratio 1.5 and 2),
-    as does EPSD at eta_r = 1, so EPSD runs at eta_r = 0.5 and clumped peat in a deeper cell; there
+    as does EPSD at eta_r = 1, so EPSD runs at eta_r = 0.5 and clumped peat in a deeper cell; the
+    softest peat (strength 1: 2 MPa) stops with an exploding overlap at 5 mm (a RunFault, see
+    docs/diagnosis.md), and so does strength 0.5 (4.5 MPa) on the bed-v4 bed, so the stiffness
+    effect runs at strength 0.25; there
     the clumps themselves show that the option reached the bed (the baseline press in that cell
     stops with an exploding overlap at seed 0, so it is not compared)."""
     from dem.io import read_group
