@@ -893,8 +893,8 @@ def load_summary(path) -> dict:
                      "arrays": {k: group[k][()] for k in group if isinstance(group[k], h5py.Dataset)}}
             if "runs" in group:
                 entry["runs"] = [_run_record(k, group["runs"][k].attrs) for k in sorted(group["runs"])]
-                statuses = [group["runs"][k].attrs["status"] for k in group["runs"]]
-                finished = [str(group["runs"][k].attrs.get("finished_utc", "")) for k in group["runs"]]
+                statuses = [r["status"] for r in entry["runs"]]
+                finished = [r["finished_utc"] or "" for r in entry["runs"]]
                 last_finished = max([last_finished, *finished])
                 entry["runs_done"] = sum(s in ("done", "undefined") for s in statuses)
                 entry["runs_total"] = len(statuses)
