@@ -171,17 +171,18 @@ def _drift(i, pos, vel, pos_build, dt, err, step):
 
 
 @njit(parallel=True, cache=True)
-def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, mass, inertia, clump,
+def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, h_mass, h_inertia, clump,
                      gx, gy, gz, h, dt, start_next, pos_build, err, step):
     """One fused pass per particle (a single parallel region, one task per chunk):
 
     sum the per-thread force buffers (in thread order; a buffer's row counts
     when it is the chunk's own or its block is flagged in ``dirty``, see
-    :mod:`dem.engine.kernel`); store the sums in ``force`` / ``torque`` where
+    :mod:`dem.engine.kernel`) and zero each row read; store the sums in ``force`` / ``torque`` where
     they are read later (clump members; every particle on the last step of a
     call, for the next call's first half kick and the caller); second half kick of
     this step; and, if ``start_next``, the first half kick and the drift of the
-    next step.  Returns the largest displacement since the last list build (0
+    next step.  ``h_mass`` = h / m and ``h_inertia`` = h / I (the same values, bit
+    for bit, as dividing here).  Returns the largest displacement since the last list build (0
     when no drift was done).  Clump members are only summed here; their clumps
     are integrated by :func:`kick_clumps` / :func:`drift_clumps`."""
     nthreads = fbuf.shape[0]
@@ -200,6 +201,9 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
                     tx += tbuf[u, i, 0]
                     ty += tbuf[u, i, 1]
                     tz += tbuf[u, i, 2]
+                    for c in range(3):
+                        fbuf[u, i, c] = 0.0
+                        tbuf[u, i, c] = 0.0
             if clump[i] >= 0 or not start_next:   # read later: by the clump pass or the next start
                 force[i, 0] = fx
                 force[i, 1] = fy
@@ -209,8 +213,8 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
                 torque[i, 2] = tz
                 if clump[i] >= 0:
                     continue
-            a = h / mass[i]        # once for both half kicks (the same value: bit for bit as two)
-            b = h / inertia[i]
+            a = h_mass[i]          # h / m and h / I, divided once per call of advance
+            b = h_inertia[i]
             _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h)
             if start_next:
                 _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h)

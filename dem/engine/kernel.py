@@ -12,8 +12,10 @@ the buffers are summed in a fixed order, so a run is bit-reproducible for a
 given thread count.  With a half list, chunk t writes its own rows and, for a
 pair (i, j > i) reaching into a later chunk, row j; those rows are flagged per
 block of 2**BLOCK_SHIFT particles in ``dirty[t]``.  Only the own rows and the
-flagged blocks are zeroed and summed, so the threads do not stream each
-other's whole buffers every step (invariant: every other row is zero).
+flagged blocks are summed, so the threads do not stream each other's whole
+buffers every step; the summing pass zeroes each row right after reading it
+(the line is in cache then), so the force pass never clears its buffers
+(invariant: between steps every row is zero).
 """
 from __future__ import annotations
 
@@ -314,12 +316,15 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
                    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
-                   dt, chunks, fbuf, tbuf, wbuf, dirty, err, step):
+                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step):
     """All contact forces and torques at the current positions.
 
-    Chunk t leaves its share in fbuf[t], tbuf[t] and wbuf[t], and flags in
-    dirty[t] the blocks it wrote beyond its own rows; the caller sums them in
-    thread order (see :func:`dem.engine.integrator.finish_and_start`)."""
+    Chunk t adds its share into fbuf[t], tbuf[t] (zero on entry except where the
+    caller left sums: see below) and wbuf[t], and flags in dirty[t] the blocks it
+    wrote beyond its own rows; the caller sums them in thread order and zeroes
+    every row it read (see :func:`dem.engine.integrator.finish_and_start`), so
+    the buffers are all zero again at the next call.  ``cand_k`` / ``cand_i``
+    are int32 scratch arrays with at least one slot per list entry."""
     n = pos.shape[0]
     nthreads = chunks.shape[0] - 1
     nwall = wall_kind.shape[0]
@@ -329,24 +334,15 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         WF = wbuf[t]
         lo = chunks[t]
         hi = chunks[t + 1]
-        # zero what this chunk wrote last step: the flagged blocks, then its own rows
+        # the rows this chunk wrote last step were zeroed by their reader (finish_and_start);
+        # only the block flags are cleared here
         for b in range(dirty.shape[1]):
-            if dirty[t, b] != 0:
-                dirty[t, b] = 0
-                for i in range(b << BLOCK_SHIFT, min((b + 1) << BLOCK_SHIFT, n)):
-                    for c in range(3):
-                        F[i, c] = 0.0
-                        TQ[i, c] = 0.0
-        for i in range(lo, hi):
-            for c in range(3):
-                F[i, c] = 0.0
-                TQ[i, c] = 0.0
+            dirty[t, b] = 0
         WF[:, :] = 0.0
-        # pass 1 (branch-free): the list entries that touch now or touched last step
+        # pass 1 (branch-free): the list entries that touch now or touched last step, written
+        # into this chunk's slice of the scratch arrays (one list entry each at most)
         base = nl_start[lo]
-        cand_k = np.empty(nl_start[hi] - base, dtype=np.int32)
-        cand_i = np.empty(nl_start[hi] - base, dtype=np.int32)
-        nc = 0
+        nc = base
         for i in range(lo, hi):
             xi = pos[i, 0]
             yi = pos[i, 1]
@@ -362,7 +358,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 cand_i[nc] = i
                 nc += (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
         # pass 2: contact forces of those pairs
-        for c in range(nc):
+        for c in range(base, nc):
             k = cand_k[c]
             j = nl_nbr[k]
             pair_contact(cand_i[c], j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,

@@ -105,17 +105,21 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             return 0, True
         if 2.0 * disp > skin or (moving and disp + _walls_moved(wall_off, wall_off_build, wall_vel, 0.0) > skin):
             return 0, True
+    cand_k = np.empty(nl_nbr.shape[0], dtype=np.int32)    # scratch of the force pass
+    cand_i = np.empty(nl_nbr.shape[0], dtype=np.int32)
+    h_mass = h / mass
+    h_inertia = h / inertia
     for s in range(nsteps):
         step = step0 + s + 1
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
-                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, dirty, err, step)
+                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step)
         if bond_i.shape[0] > 0:
             bond_forces(pos, vel, omega, radius, bond_i, bond_j, bond_state, bond_intact, bond_law, dt,
                         fbuf[0], tbuf[0], dirty[0])
         more = s + 1 < nsteps
-        disp = finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, mass, inertia, clump,
+        disp = finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, h_mass, h_inertia, clump,
                                 gx, gy, gz, h, dt, more, pos_build, err, step)
         for t in range(1, wbuf.shape[0]):
             for w in range(wbuf.shape[1]):
@@ -620,7 +624,8 @@ class Simulation:
                        wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
                        self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"],
                        p["gamma"], p["eepa"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb,
-                       self._dirty, err, self.step)
+                       self._dirty, np.empty(self._nl[1].size, dtype=np.int32),
+                       np.empty(self._nl[1].size, dtype=np.int32), err, self.step)
         if a["bond_i"].size:
             bond_forces(a["pos"], a["vel"], a["omega"], a["radius"], a["bond_i"], a["bond_j"], a["bond_state"],
                         a["bond_intact"], a["bond_law"], 0.0, fb[0], tb[0], self._dirty[0])
@@ -630,6 +635,8 @@ class Simulation:
             torque += tb[t]
             wb[0] += wb[t]
         self.force, self.torque = force, torque
+        fb[:] = 0.0                  # the invariant of the force pass: buffers zero between steps
+        tb[:] = 0.0
         self._raise_fault(err)
         self._sync_forces()
         self._forces_valid = True
