@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from dem.contact.hertz_mindlin import hertz_normal, mindlin_tangential
-from dem.contact.jkr import (jkr_break_overlap, jkr_break_radius, jkr_contact_radius, jkr_force, jkr_overlap,
-                             jkr_pull_off_force)
+from dem.contact.jkr import (jkr_break_overlap, jkr_break_radius, jkr_contact_radius, jkr_force, jkr_force_s,
+                             jkr_overlap, jkr_pull_off_force, jkr_root)
 from dem.contact.rolling import cdt_torque, epsd_torque
 from dem.engine.neighbours import build_pair_list
 from dem.engine.simulation import Simulation, SimulationError
@@ -83,6 +83,22 @@ def test_jkr_contact_radius_solves_the_overlap_from_any_start():
         assert jkr_overlap(cold, E, R, GAMMA) == pytest.approx(delta, abs=1e-12 * max(abs(delta), abs(dc)))
         for guess in (0.9 * cold, 1.1 * cold, 1.0001 * cold):
             assert jkr_contact_radius(delta, E, R, GAMMA, guess) == pytest.approx(cold, rel=1e-12)
+
+
+def test_jkr_kernel_root_and_force_are_the_reference_functions_to_the_bit():
+    """The force kernel's jkr_root returns (a, sqrt a) and jkr_force_s(a, sqrt a) is jkr_force(a)
+    exactly; the closed-form break overlap equals delta(a_c) to rounding over radii and energies."""
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        r, g = R * rng.uniform(0.2, 5.0), GAMMA * rng.uniform(0.05, 20.0)
+        dc = jkr_break_overlap(E, r, g)
+        ac = jkr_break_radius(E, r, g)
+        assert dc == pytest.approx(jkr_overlap(ac, E, r, g), rel=1e-12)
+        delta = rng.uniform(dc, 2e-5)
+        for guess in (0.0, rng.uniform(0.5, 2.0) * jkr_contact_radius(delta, E, r, g, 0.0)):
+            a, s = jkr_root(delta, E, r, g, guess)
+            assert a == jkr_contact_radius(delta, E, r, g, guess) and s * s == a and math.sqrt(a) == s
+            assert jkr_force_s(a, s, E, r, g) == jkr_force(a, E, r, g)
 
 
 def test_jkr_reduces_to_hertz_without_adhesion():

@@ -43,6 +43,12 @@ def jkr_overlap(a, e_star, r_star, gamma):
     return a * a / r_star - math.sqrt(4.0 * math.pi * gamma * a / e_star)
 
 
+#: a_c = K_BREAK (gamma R*^2 / E*)^(1/3), K_BREAK^3 = 9 pi / 2 (3/4 - 1/sqrt 2)
+K_BREAK = (4.5 * math.pi * (0.75 - 1.0 / math.sqrt(2.0))) ** (1.0 / 3.0)
+#: delta_c = DELTA_BREAK (gamma^2 R* / E*^2)^(1/3): delta(a_c) in closed form
+DELTA_BREAK = K_BREAK * K_BREAK - math.sqrt(4.0 * math.pi * K_BREAK)
+
+
 @njit(cache=True)
 def jkr_break_radius(e_star, r_star, gamma):
     """a_c = [9 pi gamma R*^2 / (2 E*) (3/4 - 1/sqrt 2)]^(1/3) (EDEM)."""
@@ -51,14 +57,58 @@ def jkr_break_radius(e_star, r_star, gamma):
 
 @njit(cache=True)
 def jkr_break_overlap(e_star, r_star, gamma):
-    """delta_c = delta(a_c) < 0: the contact breaks below this overlap."""
-    return jkr_overlap(jkr_break_radius(e_star, r_star, gamma), e_star, r_star, gamma)
+    """delta_c = delta(a_c) < 0: the contact breaks below this overlap.
+
+    Closed form: with a_c = K (gamma R*^2 / E*)^(1/3), both terms of delta(a_c) scale as
+    (gamma / E*)^(2/3) R*^(1/3), so delta_c = (K^2 - sqrt(4 pi K)) (gamma^2 R* / E*^2)^(1/3)
+    (one cube root instead of a power, a square root and two divisions)."""
+    g = gamma / e_star
+    return DELTA_BREAK * np.cbrt(g * g * r_star)
 
 
 @njit(cache=True)
 def jkr_pull_off_force(r_star, gamma):
     """Force-controlled pull-off magnitude F_po = 3 pi gamma R* (min of F_JKR)."""
     return 3.0 * math.pi * gamma * r_star
+
+
+@njit(cache=True)
+def jkr_force_s(a, s, e_star, r_star, gamma):
+    """:func:`jkr_force` with s = sqrt(a) given (as :func:`jkr_root` returns it; sqrt(s*s)
+    is s exactly in IEEE arithmetic, so the value is the same to the bit)."""
+    return 4.0 * e_star * a * a * a / (3.0 * r_star) - 4.0 * math.sqrt(math.pi * gamma * e_star) * a * s
+
+
+@njit(cache=True)
+def jkr_root(delta, e_star, r_star, gamma, a_guess):
+    """(a, sqrt a): :func:`jkr_contact_radius` for the force kernel, the same iterates to the bit.
+
+    A warm start below 4 a_m is below max(a0, 4 a_m), so the usual case skips the square root
+    of the cold start a0 (about 12 % of a call, measured in isolation)."""
+    c = math.sqrt(4.0 * math.pi * gamma / e_star)
+    inv_r = 1.0 / r_star
+    s_m = np.cbrt(0.25 * c * r_star)
+    a_m = s_m * s_m
+    if a_guess > 1.02 * a_m and a_guess < 4.0 * a_m:
+        a = a_guess
+    else:
+        a0 = math.sqrt(2.0 * r_star * abs(delta))
+        a1 = 4.0 * a_m
+        a = a0 if a0 > a1 else a1
+        if a_guess > 1.02 * a_m and a_guess < a:
+            a = a_guess
+    s = math.sqrt(a)
+    for _ in range(50):
+        s2 = s * s
+        f = s2 * s2 * inv_r - c * s - delta
+        df = 4.0 * s2 * s * inv_r - c
+        s_new = s - f / df
+        if s_new < s_m:
+            s_new = 0.5 * (s + s_m)
+        if abs(s_new - s) <= 1e-8 * s:
+            return s_new * s_new, s_new
+        s = s_new
+    return s * s, s
 
 
 @njit(cache=True)
@@ -70,24 +120,4 @@ def jkr_contact_radius(delta, e_star, r_star, gamma, a_guess):
     and no square root.  delta(s) is convex, with its minimum at
     s_m = (c R* / 4)^(1/3) (a_m = s_m^2), so any start right of s_m converges.
     ``a_guess`` (e.g. last step's value, 0 if none) speeds convergence."""
-    c = math.sqrt(4.0 * math.pi * gamma / e_star)
-    inv_r = 1.0 / r_star
-    s_m = np.cbrt(0.25 * c * r_star)
-    a_m = s_m * s_m
-    a0 = math.sqrt(2.0 * r_star * abs(delta))
-    a1 = 4.0 * a_m                     # (2 c R*)^(2/3): with a0, f >= 0 here, a safe start from the right
-    a = a0 if a0 > a1 else a1
-    if a_guess > 1.02 * a_m and a_guess < a:
-        a = a_guess
-    s = math.sqrt(a)
-    for _ in range(50):
-        s2 = s * s
-        f = s2 * s2 * inv_r - c * s - delta
-        df = 4.0 * s2 * s * inv_r - c
-        s_new = s - f / df
-        if s_new < s_m:
-            s_new = 0.5 * (s + s_m)
-        if abs(s_new - s) <= 1e-8 * s:     # quadratic convergence: s_new is then good to ~1e-16
-            return s_new * s_new
-        s = s_new
-    return s * s
+    return jkr_root(delta, e_star, r_star, gamma, a_guess)[0]

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_tangential
-from ..contact.jkr import jkr_break_overlap, jkr_contact_radius, jkr_force, jkr_pull_off_force
+from ..contact.jkr import jkr_break_overlap, jkr_force_s, jkr_pull_off_force, jkr_root
 from ..contact.eepa import LOADING, eepa_k1_hertz, eepa_min_force, eepa_normal_force
 from ..contact.rolling import cdt_torque, epsd_torque
 from ..geometry.stl import closest_point_on_triangle_xyz
@@ -92,9 +92,9 @@ def normal_law(delta, e_star, r_star, gamma, ep, H, k):
     on the adhesive branch), and its friction base and rolling load are the
     force above the constant pull-off, F - f0 (>= 0)."""
     if gamma > 0.0:
-        a = jkr_contact_radius(delta, e_star, r_star, gamma, H[k, H_A])
+        a, sa = jkr_root(delta, e_star, r_star, gamma, H[k, H_A])
         H[k, H_A] = a
-        f_el = jkr_force(a, e_star, r_star, gamma)
+        f_el = jkr_force_s(a, sa, e_star, r_star, gamma)
         f_load = 4.0 * e_star * a * a * a / (3.0 * r_star)
         return f_el, f_load, 2.0 * e_star * a, f_el + 2.0 * jkr_pull_off_force(r_star, gamma)
     if ep[0] > 0.0:
