@@ -85,9 +85,11 @@ def test_jkr_contact_radius_solves_the_overlap_from_any_start():
             assert jkr_contact_radius(delta, E, R, GAMMA, guess) == pytest.approx(cold, rel=1e-12)
 
 
-def test_jkr_kernel_root_and_force_are_the_reference_functions_to_the_bit():
-    """The force kernel's jkr_root returns (a, sqrt a) and jkr_force_s(a, sqrt a) is jkr_force(a)
-    exactly; the closed-form break overlap equals delta(a_c) to rounding over radii and energies."""
+def test_jkr_kernel_root_and_force_are_the_reference_functions():
+    """The force kernel's jkr_root returns (a, sqrt a) exactly, jkr_force_s(a, sqrt a) is
+    jkr_force(a) to rounding (two separately compiled functions: the compiler may fuse their
+    products into multiply-adds differently, so not always to the bit), and the closed-form break
+    overlap equals delta(a_c) to rounding over radii and energies."""
     rng = np.random.default_rng(5)
     for _ in range(200):
         r, g = R * rng.uniform(0.2, 5.0), GAMMA * rng.uniform(0.05, 20.0)
@@ -98,7 +100,8 @@ def test_jkr_kernel_root_and_force_are_the_reference_functions_to_the_bit():
         for guess in (0.0, rng.uniform(0.5, 2.0) * jkr_contact_radius(delta, E, r, g, 0.0)):
             a, s = jkr_root(delta, E, r, g, guess)
             assert a == jkr_contact_radius(delta, E, r, g, guess) and s * s == a and math.sqrt(a) == s
-            assert jkr_force_s(a, s, E, r, g) == jkr_force(a, E, r, g)
+            scale = 3 * math.pi * g * r          # the pull-off force: the force's natural scale
+            assert abs(jkr_force_s(a, s, E, r, g) - jkr_force(a, E, r, g)) <= 1e-13 * scale
 
 
 def test_jkr_reduces_to_hertz_without_adhesion():

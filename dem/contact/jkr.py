@@ -75,13 +75,14 @@ def jkr_pull_off_force(r_star, gamma):
 @njit(cache=True)
 def jkr_force_s(a, s, e_star, r_star, gamma):
     """:func:`jkr_force` with s = sqrt(a) given (as :func:`jkr_root` returns it; sqrt(s*s)
-    is s exactly in IEEE arithmetic, so the value is the same to the bit)."""
+    is s exactly in IEEE arithmetic, so the value is the same up to how the compiler fuses the
+    products into multiply-adds)."""
     return 4.0 * e_star * a * a * a / (3.0 * r_star) - 4.0 * math.sqrt(math.pi * gamma * e_star) * a * s
 
 
 @njit(cache=True)
 def jkr_root(delta, e_star, r_star, gamma, a_guess):
-    """(a, sqrt a): :func:`jkr_contact_radius` for the force kernel, the same iterates to the bit.
+    """(a, sqrt a) on the stable branch (:func:`jkr_contact_radius` returns its a).
 
     A warm start below 4 a_m is below max(a0, 4 a_m), so the usual case skips the square root
     of the cold start a0 (about 12 % of a call, measured in isolation)."""
