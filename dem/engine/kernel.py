@@ -319,13 +319,12 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step):
     """All contact forces and torques at the current positions.
 
-    Chunk t adds its share into fbuf[t], tbuf[t] (zero on entry except where the
-    caller left sums: see below) and wbuf[t], and flags in dirty[t] the blocks it
-    wrote beyond its own rows; the caller sums them in thread order and zeroes
-    every row it read (see :func:`dem.engine.integrator.finish_and_start`), so
-    the buffers are all zero again at the next call.  ``cand_k`` / ``cand_i``
+    Chunk t adds its share into fbuf[t], tbuf[t] (zero on entry) and wbuf[t], and
+    flags in dirty[t] the blocks it wrote beyond its own rows; the caller sums
+    them in thread order and zeroes every row it read (see
+    :func:`dem.engine.integrator.finish_and_start`), so the buffers are all zero
+    again at the next call.  ``cand_k`` / ``cand_i``
     are int32 scratch arrays with at least one slot per list entry."""
-    n = pos.shape[0]
     nthreads = chunks.shape[0] - 1
     nwall = wall_kind.shape[0]
     for t in prange(nthreads):
