@@ -48,11 +48,13 @@ def read_state(path) -> dict:
     return out
 
 
-def settle_simulation(state: dict, threads: int | None = None):
+def settle_simulation(state: dict, threads: int | None = None, surface_energy: float = 0.0):
+    """The anchor deck's settle problem; ``surface_energy`` [J/m2] > 0 adds JKR cohesion to
+    both pairs (for profiling the cohesive contact path; the anchor deck itself has none)."""
     from .engine.simulation import Simulation
     table = InteractionTable([PARTICLE, WALL])
-    table.set("particle", "particle", Interaction(0.62, 0.0349, 0.5448))
-    table.set("particle", "wall", Interaction(0.25, 0.0233, 0.16))
+    table.set("particle", "particle", Interaction(0.62, 0.0349, 0.5448, surface_energy=surface_energy))
+    table.set("particle", "wall", Interaction(0.25, 0.0233, 0.16, surface_energy=surface_energy))
     sim = Simulation(table, gravity=(0, 0, -9.81), dt=1e-6, skin=3e-4, threads=threads)
     L = state["box"]
     sim.add_walls(Box((0, 0, 0), (L, L, 1.0), open_top=True, material="wall"))
@@ -113,11 +115,14 @@ def default_compare_steps(state) -> int:
     return DEFAULT_COMPARE_STEPS.get(Path(state).name, 5000)
 
 
-def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeats: int = 1) -> list[dict]:
+def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeats: int = 1,
+            progress=None) -> list[dict]:
     """Dibble and LIGGGHTS side by side, one row per (state, threads).
 
     The two engines alternate, ``repeats`` times each; a row reports the median
-    of each engine's repeats and keeps every measurement."""
+    of each engine's repeats and keeps every measurement.  ``progress(line)``, if
+    given, receives one line per finished pair of runs (the command prints them
+    on stderr, so a long comparison shows where it is and what it measured)."""
     if repeats < 1:
         raise ValueError(f"repeats = {repeats} must be >= 1")
     rows = []
@@ -125,9 +130,13 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
         steps = steps_for(state)
         for t in threads_list:
             ours, theirs = [], []
-            for _ in range(repeats):
+            for i in range(repeats):
                 ours.append(run_bench(state, steps, threads=t))
                 theirs.append(run_liggghts(state, steps, threads=t))
+                if progress is not None:
+                    progress(f"{Path(state).name}, {t} thread(s), run {i + 1}/{repeats}: Dibble "
+                             f"{ours[-1]['particle_steps_per_s'] / 1e6:.2f}, LIGGGHTS "
+                             f"{theirs[-1]['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s")
             o = [r["particle_steps_per_s"] for r in ours]
             g = [r["particle_steps_per_s"] for r in theirs]
             rows.append({"state": Path(state).name, "threads": t, "steps": steps, "repeats": repeats,

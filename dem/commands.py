@@ -74,11 +74,17 @@ def _verify(args):
 def _bench(args):
     from . import bench
     if args.compare_liggghts:
-        anchors = Path(__file__).resolve().parents[2] / "shared" / "anchors"
-        states = args.states or [str(Path("../shared/anchors") / f) for f in
+        anchors = Path("../shared/anchors")            # beside the checkout, as the README says
+        if not anchors.is_dir():                       # else beside the installed package's checkout
+            anchors = Path(__file__).resolve().parents[2] / "shared" / "anchors"
+        states = args.states or [str(anchors / f) for f in
                                  ("bed100ms_10000.txt", "bed100ms_40000.txt", "init_10000.txt", "init_40000.txt")]
+        missing = [s for s in states if not Path(s).is_file()]
+        if missing:
+            raise FileNotFoundError(f"--states: no such state file {missing[0]} (give the anchor states' paths)")
         steps_for = (lambda s: args.steps) if args.steps else bench.default_compare_steps
-        rows = bench.compare(states, steps_for, repeats=args.repeats)
+        rows = bench.compare(states, steps_for, repeats=args.repeats,
+                             progress=lambda line: print(line, file=sys.stderr, flush=True))
         print(bench.dumps(rows) if args.json else bench.markdown_table(rows))
         return 0
     if not args.state:

@@ -15,24 +15,10 @@ import numpy as np
 
 import dem.bench as B
 from dem.engine.kernel import compute_forces
-from dem.engine.simulation import Simulation
-from dem.geometry.walls import Box
-from dem.materials import Interaction, InteractionTable
-
-
-def build(state, gamma):
-    table = InteractionTable([B.PARTICLE, B.WALL])
-    table.set("particle", "particle", Interaction(0.62, 0.0349, 0.5448, surface_energy=gamma))
-    table.set("particle", "wall", Interaction(0.25, 0.0233, 0.16, surface_energy=gamma))
-    sim = Simulation(table, gravity=(0, 0, -9.81), dt=1e-6, skin=3e-4, threads=1)
-    L = state["box"]
-    sim.add_walls(Box((0, 0, 0), (L, L, 1.0), open_top=True, material="wall"))
-    sim.add_spheres(state["pos"], state["radius"], "particle", state.get("vel"), state.get("omega"))
-    return sim
 
 
 def main(gamma=0.0, repeats=60, state_path="../shared/anchors/bed100ms_10000.txt"):
-    sim = build(B.read_state(state_path), gamma)
+    sim = B.settle_simulation(B.read_state(state_path), threads=1, surface_energy=gamma)
     sim.run(steps=2000)
     (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
      wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,

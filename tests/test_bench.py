@@ -19,7 +19,10 @@ def test_compare_reports_medians_of_alternating_runs(monkeypatch):
 
     monkeypatch.setattr(bench, "run_bench", fake_ours)
     monkeypatch.setattr(bench, "run_liggghts", fake_theirs)
-    rows = bench.compare(["x/bed100ms_40000.txt"], threads_list=(2,), repeats=3)
+    lines = []
+    rows = bench.compare(["x/bed100ms_40000.txt"], threads_list=(2,), repeats=3, progress=lines.append)
+    assert lines[1] == "bed100ms_40000.txt, 2 thread(s), run 2/3: Dibble 9.00, LIGGGHTS 4.00 M particle-steps/s"
+    assert len(lines) == 3
     assert [c[0] for c in calls] == ["dibble", "liggghts"] * 3
     assert all(c[1] == 5000 and c[2] == 2 for c in calls)
     (row,) = rows
@@ -37,3 +40,10 @@ def test_compare_rejects_zero_repeats():
 def test_default_steps_per_anchor():
     assert bench.default_compare_steps("../shared/anchors/bed100ms_10000.txt") == 20000
     assert bench.default_compare_steps("init_40000.txt") == 5000
+
+
+def test_compare_command_names_a_missing_state(tmp_path, capsys):
+    from service.cli import main
+    assert main(["bench", "--compare-liggghts", "--states", str(tmp_path / "nope.txt")]) == 2
+    err = capsys.readouterr().err
+    assert "--states" in err and "nope.txt" in err
