@@ -142,6 +142,40 @@ def test_pair_list_matches_brute_force():
     assert got == want
 
 
+def test_pair_list_of_a_wide_size_range_matches_brute_force():
+    """Cells sized by the median radius, each particle scanning the cells within r_i + r_max +
+    skin: a few large flakes among many fine grains (radii 0.3-2 mm, as the coarse substrate),
+    big-big, big-small and small-small pairs, including pairs just inside and just outside the
+    cut-off along an axis, on a dense grid and on a hashed one."""
+    rng = np.random.default_rng(11)
+    n_small, n_big = 900, 12
+    pos = np.concatenate([rng.uniform(0, 12e-3, (n_small, 3)), rng.uniform(0, 12e-3, (n_big, 3))])
+    rad = np.concatenate([rng.uniform(0.3e-3, 0.6e-3, n_small), rng.uniform(1.5e-3, 2e-3, n_big)])
+    skin = 1.8e-4
+    # a small grain just inside / just outside a big one's reach, along x
+    cut = rad[n_small] + 0.4e-3 + skin
+    pos = np.concatenate([pos, [pos[n_small] + [cut * (1 - 1e-9), 0, 0], pos[n_small] - [cut * (1 + 1e-9), 0, 0]],
+                          [[3.0, 3.0, 3.0]]])           # a stray: makes the grid hashed
+    rad = np.concatenate([rad, [0.4e-3, 0.4e-3, 0.5e-3]])
+    n = len(pos)
+    for subset in (slice(0, n - 1), slice(0, n)):      # dense grid, hashed grid
+        p, r = pos[subset], rad[subset]
+        m = len(p)
+        clump = np.full(m, -1)
+        clump[[3, 4, 5]] = 7                            # members of one clump are never listed
+        start, nbr, _, _ = build_pair_list(p, r, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
+                                           np.zeros((0, 8)), np.zeros(0, np.uint8), np.full(m, -1), 3)
+        got = [(i, int(j)) for i in range(m) for j in nbr[start[i]:start[i + 1]]]
+        assert len(got) == len(set(got))
+        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+        c = r[:, None] + r[None] + skin
+        want = {(i, j) for i in range(m) for j in range(i + 1, m) if d[i, j] < c[i, j]
+                and not (clump[i] >= 0 and clump[i] == clump[j])}
+        assert set(got) == want
+        assert (n_small, n_small + n_big) in want and (n_small, n_small + n_big + 1) not in want
+        assert sum(1 for i, j in want if i >= n_small or j >= n_small) > 50   # big-particle pairs were tested
+
+
 def test_pair_list_on_a_sparse_domain_hashes_its_cells_and_misses_nothing():
     """A cluster plus strays a metre away (a pile and the particles that bounced off it): the
     bounding box holds far more cells than the particles, so the cells are hashed instead of

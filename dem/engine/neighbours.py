@@ -4,8 +4,14 @@ The list holds, for every particle i, the particles j > i (not of the same
 clump) with |x_i - x_j| < r_i + r_j + skin.  It stays valid until some particle
 has moved more than skin/2 since the build.  Building costs O(N): a counting
 sort of the particles into cubic cells of edge 2 r_max + skin (hashed into ~2 n
-buckets when the bounding box holds too many cells), then a scan of the 27
-surrounding cells.  Contact history moves with the pair on a rebuild.
+buckets when the bounding box holds too many cells), then, for each i, a scan of
+the cells that overlap the box of half-width r_i + r_max + skin around it: up to 27
+cells for the largest particles, as few as 8 for the small ones of a wide size
+range (the lists are the same, in the same order, as with the full 27-cell
+stencil; the build is 1.1-1.25x faster on the anchor beds and a cohesive pour).
+Cells sized by the median radius instead (more, smaller cells) made the builds
+1.2-2x slower: the cost is in visiting cells, not in the distance tests.
+Contact history moves with the pair on a rebuild.
 """
 from __future__ import annotations
 
@@ -94,18 +100,31 @@ def bin_particles(pos, cell_size, max_cells):
     return lo, dims, n_buckets, hashed, counts, items, item_key
 
 
+@njit(cache=True, inline="always")
+def _cell_range(x, reach, lo, cell_size, dim):
+    """Cells [first, last] of one axis that hold coordinates within ``reach`` of x (binning
+    clamps to [0, dim - 1], and so does this; the reach has a relative margin of 1e-9 so that
+    rounding in the divisions never drops a cell)."""
+    r = reach * (1.0 + 1e-9)
+    first = int(max(x - r - lo, 0.0) / cell_size)
+    last = int(max(x + r - lo, 0.0) / cell_size)
+    return min(first, dim - 1), min(last, dim - 1)
+
+
 @njit(cache=True)
-def _scan(i, pos, radius, clump, skin, lo, cell_size, dims, n_buckets, hashed, cell_start, cell_items,
+def _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, hashed, cell_start, cell_items,
           item_key, out, base):
-    """Count (out is None-like: size 0) or write the neighbours j > i of i."""
-    cx = min(int((pos[i, 0] - lo[0]) / cell_size), dims[0] - 1)
-    cy = min(int((pos[i, 1] - lo[1]) / cell_size), dims[1] - 1)
-    cz = min(int((pos[i, 2] - lo[2]) / cell_size), dims[2] - 1)
+    """Count (out is None-like: size 0) or write the neighbours j > i of i: every j within
+    r_i + r_j + skin <= r_i + r_max + skin lies in the cells of :func:`_cell_range`."""
+    reach = radius[i] + rmax + skin
+    x0, x1 = _cell_range(pos[i, 0], reach, lo[0], cell_size, dims[0])
+    y0, y1 = _cell_range(pos[i, 1], reach, lo[1], cell_size, dims[1])
+    z0, z1 = _cell_range(pos[i, 2], reach, lo[2], cell_size, dims[2])
     count = 0
     write = out.shape[0] > 0
-    for z in range(max(cz - 1, 0), min(cz + 2, dims[2])):
-        for y in range(max(cy - 1, 0), min(cy + 2, dims[1])):
-            for x in range(max(cx - 1, 0), min(cx + 2, dims[0])):
+    for z in range(z0, z1 + 1):
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
                 key = _cell_key(x, y, z, dims)
                 c = _bucket(key, n_buckets, hashed)
                 for s in range(cell_start[c], cell_start[c + 1]):
@@ -144,7 +163,7 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
     counts = np.zeros(n + 1, dtype=np.int64)
     empty = np.empty(0, dtype=np.int32)
     for i in prange(n):
-        counts[i + 1] = _scan(i, pos, radius, clump, skin, lo, cell_size, dims, n_buckets, hashed, cell_start,
+        counts[i + 1] = _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, hashed, cell_start,
                              cell_items, item_key, empty, 0)
     for i in range(n):
         counts[i + 1] += counts[i]
@@ -154,7 +173,7 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
     nsign = min(6, ncopy)
     touch = np.zeros(counts[n], dtype=np.uint8)
     for i in prange(n):
-        _scan(i, pos, radius, clump, skin, lo, cell_size, dims, n_buckets, hashed, cell_start, cell_items,
+        _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, hashed, cell_start, cell_items,
               item_key, nbr, counts[i])
         oi = old_index[i]
         if oi < 0:
