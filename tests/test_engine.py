@@ -126,6 +126,20 @@ def test_epsd_cap():
 
 
 # ------------------------------------------------------------ neighbours
+def listed_and_true_pairs(pos, rad, clump, skin):
+    """(pairs in the half list as built, in list order; pairs within r_i + r_j + skin by brute
+    force, members of one clump excluded)."""
+    n = len(pos)
+    start, nbr, _, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
+                                       np.zeros((0, 8)), np.zeros(0, np.uint8), np.full(n, -1), 3)
+    got = [(i, int(j)) for i in range(n) for j in nbr[start[i]:start[i + 1]]]
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+    cut = rad[:, None] + rad[None] + skin
+    want = {(i, j) for i in range(n) for j in range(i + 1, n) if d[i, j] < cut[i, j]
+            and not (clump[i] >= 0 and clump[i] == clump[j])}
+    return got, want
+
+
 def test_pair_list_matches_brute_force():
     rng = np.random.default_rng(3)
     pos = rng.uniform(0, 5e-3, (400, 3))
@@ -160,17 +174,10 @@ def test_pair_list_of_a_wide_size_range_matches_brute_force():
     n = len(pos)
     for subset in (slice(0, n - 1), slice(0, n)):      # dense grid, hashed grid
         p, r = pos[subset], rad[subset]
-        m = len(p)
-        clump = np.full(m, -1)
+        clump = np.full(len(p), -1)
         clump[[3, 4, 5]] = 7                            # members of one clump are never listed
-        start, nbr, _, _ = build_pair_list(p, r, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
-                                           np.zeros((0, 8)), np.zeros(0, np.uint8), np.full(m, -1), 3)
-        got = [(i, int(j)) for i in range(m) for j in nbr[start[i]:start[i + 1]]]
+        got, want = listed_and_true_pairs(p, r, clump, skin)
         assert len(got) == len(set(got))
-        d = np.linalg.norm(p[:, None] - p[None], axis=-1)
-        c = r[:, None] + r[None] + skin
-        want = {(i, j) for i in range(m) for j in range(i + 1, m) if d[i, j] < c[i, j]
-                and not (clump[i] >= 0 and clump[i] == clump[j])}
         assert set(got) == want
         assert (n_small, n_small + n_big) in want and (n_small, n_small + n_big + 1) not in want
         assert sum(1 for i, j in want if i >= n_small or j >= n_small) > 50   # big-particle pairs were tested
@@ -192,13 +199,8 @@ def test_pair_list_on_a_sparse_domain_hashes_its_cells_and_misses_nothing():
     lo, dims, n_buckets, hashed, start_b, items, item_key = bin_particles(pos, cell, 4 * n + 64)
     assert hashed and n_buckets >= 2 * n and n_buckets & (n_buckets - 1) == 0
     assert np.unique(item_key, return_counts=True)[1].max() < 60   # cells of the requested size
-    start, nbr, _, _ = build_pair_list(pos, rad, clump, skin, np.zeros(1, np.int64), np.zeros(0, np.int64),
-                                       np.zeros((0, 8)), np.zeros(0, np.uint8), np.full(n, -1), 3)
-    got = [(i, int(j)) for i in range(n) for j in nbr[start[i]:start[i + 1]]]
+    got, want = listed_and_true_pairs(pos, rad, clump, skin)
     assert len(got) == len(set(got))
-    d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
-    cut = rad[:, None] + rad[None] + skin
-    want = {(i, j) for i in range(n) for j in range(i + 1, n) if d[i, j] < cut[i, j]}
     assert set(got) == want and (n - 2, n - 1) in want
 
 
