@@ -105,10 +105,11 @@ def test_aor_pile_comes_to_rest_with_two_flanks(aor_run):
     # test leaves out by design) keeps under 1 % of the pour's peak kinetic energy
     from dem.experiments.angle_of_repose import _pile_mask
     from dem.io import read_snapshot
+    from dem.materials import SUBSTRATE
     _, _, snap = read_snapshot(out, -1)
     geom = json.loads(read_group(out, "geometry")["json"])
     pile = _pile_mask(snap["position"], geom)
-    mass = 632.0 * 4.0 / 3.0 * math.pi * snap["radius"] ** 3
+    mass = SUBSTRATE.density * 4.0 / 3.0 * math.pi * snap["radius"] ** 3
     ke_pile = 0.5 * np.sum(mass[pile] * np.sum(snap["velocity"][pile] ** 2, axis=1))
     e = read_series(out, "energy")
     assert pile.sum() > 0.5 * len(pile)
