@@ -131,6 +131,58 @@ def test_resume_after_crashing_runs_recomputes_nothing(tmp_path):
         assert "error" not in retried.attrs
 
 
+
+class SetupResponse(CountingResponse):
+    """A counting response that says what experiment it runs (as AorResponse.setup does)."""
+
+    def __init__(self, size_scale, fail_after=None):
+        super().__init__(fail_after)
+        self.size_scale = size_scale
+
+    def setup(self):
+        return {"experiment": "synthetic", "aor_preset": {"size_scale": self.size_scale, "n_particles": 10}}
+
+
+def test_resuming_with_a_changed_preset_is_refused_and_names_the_field(tmp_path):
+    path = tmp_path / "campaign.h5"
+    with pytest.raises(CampaignRunError):
+        Campaign(path, small_config(), SetupResponse(2.0, fail_after=4), InProcessExecutor()).run()
+    with h5py.File(path, "r") as h5:
+        assert json.loads(h5.attrs["response_setup"])["aor_preset"]["size_scale"] == 2.0
+    changed = SetupResponse(1.5)
+    with pytest.raises(ValueError, match=r"aor_preset\.size_scale = 2\.0.*now runs aor_preset\.size_scale = 1\.5"):
+        Campaign(path, None, changed, InProcessExecutor(), resume=True)
+    assert changed.calls == []
+    same = SetupResponse(2.0)                 # the same setup resumes
+    final = Campaign(path, None, same, InProcessExecutor(), resume=True).run()
+    assert len(same.calls) == final["n_runs"] - 4
+
+
+def test_a_file_without_a_recorded_setup_records_the_present_one_with_a_warning(tmp_path):
+    path = tmp_path / "campaign.h5"
+    with pytest.raises(CampaignRunError):
+        Campaign(path, small_config(), CountingResponse(fail_after=2), InProcessExecutor()).run()
+    with h5py.File(path, "r") as h5:
+        assert "response_setup" not in h5.attrs   # the response says nothing about its setup
+    with pytest.warns(UserWarning, match="does not record its response's setup"):
+        Campaign(path, None, SetupResponse(1.5), InProcessExecutor(), resume=True)
+    with h5py.File(path, "r") as h5:
+        assert json.loads(h5.attrs["response_setup"])["aor_preset"]["size_scale"] == 1.5
+    with pytest.raises(ValueError, match="size_scale"):
+        Campaign(path, None, SetupResponse(2.0), InProcessExecutor(), resume=True)
+
+
+def test_the_repose_response_records_its_preset():
+    from dem.calibration.responses import AorResponse
+    from dem.experiments.fidelity import get_fidelity
+
+    for name in ("quick", "standard"):
+        setup = AorResponse(fidelity=name).setup()
+        preset = get_fidelity(name).aor
+        assert setup["fidelity"] == name and setup["aor_preset"]["size_scale"] == preset.size_scale
+        assert setup["aor_preset"]["n_particles"] == preset.n_particles
+    assert AorResponse(fidelity="quick").setup() != AorResponse(fidelity="standard").setup()
+
 KILL_SCRIPT = textwrap.dedent("""
     import os, signal, sys
     from dem.calibration.campaign import Campaign, InProcessExecutor, SyntheticResponse, \\

@@ -31,6 +31,7 @@ import math
 import os
 import shutil
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
@@ -397,6 +398,15 @@ class CampaignStore:
                 fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
 
 
+def _first_difference(old, new, prefix=""):
+    """(dotted key, old value, new value) of the first entry where two JSON trees differ."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key in sorted(set(old) | set(new)):
+            if old.get(key) != new.get(key):
+                return _first_difference(old.get(key), new.get(key), f"{prefix}{key}.")
+    return prefix.rstrip(".") or "setup", old, new
+
+
 def _json_attr(group, name, default=None):
     if name not in group.attrs:
         return default
@@ -467,11 +477,13 @@ class Campaign:
                 if h5.attrs.get("format") != FORMAT_NAME:
                     raise ValueError(f"{self.store.path} is not a Dibble calibration campaign file")
                 stored = CampaignConfig.from_json(h5.attrs["config"])
+                stored_setup = _json_attr(h5, "response_setup")
             if config is not None and config.to_json() != stored.to_json():
                 raise ValueError(
                     f"campaign {self.store.path} was started with a different configuration; "
                     "resume it without changing settings")
             self.config = stored
+            self._check_response_setup(stored_setup)
         else:
             if config is None:
                 raise ValueError("a new campaign needs a configuration")
@@ -479,14 +491,43 @@ class Campaign:
             self.config = config
         self.space = self.config.space
 
+    def _response_setup(self):
+        """What the response runs (e.g. the repose preset's geometry and particle counts), or
+        None where the response does not say (``setup()``)."""
+        setup = getattr(self.response, "setup", None)
+        return json.loads(dumps(setup())) if callable(setup) else None
+
+    def _check_response_setup(self, stored) -> None:
+        """A resumed campaign's response must run what its finished runs ran: a preset changed
+        since (e.g. a new ``standard``) would mix two experiments in one design."""
+        current = self._response_setup()
+        if current is None:
+            return
+        if stored is None:
+            # a file from before the setup was recorded: record it now, and say so
+            warnings.warn(f"campaign {self.store.path} does not record its response's setup; "
+                          "recording the present one, which its finished runs are assumed to share")
+            with self.store.write() as h5:
+                h5.attrs["response_setup"] = dumps(current)
+            return
+        if stored != current:
+            changed = _first_difference(stored, current)
+            raise ValueError(
+                f"campaign {self.store.path} was run with {changed[0]} = {changed[1]!r}, but the "
+                f"response now runs {changed[0]} = {changed[2]!r} (the preset has changed since); "
+                "its finished runs cannot be mixed with new ones: start a new campaign")
+
     # -- file helpers
     def _init_file(self) -> None:
         if self.store.exists():
             return
+        setup = self._response_setup()
         with self.store.write() as h5:
             h5.attrs["format"] = FORMAT_NAME
             h5.attrs["format_version"] = FORMAT_VERSION
             h5.attrs["config"] = self.config.to_json()
+            if setup is not None:
+                h5.attrs["response_setup"] = dumps(setup)
             h5.attrs["created_utc"] = _now()
             h5.attrs["status"] = "running"
             h5.attrs["wall_time_s"] = 0.0

@@ -84,6 +84,15 @@ class AorResponse:
     def __setstate__(self, state: dict) -> None:
         self.__dict__.update(state)
 
+    def setup(self) -> dict:
+        """The experiment every run of a campaign must share: the fidelity's repose preset
+        (particles, coarse-graining, geometry, pour) and its cohesion scaling rule."""
+        from dem.experiments.fidelity import get_fidelity
+
+        fid = get_fidelity(self.fidelity)
+        return {"experiment": "angle_of_repose", "fidelity": fid.name,
+                "aor_preset": dict(fid.to_dict()["aor"]), "cohesion_scaling": fid.cohesion_scaling}
+
     @staticmethod
     def parameters(factors: Mapping[str, float]) -> dict:
         """The parameter dict handed to the DEM: ``{"factors": {name: value}}``."""
