@@ -511,6 +511,36 @@ def test_factory_count_rate_over_time():
     assert sim.n == 200
 
 
+
+@pytest.mark.skipif(__import__("numba").config.NUMBA_NUM_THREADS < 2, reason="needs 2 Numba threads")
+def test_a_filling_domain_moves_to_more_os_threads_without_changing_a_bit(monkeypatch):
+    """The OS threads follow the particle count during one run(): a pour that starts empty
+    gets its second thread once it holds 2 x MIN_PARTICLES_PER_THREAD particles; the two
+    fixed work chunks, and so every result, stay the same."""
+    import numba
+
+    import dem.engine.simulation as simulation
+
+    def pour(min_per_thread):
+        monkeypatch.setattr(simulation, "MIN_PARTICLES_PER_THREAD", min_per_thread)
+        sim = Simulation(table(), threads=2)
+        sim.add_walls(Box((0, 0, 0), (0.02, 0.02, 0.05)))
+        sim.add_factory(Factory([Template("a", "substrate", diameter=0.8e-3)],
+                                BoxRegion((0, 0, 0.02), (0.02, 0.02, 0.05)), total=200, by="count",
+                                rate_per_s=10000, interval_s=0.005, seed=1))
+        used = []
+        sim.run(duration=0.03, output_every=200, on_output=lambda s: used.append((s.n, numba.get_num_threads())))
+        return sim, used
+
+    numba.set_num_threads(2)
+    grown, used = pour(40)
+    assert any(n < 80 and t == 1 for n, t in used)      # few particles: one OS thread
+    assert used[-1] == (200, 2)                         # full: both
+    single, used1 = pour(10 ** 9)                       # always one OS thread
+    assert {t for _, t in used1} == {1}
+    assert np.array_equal(grown.a["pos"], single.a["pos"]) and np.array_equal(grown.a["vel"], single.a["vel"])
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+
 def test_paced_factory_never_runs_ahead_of_its_leader():
     # the leader inserts 20 spheres in 2 per batch; the follower could insert all 200 in its first
     # batch, but stays within pace_slack of the leader's fraction until the leader is done

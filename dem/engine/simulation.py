@@ -690,7 +690,6 @@ class Simulation:
             steps = int(round(duration / self.dt))
         if steps < 0:
             raise ValueError(f"steps = {steps} must be >= 0")
-        numba.set_num_threads(self._os_threads())
         done = 0
         while done < steps:
             if not self._drifted:
@@ -698,6 +697,11 @@ class Simulation:
                     f.insert_due(self)
             if not self._lists_valid:
                 self._rebuild()
+            # re-judged as factories fill the domain: a pour that starts empty must not stay on
+            # one OS thread for the whole run (the chunks, and so the results, do not change)
+            os_threads = self._os_threads()
+            if os_threads != numba.get_num_threads():
+                numba.set_num_threads(os_threads)
             if not self._forces_valid:
                 self._initial_forces()
             target = steps - done
