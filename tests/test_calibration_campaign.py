@@ -149,6 +149,7 @@ def test_resuming_with_a_changed_preset_is_refused_and_names_the_field(tmp_path)
         Campaign(path, small_config(), SetupResponse(2.0, fail_after=4), InProcessExecutor()).run()
     with h5py.File(path, "r") as h5:
         assert json.loads(h5.attrs["response_setup"])["aor_preset"]["size_scale"] == 2.0
+    assert load_summary(path)["response_setup"] == SetupResponse(2.0).setup()   # what `dibble report` shows
     changed = SetupResponse(1.5)
     with pytest.raises(ValueError, match=r"aor_preset\.size_scale = 2\.0.*now runs aor_preset\.size_scale = 1\.5"):
         Campaign(path, None, changed, InProcessExecutor(), resume=True)

@@ -920,6 +920,7 @@ def load_summary(path) -> dict:
         if h5.attrs.get("format") != FORMAT_NAME:
             raise ValueError(f"{path} is not a Dibble calibration campaign file")
         summary = {"config": json.loads(h5.attrs["config"]),
+                   "response_setup": _json_attr(h5, "response_setup"),
                    "status": str(h5.attrs.get("status", "")),
                    "wall_time_s": float(h5.attrs.get("wall_time_s", 0.0)),
                    "created_utc": str(h5.attrs.get("created_utc", "")) or None,

@@ -399,6 +399,7 @@ def cmd_report(args) -> int:
                        "runs_total": s.get("runs_total"), "runs_failed": s.get("runs_failed")}
                    for n, s in stages.items()},
         "final": summary["final"], "plots": [str(p) for p in written],
+        "response_setup": summary.get("response_setup"),
     }
     pb = stages.get("pb", {}).get("outputs")
     if pb:
@@ -422,6 +423,12 @@ def cmd_report(args) -> int:
           f"{summary['runs_total']} runs done, wall time {summary['wall_time_s']:.1f} s"
           + (" (of the sessions that have ended; started " + str(summary.get("created_utc")) + ", last run "
              "finished " + str(summary.get("last_run_finished_utc")) + ")" if summary["status"] == "running" else ""))
+    setup = brief["response_setup"]
+    if setup and isinstance(setup.get("aor_preset"), dict):
+        a = setup["aor_preset"]
+        print(f"  repose test ({setup.get('fidelity')}): {a.get('n_particles')} particles coarse-grained "
+              f"{a.get('size_scale')}x, outlet radius {1e3 * float(a.get('outlet_radius_m', 0)):g} mm, "
+              f"generated over {a.get('generation_s')} s")
     for name, s in brief["stages"].items():
         runs = f"{s['runs_done']}/{s['runs_total']} runs" if s["runs_total"] is not None else "model"
         failed = f", {s['runs_failed']} failed" if s.get("runs_failed") else ""

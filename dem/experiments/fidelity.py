@@ -104,15 +104,19 @@ PRESETS: dict[str, Fidelity] = {
     ),
     "standard": Fidelity(
         name="standard",
-        aor=AorPreset(size_scale=2.0, n_particles=3000, drop_height_m=0.150, outlet_radius_m=2 * PAPER_OUTLET_RADIUS_M,
+        # s = 1.5, not 2: the repose angle at s = 2 (23 +- 5 deg over three seeds) is not converged,
+        # s = 1.5 and s = 1.25 agree (51 and 54 deg); docs/convergence.md.  7111 particles keep
+        # the pile volume of 3000 at s = 2.
+        aor=AorPreset(size_scale=1.5, n_particles=7111, drop_height_m=0.150, outlet_radius_m=1.5 * PAPER_OUTLET_RADIUS_M,
                       funnel_height_m=60e-3, funnel_half_angle_deg=30.0, generation_s=0.3,
                       rest_speed_m_s=0.01, max_sim_s=2.5, pixel_size_m=0.25e-3),
         press=PressPreset(size_scale=2.5, **_PAPER_CELL, fill_fraction=0.85, head_radius_m=20e-3,
                           head_gap_m=1.5e-3, press_speedup=20.0, max_depth_mm=16.0,
                           rest_speed_m_s=0.01, settle_max_s=0.6, rest_max_s=0.05),
-        cost="a few minutes per repose test and per pressing run on 1-2 cores (docs/convergence.md)",
-        changes=("repose: 3000 particles coarse-grained 2x (a pile ~1/3 of the paper's volume), "
-                 "outlet radius 20 mm (10 mm x 2), "
+        cost=("repose test ~11 min on 2 threads (~14 min on one); settled bed ~7 min once, then a few "
+              "minutes per pressing run (docs/convergence.md)"),
+        changes=("repose: 7111 particles coarse-grained 1.5x (a pile ~1/3 of the paper's volume), "
+                 "outlet radius 15 mm (10 mm x 1.5), "
                  "the paper's 150 mm drop, generated over 0.3 s instead of 2.5 s; pressing: the "
                  "paper-sized 47/23 x 45 mm cell, particles coarse-grained 2.5x, head 20x faster"),
     ),
