@@ -204,6 +204,34 @@ def test_pair_list_on_a_sparse_domain_hashes_its_cells_and_misses_nothing():
     assert set(got) == want and (n - 2, n - 1) in want
 
 
+def test_pair_list_is_the_same_whether_or_not_its_scratch_overflows():
+    """The one-pass build sizes each block's scratch from the old list.  A dense packing built
+    with no old list overflows (about 3 neighbours a particle in the half list, room for 2); built again with its
+    own list as the old one it does not.  Both lists, of a dense block next to sparse ones,
+    must come out identical, in the same order, and equal to brute force."""
+    from dem.engine.neighbours import LIST_BLOCK, _block_capacity
+    rng = np.random.default_rng(8)
+    g = np.stack(np.meshgrid(*[np.arange(12)] * 3, indexing="ij"), -1).reshape(-1, 3) * 0.5e-3
+    pos = np.concatenate([g + rng.uniform(-2e-5, 2e-5, g.shape), rng.uniform(0.02, 0.03, (300, 3))])
+    n = len(pos)
+    rad = np.full(n, 0.26e-3)
+    clump = np.full(n, -1)
+    skin = 0.1e-3
+    none = (np.zeros(1, np.int64), np.zeros(0, np.int32), np.zeros((0, 3)), np.zeros(0, np.uint8))
+    s1, nbr1, _, _ = build_pair_list(pos, rad, clump, skin, *none, np.full(n, -1), 3)
+    cap = _block_capacity(n, LIST_BLOCK, *none[:2], np.full(n, -1))
+    edges = np.minimum(np.arange(len(cap)) * LIST_BLOCK, n)
+    assert (np.diff(s1[edges]) > np.diff(cap)).any()              # this build overflowed
+    s2, nbr2, hist2, _ = build_pair_list(pos, rad, clump, skin, s1, nbr1, np.zeros((nbr1.size, 3)),
+                                         np.zeros(nbr1.size, np.uint8), np.arange(n), 3)
+    cap = _block_capacity(n, LIST_BLOCK, s1, nbr1, np.arange(n))
+    assert (np.diff(s2[edges]) <= np.diff(cap)).all()             # this one did not
+    assert np.array_equal(s1, s2) and np.array_equal(nbr1, nbr2)
+    got, want = listed_and_true_pairs(pos, rad, clump, skin)
+    assert got == [(i, int(j)) for i in range(n) for j in nbr2[s2[i]:s2[i + 1]]]
+    assert set(got) == want and len(want) > 2.5 * 12 ** 3
+
+
 # ------------------------------------------------------------ dynamics
 def drop_sim(threads=1, n=120, seed=0, **kw):
     sim = Simulation(table(**kw), threads=threads)

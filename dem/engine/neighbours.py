@@ -10,7 +10,10 @@ cells for the largest particles, as few as 8 for the small ones of a wide size
 range (the lists are the same, in the same order, as with the full 27-cell
 stencil; the build is 1.1-1.25x faster on the anchor beds and a cohesive pour).
 Cells sized by the median radius instead (more, smaller cells) made the builds
-1.2-2x slower: the cost is in visiting cells, not in the distance tests.
+1.2-2x slower: the cost is in visiting cells, not in the distance tests, so the
+cells are visited once per build (neighbours go to scratch sized from the old list,
+then into place), not once to count and once to write: 7.8 -> 3.9 ms and 10.2 -> 5.2
+ms for the 8500 spheres of a standard pour (stream; pile), identical lists.
 Contact history moves with the pair on a rebuild.
 """
 from __future__ import annotations
@@ -25,6 +28,7 @@ from .kernel import HIST, revolution_distance
 
 
 MAX_CELLS_PER_AXIS = 1 << 20
+LIST_BLOCK = 256                         # particles per block of the one-pass list build
 HASH_MULTIPLIER = -7046029254386353131   # 0x9E3779B97F4A7C15 (Fibonacci hashing) as a signed int64
 
 
@@ -113,15 +117,15 @@ def _cell_range(x, reach, lo, cell_size, dim):
 
 @njit(cache=True)
 def _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, hashed, cell_start, cell_items,
-          item_key, out, base):
-    """Count (out is None-like: size 0) or write the neighbours j > i of i: every j within
-    r_i + r_j + skin <= r_i + r_max + skin lies in the cells of :func:`_cell_range`."""
+          item_key, out, base, limit):
+    """Count the neighbours j > i of i, writing each to ``out[base + k]`` while that index is
+    below ``limit`` (``limit = base`` only counts): every j within r_i + r_j + skin <= r_i +
+    r_max + skin lies in the cells of :func:`_cell_range`."""
     reach = radius[i] + rmax + skin
     x0, x1 = _cell_range(pos[i, 0], reach, lo[0], cell_size, dims[0])
     y0, y1 = _cell_range(pos[i, 1], reach, lo[1], cell_size, dims[1])
     z0, z1 = _cell_range(pos[i, 2], reach, lo[2], cell_size, dims[2])
     count = 0
-    write = out.shape[0] > 0
     for z in range(z0, z1 + 1):
         for y in range(y0, y1 + 1):
             for x in range(x0, x1 + 1):
@@ -140,16 +144,39 @@ def _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, has
                     dz = pos[i, 2] - pos[j, 2]
                     cut = radius[i] + radius[j] + skin
                     if dx * dx + dy * dy + dz * dz < cut * cut:
-                        if write:
+                        if base + count < limit:
                             out[base + count] = j
                         count += 1
     return count
+
+
+@njit(cache=True)
+def _block_capacity(n, block, old_start, old_nbr, old_index):
+    """Offsets of each block's scratch in a one-pass build: room for its particles' old list
+    lengths (the mean for particles new to the list) x 1.25, plus 2 per particle and 16."""
+    nblk = (n + block - 1) // block
+    n_old = old_start.shape[0] - 1
+    mean_old = old_nbr.shape[0] / max(n_old, 1)
+    cap = np.zeros(nblk + 1, dtype=np.int64)
+    for b in range(nblk):
+        i0, i1 = b * block, min(n, (b + 1) * block)
+        expected = 0.0
+        for i in range(i0, i1):
+            oi = old_index[i]
+            expected += old_start[oi + 1] - old_start[oi] if oi >= 0 else mean_old
+        cap[b + 1] = cap[b] + int(1.25 * expected) + 2 * (i1 - i0) + 16
+    return cap
 
 
 @njit(parallel=True, cache=True)
 def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_touch, old_index, width):
     """New half list (start, nbr, hist, touch) with the old contact history carried over;
     ``hist`` has ``width`` columns (:func:`dem.engine.kernel.pair_history_width`).
+
+    One scan of the cells per particle: blocks of LIST_BLOCK particles write their
+    neighbours into scratch sized from the old list, then copy them into place; a block
+    whose scratch overflows (a region that filled up since) is scanned again straight into
+    the list.  The list does not depend on the blocks or the threads.
 
     ``old_index[i]`` is particle i's index in the old list (-1 if new), so the
     particles may have been reordered since.  A pair stored the other way
@@ -160,11 +187,18 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
         rmax = max(rmax, radius[i])
     cell_size = 2.0 * rmax + skin
     lo, dims, n_buckets, hashed, cell_start, cell_items, item_key = bin_particles(pos, cell_size, 4 * n + 64)
+    block = LIST_BLOCK
+    nblk = (n + block - 1) // block
+    cap = _block_capacity(n, block, old_start, old_nbr, old_index)
+    scratch = np.empty(cap[nblk], dtype=np.int32)
     counts = np.zeros(n + 1, dtype=np.int64)
-    empty = np.empty(0, dtype=np.int32)
-    for i in prange(n):
-        counts[i + 1] = _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, hashed, cell_start,
-                             cell_items, item_key, empty, 0)
+    for b in prange(nblk):
+        used = cap[b]
+        for i in range(b * block, min(n, (b + 1) * block)):
+            k = _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, hashed, cell_start,
+                      cell_items, item_key, scratch, used, cap[b + 1])
+            counts[i + 1] = k
+            used += k
     for i in range(n):
         counts[i + 1] += counts[i]
     nbr = np.empty(counts[n], dtype=np.int32)
@@ -172,27 +206,35 @@ def build_pair_list(pos, radius, clump, skin, old_start, old_nbr, old_hist, old_
     ncopy = min(width, old_hist.shape[1])
     nsign = min(6, ncopy)
     touch = np.zeros(counts[n], dtype=np.uint8)
-    for i in prange(n):
-        _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, hashed, cell_start, cell_items,
-              item_key, nbr, counts[i])
-        oi = old_index[i]
-        if oi < 0:
-            continue
-        for k in range(counts[i], counts[i + 1]):
-            oj = old_index[nbr[k]]
-            if oj < 0:
+    for b in prange(nblk):
+        i0, i1 = b * block, min(n, (b + 1) * block)
+        total = counts[i1] - counts[i0]
+        if cap[b] + total <= cap[b + 1]:
+            for k in range(total):
+                nbr[counts[i0] + k] = scratch[cap[b] + k]
+        else:
+            for i in range(i0, i1):
+                _scan(i, pos, radius, clump, skin, rmax, lo, cell_size, dims, n_buckets, hashed, cell_start,
+                      cell_items, item_key, nbr, counts[i], counts[i + 1])
+        for i in range(i0, i1):
+            oi = old_index[i]
+            if oi < 0:
                 continue
-            a = min(oi, oj)
-            b = max(oi, oj)
-            sign = 1.0 if oi < oj else -1.0
-            for ko in range(old_start[a], old_start[a + 1]):
-                if old_nbr[ko] == b:
-                    touch[k] = old_touch[ko]
-                    for c in range(ncopy):
-                        hist[k, c] = old_hist[ko, c]
-                    for c in range(nsign):          # shear and rolling springs are directed
-                        hist[k, c] *= sign
-                    break
+            for k in range(counts[i], counts[i + 1]):
+                oj = old_index[nbr[k]]
+                if oj < 0:
+                    continue
+                a = min(oi, oj)
+                b2 = max(oi, oj)
+                sign = 1.0 if oi < oj else -1.0
+                for ko in range(old_start[a], old_start[a + 1]):
+                    if old_nbr[ko] == b2:
+                        touch[k] = old_touch[ko]
+                        for c in range(ncopy):
+                            hist[k, c] = old_hist[ko, c]
+                        for c in range(nsign):          # shear and rolling springs are directed
+                            hist[k, c] *= sign
+                        break
     return counts, nbr, hist, touch
 
 
