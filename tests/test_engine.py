@@ -1,6 +1,7 @@
 """Engine unit tests: sub-models alone, neighbour lists, walls, clumps, faults,
 determinism and checkpoint/restart."""
 import math
+import os
 
 import numpy as np
 import pytest
@@ -609,3 +610,17 @@ def test_factory_mix_is_not_biased_in_a_crowded_region():
     m = sim.a["mass"]
     m_big = m[r > 0.5e-3].sum()
     assert 0.35 < m_big / m.sum() < 0.65
+
+
+def test_openmp_threads_spin_briefly_unless_the_environment_says_otherwise():
+    """Importing the core sets a short OpenMP spin (a shared machine otherwise collapses
+    multi-threaded runs, see dem/__init__.py) and leaves a user's own setting alone."""
+    import subprocess
+    import sys
+    code = "import os, dem; print(os.environ.get('GOMP_SPINCOUNT'), os.environ.get('OMP_WAIT_POLICY'))"
+    env = {k: v for k, v in os.environ.items() if k not in ("GOMP_SPINCOUNT", "OMP_WAIT_POLICY")}
+    run = lambda extra: subprocess.run([sys.executable, "-c", code], env={**env, **extra}, capture_output=True,
+                                       text=True, check=True).stdout.split()
+    assert run({}) == ["1000", "None"]
+    assert run({"GOMP_SPINCOUNT": "50"}) == ["50", "None"]
+    assert run({"OMP_WAIT_POLICY": "active"}) == ["None", "active"]
