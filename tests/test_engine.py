@@ -105,6 +105,44 @@ def test_jkr_kernel_root_and_force_are_the_reference_functions():
             assert abs(jkr_force_s(a, s, E, r, g) - jkr_force(a, E, r, g)) <= 1e-13 * scale
 
 
+def _jkr_root_with_cube_root(delta, e_star, r_star, gamma, a_guess):
+    """The root as first written: s_m = (c R* / 4)^(1/3) taken on every call."""
+    c = math.sqrt(4.0 * math.pi * gamma / e_star)
+    s_m = (0.25 * c * r_star) ** (1 / 3)
+    a_m = s_m * s_m
+    if 1.02 * a_m < a_guess < 4.0 * a_m:
+        a = a_guess
+    else:
+        a = max(math.sqrt(2.0 * r_star * abs(delta)), 4.0 * a_m)
+        if 1.02 * a_m < a_guess < a:
+            a = a_guess
+    s = math.sqrt(a)
+    for _ in range(50):
+        f = s ** 4 / r_star - c * s - delta
+        s_new = max(s - f / (4.0 * s ** 3 / r_star - c), s_m)
+        if abs(s_new - s) <= 1e-8 * s:
+            return s_new * s_new
+        s = s_new
+    return s * s
+
+
+def test_jkr_root_without_the_cube_root_finds_the_same_root():
+    """The kernel's root decides its start without taking s_m; over compressive and tensile
+    overlaps down to the break, cold starts and warm starts on both sides of the bracket
+    (1.02 a_m, 4 a_m) it returns the root of the reference that takes s_m on every call."""
+    rng = np.random.default_rng(17)
+    for _ in range(3000):
+        r, g = R * rng.uniform(0.2, 5.0), GAMMA * 10 ** rng.uniform(-3, 1.5)
+        dc = jkr_break_overlap(E, r, g)
+        delta = rng.choice([rng.uniform(dc, 0.0), rng.uniform(0.0, 2e-5), 10 ** rng.uniform(-12, -4)])
+        a_m = (math.pi * g * r * r / (4 * E)) ** (1 / 3)
+        for guess in (0.0, a_m * rng.uniform(0.5, 1.5), a_m * rng.uniform(1.02, 4.0), a_m * rng.uniform(3.9, 50.0)):
+            a, s = jkr_root(delta, E, r, g, guess)
+            assert a == pytest.approx(_jkr_root_with_cube_root(delta, E, r, g, guess), rel=1e-12)
+            assert a >= a_m * (1 - 1e-12) and s * s == a
+            assert jkr_overlap(a, E, r, g) == pytest.approx(delta, abs=1e-10 * max(abs(delta), abs(dc)))
+
+
 def test_jkr_reduces_to_hertz_without_adhesion():
     a = jkr_contact_radius(1e-6, E, R, 1e-12, 0.0)
     assert a == pytest.approx(math.sqrt(R * 1e-6), rel=1e-3)

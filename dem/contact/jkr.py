@@ -80,25 +80,45 @@ def jkr_force_s(a, s, e_star, r_star, gamma):
     return 4.0 * e_star * a * a * a / (3.0 * r_star) - 4.0 * math.sqrt(math.pi * gamma * e_star) * a * s
 
 
+#: a warm start a > 1.02 a_m, as s^3 against c R*: a_m^(3/2) = s_m^3 = c R* / 4
+WARM_LO = 1.02 ** 1.5 * 0.25
+
+
 @njit(cache=True)
 def jkr_root(delta, e_star, r_star, gamma, a_guess):
     """(a, sqrt a) on the stable branch (:func:`jkr_contact_radius` returns its a).
 
-    A warm start below 4 a_m is below max(a0, 4 a_m), so the usual case skips the square root
-    of the cold start a0 (about 12 % of a call, measured in isolation)."""
+    Start: the warm start ``a_guess`` when it lies in (1.02 a_m, 4 a_m); otherwise
+    a0 = sqrt(2 R* |delta|) or 4 a_m, whichever is larger, or the warm start if it is above
+    1.02 a_m and below that.  The bounds are compared as s^3 = a^(3/2) against c R*
+    (s_m^3 = c R* / 4), so the cube root s_m is only taken when 4 a_m itself is the start
+    (a cold start near the pull-off): it was a third of a cohesive pour's force pass.
+    From any start right of s_m, Newton on the convex delta(s) stays right of s_m (a step
+    from the left of the root lands right of it, and from there it descends onto it), so the
+    guard below only acts with the cube root taken."""
     c = math.sqrt(4.0 * math.pi * gamma / e_star)
     inv_r = 1.0 / r_star
-    s_m = np.cbrt(0.25 * c * r_star)
-    a_m = s_m * s_m
-    if a_guess > 1.02 * a_m and a_guess < 4.0 * a_m:
+    cr = c * r_star
+    s_m = 0.0
+    sg = math.sqrt(a_guess)
+    sg3 = sg * sg * sg
+    warm_ok = sg3 > WARM_LO * cr             # a_guess > 1.02 a_m
+    if warm_ok and sg3 < 2.0 * cr:          # and a_guess < 4 a_m
         a = a_guess
+        s = sg
     else:
         a0 = math.sqrt(2.0 * r_star * abs(delta))
-        a1 = 4.0 * a_m
-        a = a0 if a0 > a1 else a1
-        if a_guess > 1.02 * a_m and a_guess < a:
+        s0 = math.sqrt(a0)
+        if s0 * s0 * s0 > 2.0 * cr:         # a0 > 4 a_m
+            a = a0
+            s = s0
+        else:
+            s_m = np.cbrt(0.25 * cr)
+            a = 4.0 * (s_m * s_m)
+            s = math.sqrt(a)
+        if warm_ok and a_guess < a:
             a = a_guess
-    s = math.sqrt(a)
+            s = sg
     for _ in range(50):
         s2 = s * s
         f = s2 * s2 * inv_r - c * s - delta
