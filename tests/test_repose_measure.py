@@ -188,3 +188,24 @@ def test_vertical_tower_measures_about_90_degrees():
     assert all(math.isfinite(a) for a in res.view_angles_deg)
     assert abs(res.base_width_mm - 10.0) < 2.0
     json.dumps(res.to_dict())
+
+
+def test_lump_whose_top_overhangs_one_side_still_has_two_flanks():
+    """A cohesive lump as the high-surface-energy corner of the screening design poured: a
+    column 30 mm wide and 30 mm high with a 4 mm slab on top that overhangs its left side, so
+    the top row lies left of the whole column and every left edge point in the 15-85 % band
+    lies right of it.  Split at the apex the left flank had no point and the measurement
+    failed; split row by row both flanks are the column's sides."""
+    col_p, col_r = _solid_of_revolution(lambda rho: np.full_like(rho, 30e-3), 15e-3, 30e-3, 30000, seed=4)
+    slab_p, slab_r = _solid_of_revolution(lambda rho: np.full_like(rho, 4e-3), 10e-3, 4e-3, 3000, seed=5)
+    slab_p = slab_p + [-18e-3, 0.0, 30e-3]             # on the column's left rim, 13 mm beyond it
+    p, r = np.concatenate([col_p, slab_p]), np.concatenate([col_r, slab_r])
+    res = measure_repose(p, r, n_views=0, axis_xy=(0.0, 0.0))
+    assert res.apex_u_mm < -15.0                         # the top is left of the column
+    assert res.left_fit.n_points >= 10 and res.right_fit.n_points >= 10
+    assert res.left_deg > 80.0 and res.right_deg > 80.0
+    assert -16.0 < res.left_fit.u_at_table_mm < -13.0 and 13.0 < res.right_fit.u_at_table_mm < 16.0
+    # a cone keeps the split at the apex
+    cone_p, cone_r = synthetic_pile(35.0, seed=3)
+    cone = measure_repose(cone_p, cone_r, n_views=0)
+    assert cone.left_fit.u_max_mm < cone.apex_u_mm < cone.right_fit.u_min_mm

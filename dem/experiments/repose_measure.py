@@ -22,7 +22,9 @@ Steps (``measure_repose``):
    right: the outline an edge detector finds, risers and treads of a stepped outline alike)
    whose centre lies in ``[band[0] H, band[1] H]`` (default 15 %–85 %: this drops the rounded
    top and the toe), split at the apex (the mean position of the top row) into the left and
-   the right flank.  A straight line is fitted to each flank's points by orthogonal (total)
+   the right flank.  When that leaves a flank with fewer than 3 points (a cohesive lump whose
+   top overhangs one side), each row is split at the middle of its filled extent instead: the
+   lump still has a left and a right outline in every row.  A straight line is fitted to each flank's points by orthogonal (total)
    least squares, which treats u and h alike and stays defined for steep and vertical flanks;
    flank angle = the line's angle to the horizontal; ``angle_deg`` = atan of the mean of the two
    slopes (as the paper).  Fit quality: R² (share of the points' variance along the line), RMS
@@ -46,6 +48,9 @@ from typing import Any
 
 import numpy as np
 from scipy import ndimage
+
+#: fewest edge points a flank line is fitted to
+MIN_FLANK_POINTS = 3
 
 __all__ = [
     "FlankFit",
@@ -216,8 +221,15 @@ def flank_edges(image: np.ndarray, u0: float, pixel_size: float, band=(0.15, 0.8
     h = (ii + 0.5) * pixel_size
     u = u0 + (jj + 0.5) * pixel_size
     keep = (h >= lo * height) & (h <= hi * height)
-    u, h = u[keep], h[keep]
+    u, h, ii, jj = u[keep], h[keep], ii[keep], jj[keep]
     left, right = u < apex_u, u > apex_u
+    if min(left.sum(), right.sum()) < MIN_FLANK_POINTS:
+        # the top overhangs one side: split each row at the middle of its filled extent
+        any_row = image.any(axis=1)
+        first = np.where(any_row, np.argmax(image, axis=1), 0)
+        last = np.where(any_row, image.shape[1] - 1 - np.argmax(image[:, ::-1], axis=1), 0)
+        twice_mid = first[ii] + last[ii]
+        left, right = 2 * jj < twice_mid, 2 * jj > twice_mid
     return u[left], h[left], u[right], h[right], height, apex_u
 
 
@@ -229,7 +241,7 @@ def _ratio(num: float, den: float) -> float:
 
 
 def _fit(u: np.ndarray, h: np.ndarray) -> FlankFit:
-    if u.size < 3:
+    if u.size < MIN_FLANK_POINTS:
         raise ValueError(f"too few edge points on a flank ({u.size}); pile too small for the "
                          f"pixel size?")
     um, hm = float(u.mean()), float(h.mean())
