@@ -17,43 +17,45 @@ from numba import njit, prange
 from .kernel import BLOCK_SHIFT
 
 
+@njit(cache=True, inline="always")
+def _rotation(q):
+    """R(q) for the unit quaternion q = (w, x, y, z), as 9 numbers row by row (no array: the
+    clump passes call it per clump and step, and an array is a heap allocation each time)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
 @njit(cache=True)
 def rotation_matrix(q, R):
-    """R(q) for the unit quaternion q = (w, x, y, z)."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    R[0, 0] = 1 - 2 * (y * y + z * z)
-    R[0, 1] = 2 * (x * y - w * z)
-    R[0, 2] = 2 * (x * z + w * y)
-    R[1, 0] = 2 * (x * y + w * z)
-    R[1, 1] = 1 - 2 * (x * x + z * z)
-    R[1, 2] = 2 * (y * z - w * x)
-    R[2, 0] = 2 * (x * z - w * y)
-    R[2, 1] = 2 * (y * z + w * x)
-    R[2, 2] = 1 - 2 * (x * x + y * y)
+    """R(q) for the unit quaternion q = (w, x, y, z), written into the 3 x 3 array R."""
+    r = _rotation(q)
+    for a in range(3):
+        for b in range(3):
+            R[a, b] = r[3 * a + b]
 
 
-@njit(cache=True)
-def _angular_velocity(R, inertia_body, L, w_out):
-    """omega = R diag(1/I) R^T L."""
+@njit(cache=True, inline="always")
+def _angular_velocity(r, inertia_body, L, w_out):
+    """omega = R diag(1/I) R^T L, with R as :func:`_rotation` returns it."""
     for a in range(3):
         w_out[a] = 0.0
     for k in range(3):
-        lb = (R[0, k] * L[0] + R[1, k] * L[1] + R[2, k] * L[2]) / inertia_body[k]
+        lb = (r[k] * L[0] + r[3 + k] * L[1] + r[6 + k] * L[2]) / inertia_body[k]
         for a in range(3):
-            w_out[a] += R[a, k] * lb
+            w_out[a] += r[3 * a + k] * lb
 
 
-@njit(cache=True)
-def _slave_members(c, body_pos, body_vel, body_quat, body_omega, member_start, member_idx, member_offset,
+@njit(cache=True, inline="always")
+def _slave_members(c, r, body_pos, body_vel, body_omega, member_start, member_idx, member_offset,
                    pos, vel, omega, move):
-    R = np.empty((3, 3))
-    rotation_matrix(body_quat[c], R)
     for m in range(member_start[c], member_start[c + 1]):
         i = member_idx[m]
         b = member_offset[m]
-        rx = R[0, 0] * b[0] + R[0, 1] * b[1] + R[0, 2] * b[2]
-        ry = R[1, 0] * b[0] + R[1, 1] * b[1] + R[1, 2] * b[2]
-        rz = R[2, 0] * b[0] + R[2, 1] * b[1] + R[2, 2] * b[2]
+        rx = r[0] * b[0] + r[1] * b[1] + r[2] * b[2]
+        ry = r[3] * b[0] + r[4] * b[1] + r[5] * b[2]
+        rz = r[6] * b[0] + r[7] * b[1] + r[8] * b[2]
         if move:
             pos[i, 0] = body_pos[c, 0] + rx
             pos[i, 1] = body_pos[c, 1] + ry
@@ -68,62 +70,63 @@ def _slave_members(c, body_pos, body_vel, body_quat, body_omega, member_start, m
 
 
 @njit(parallel=True, cache=True)
-def kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h):
+def integrate_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                     member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h, dt,
+                     kicks, drift):
+    """``kicks`` (0, 1 or 2) half kicks of every clump with its members' summed force and
+    torque (2: the second half kick of a step and the first of the next, which read the same
+    forces), then, if ``drift``, the drift: x += dt v, q advanced by the exact rotation of
+    angle |omega| dt about omega, omega = R I_body^-1 R^T L re-evaluated.  Members are slaved
+    to their clump once, at the end (their velocities between two kicks are never read), in
+    one parallel pass instead of one per kick and drift."""
     for c in prange(body_pos.shape[0]):
-        fx = fy = fz = tx = ty = tz = 0.0
-        for m in range(member_start[c], member_start[c + 1]):
-            i = member_idx[m]
-            rx = pos[i, 0] - body_pos[c, 0]
-            ry = pos[i, 1] - body_pos[c, 1]
-            rz = pos[i, 2] - body_pos[c, 2]
-            fx += force[i, 0]
-            fy += force[i, 1]
-            fz += force[i, 2]
-            tx += torque[i, 0] + ry * force[i, 2] - rz * force[i, 1]
-            ty += torque[i, 1] + rz * force[i, 0] - rx * force[i, 2]
-            tz += torque[i, 2] + rx * force[i, 1] - ry * force[i, 0]
-        a = h / body_mass[c]
-        body_vel[c, 0] += a * fx + h * gx
-        body_vel[c, 1] += a * fy + h * gy
-        body_vel[c, 2] += a * fz + h * gz
-        body_angmom[c, 0] += h * tx
-        body_angmom[c, 1] += h * ty
-        body_angmom[c, 2] += h * tz
-        R = np.empty((3, 3))
-        rotation_matrix(body_quat[c], R)
-        _angular_velocity(R, body_inertia[c], body_angmom[c], body_omega[c])
-        _slave_members(c, body_pos, body_vel, body_quat, body_omega, member_start, member_idx, member_offset,
-                       pos, vel, omega, False)
-
-
-@njit(parallel=True, cache=True)
-def drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
-                 member_start, member_idx, member_offset, pos, vel, omega, dt):
-    for c in prange(body_pos.shape[0]):
-        for a in range(3):
-            body_pos[c, a] += dt * body_vel[c, a]
-        w = body_omega[c]
-        wmag = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        if kicks > 0:
+            fx = fy = fz = tx = ty = tz = 0.0
+            for m in range(member_start[c], member_start[c + 1]):
+                i = member_idx[m]
+                rx = pos[i, 0] - body_pos[c, 0]
+                ry = pos[i, 1] - body_pos[c, 1]
+                rz = pos[i, 2] - body_pos[c, 2]
+                fx += force[i, 0]
+                fy += force[i, 1]
+                fz += force[i, 2]
+                tx += torque[i, 0] + ry * force[i, 2] - rz * force[i, 1]
+                ty += torque[i, 1] + rz * force[i, 0] - rx * force[i, 2]
+                tz += torque[i, 2] + rx * force[i, 1] - ry * force[i, 0]
+            a = h / body_mass[c]
+            for _ in range(kicks):
+                body_vel[c, 0] += a * fx + h * gx
+                body_vel[c, 1] += a * fy + h * gy
+                body_vel[c, 2] += a * fz + h * gz
+                body_angmom[c, 0] += h * tx
+                body_angmom[c, 1] += h * ty
+                body_angmom[c, 2] += h * tz
+            _angular_velocity(_rotation(body_quat[c]), body_inertia[c], body_angmom[c], body_omega[c])
         q = body_quat[c]
-        if wmag > 0.0:
-            half = 0.5 * wmag * dt
-            s = math.sin(half) / wmag
-            dw, dx, dy, dz = math.cos(half), s * w[0], s * w[1], s * w[2]
-            qw = dw * q[0] - dx * q[1] - dy * q[2] - dz * q[3]
-            qx = dw * q[1] + dx * q[0] + dy * q[3] - dz * q[2]
-            qy = dw * q[2] - dx * q[3] + dy * q[0] + dz * q[1]
-            qz = dw * q[3] + dx * q[2] - dy * q[1] + dz * q[0]
-            norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            q[0] = qw / norm
-            q[1] = qx / norm
-            q[2] = qy / norm
-            q[3] = qz / norm
-        R = np.empty((3, 3))
-        rotation_matrix(q, R)
-        _angular_velocity(R, body_inertia[c], body_angmom[c], body_omega[c])
-        _slave_members(c, body_pos, body_vel, body_quat, body_omega, member_start, member_idx, member_offset,
-                       pos, vel, omega, True)
+        if drift:
+            for a3 in range(3):
+                body_pos[c, a3] += dt * body_vel[c, a3]
+            w = body_omega[c]
+            wmag = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+            if wmag > 0.0:
+                half = 0.5 * wmag * dt
+                s = math.sin(half) / wmag
+                dw, dx, dy, dz = math.cos(half), s * w[0], s * w[1], s * w[2]
+                qw = dw * q[0] - dx * q[1] - dy * q[2] - dz * q[3]
+                qx = dw * q[1] + dx * q[0] + dy * q[3] - dz * q[2]
+                qy = dw * q[2] - dx * q[3] + dy * q[0] + dz * q[1]
+                qz = dw * q[3] + dx * q[2] - dy * q[1] + dz * q[0]
+                norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+                q[0] = qw / norm
+                q[1] = qx / norm
+                q[2] = qy / norm
+                q[3] = qz / norm
+            r = _rotation(q)
+            _angular_velocity(r, body_inertia[c], body_angmom[c], body_omega[c])
+        else:
+            r = _rotation(q)
+        _slave_members(c, r, body_pos, body_vel, body_omega, member_start, member_idx, member_offset,
+                       pos, vel, omega, drift)
 
 
 @njit(cache=True, inline="always")
@@ -184,7 +187,7 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
     next step.  ``h_mass`` = h / m and ``h_inertia`` = h / I (the same values, bit
     for bit, as dividing here).  Returns the largest displacement since the last list build (0
     when no drift was done).  Clump members are only summed here; their clumps
-    are integrated by :func:`kick_clumps` / :func:`drift_clumps`."""
+    are integrated by :func:`integrate_clumps`."""
     nthreads = fbuf.shape[0]
     nchunks = chunks.shape[0] - 1
     chunk_max = np.zeros(nchunks)

@@ -21,7 +21,7 @@ from ..geometry.motion import update_walls
 from ..geometry.walls import MESH, TriangleMesh, Wall
 from ..materials import InteractionTable, rayleigh_time
 from ..particles import ClumpTemplate
-from .integrator import (drift_clumps, finish_and_start, kick_clumps, members_max_displacement, rotation_matrix,
+from .integrator import (finish_and_start, integrate_clumps, members_max_displacement, rotation_matrix,
                          start_step)
 from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
 from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces,
@@ -95,10 +95,9 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
         disp = start_step(pos, vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h, dt,
                           pos_build, err, step0)
         if has_clumps:
-            kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                        member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h)
-            drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
-                         member_start, member_idx, member_offset, pos, vel, omega, dt)
+            integrate_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                             member_start, member_idx, member_offset, pos, vel, omega, force, torque,
+                             gx, gy, gz, h, dt, 1, True)
             disp = max(disp, members_max_displacement(pos, pos_build, member_idx))
         _move_walls(motion_t, motion_v, motion_n, (step0 + 1) * dt, wall_off, wall_vel, wall_ref0, wall_ref)
         if err[0] != ERR_NONE:
@@ -126,14 +125,11 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
                 for c in range(6):
                     wbuf[0, w, c] += wbuf[t, w, c]
         if has_clumps:
-            kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                        member_start, member_idx, member_offset, pos, vel, omega, force, torque, gx, gy, gz, h)
+            # second half kick of this step; if more, the first of the next and its drift
+            integrate_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
+                             member_start, member_idx, member_offset, pos, vel, omega, force, torque,
+                             gx, gy, gz, h, dt, 2 if more else 1, more)
             if more:
-                kick_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
-                            member_start, member_idx, member_offset, pos, vel, omega, force, torque,
-                            gx, gy, gz, h)
-                drift_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_inertia,
-                             member_start, member_idx, member_offset, pos, vel, omega, dt)
                 disp = max(disp, members_max_displacement(pos, pos_build, member_idx))
         if err[0] != ERR_NONE:
             return s + 1, more
