@@ -2,6 +2,7 @@
 determinism and checkpoint/restart."""
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -662,3 +663,29 @@ def test_openmp_threads_spin_briefly_unless_the_environment_says_otherwise():
     assert run({}) == ["1000", "None"]
     assert run({"GOMP_SPINCOUNT": "50"}) == ["50", "None"]
     assert run({"OMP_WAIT_POLICY": "active"}) == ["None", "active"]
+
+
+def test_kernels_are_cached_per_version_of_the_sources(tmp_path):
+    """Numba's cache is keyed on each kernel's own file, but the force pass inlines the contact
+    laws of other files: the core points Numba at a cache folder named by a digest of all its
+    sources, so an edited law is never run from a stale kernel.  A user's NUMBA_CACHE_DIR wins."""
+    import shutil
+    import subprocess
+    import sys
+    import dem
+    code = "import os, dem, numba; print(os.environ['NUMBA_CACHE_DIR']); print(numba.config.CACHE_DIR)"
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    out = subprocess.run([sys.executable, "-c", code], env={**env, "XDG_CACHE_HOME": str(tmp_path)},
+                         capture_output=True, text=True, check=True).stdout.split()
+    assert out[0] == out[1] == str(tmp_path / "dibble" / "numba" / dem.source_digest())
+    assert (tmp_path / "dibble" / "numba" / dem.source_digest()).is_dir()
+    own = subprocess.run([sys.executable, "-c", code], env={**env, "NUMBA_CACHE_DIR": str(tmp_path / "mine")},
+                         capture_output=True, text=True, check=True).stdout.split()
+    assert own == [str(tmp_path / "mine")] * 2
+    copy = tmp_path / "src"
+    shutil.copytree(Path(dem.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    assert dem.source_digest(copy) == dem.source_digest()
+    law = copy / "contact" / "jkr.py"
+    law.write_text(law.read_text() + "\n# edited\n")
+    assert dem.source_digest(copy) != dem.source_digest()
+
