@@ -113,7 +113,7 @@ PRESETS: dict[str, Fidelity] = {
         press=PressPreset(size_scale=2.5, **_PAPER_CELL, fill_fraction=0.85, head_radius_m=20e-3,
                           head_gap_m=1.5e-3, press_speedup=20.0, max_depth_mm=16.0,
                           rest_speed_m_s=0.01, settle_max_s=0.6, rest_max_s=0.05),
-        cost=("repose test ~11 min on 2 threads (~14 min on one); settled bed ~7 min once, then a few "
+        cost=("repose test ~10 min on 2 threads (~14 min on one); settled bed ~7 min once, then a few "
               "minutes per pressing run (docs/convergence.md)"),
         changes=("repose: 7111 particles coarse-grained 1.5x (a pile ~1/3 of the paper's volume), "
                  "outlet radius 15 mm (10 mm x 1.5), "
