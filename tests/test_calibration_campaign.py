@@ -119,7 +119,9 @@ def test_resume_after_crashing_runs_recomputes_nothing(tmp_path):
     with h5py.File(path, "r") as h5:
         assert "simulated DEM crash" in h5["stages/pb/runs/011-r0"].attrs["error"]
     resumed = CountingResponse()
-    final = Campaign(path, None, resumed, InProcessExecutor(), resume=True).run()
+    # each retry is announced with the error it failed with (the same seed fails the same way)
+    with pytest.warns(UserWarning, match=r"retrying pb:011-r0 \(attempt 2\); it failed with: .*simulated DEM crash"):
+        final = Campaign(path, None, resumed, InProcessExecutor(), resume=True).run()
     after = _run_values(path)
     for key, value in done.items():          # finished runs kept, bit for bit
         assert after[key] == value
@@ -129,7 +131,6 @@ def test_resume_after_crashing_runs_recomputes_nothing(tmp_path):
         retried = h5["stages/pb/runs/011-r0"]
         assert retried.attrs["status"] == "done" and retried.attrs["attempts"] == 2
         assert "error" not in retried.attrs
-
 
 
 class SetupResponse(CountingResponse):

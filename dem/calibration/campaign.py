@@ -592,6 +592,8 @@ class Campaign:
             runs = h5[f"stages/{name}/runs"]
             return {key: {"status": runs[key].attrs["status"],
                           "value": float(runs[key].attrs.get("value", np.nan)),
+                          "attempts": int(runs[key].attrs.get("attempts", 0)),
+                          "error": str(runs[key].attrs.get("error", "")),
                           "spec": _json_attr(runs[key], "spec")} for key in runs}
 
     def _count_runs(self) -> int:
@@ -613,6 +615,13 @@ class Campaign:
         final = ("done", "undefined") if allow_undefined else ("done",)
         pending = [s for s in specs if records[s["run_id"].split(":", 1)[1]]["status"] not in final]
         done = total - len(pending)
+        for spec in pending:
+            record = records[spec["run_id"].split(":", 1)[1]]
+            if record["status"] in ("error", "undefined"):
+                warnings.warn(
+                    f"retrying {spec['run_id']} (attempt {record['attempts'] + 1}); it failed with: "
+                    f"{record['error']}. A run repeats its seed, so it fails the same way unless the "
+                    "code changed or the failure was the machine's (a killed worker)")
         self.progress(stage.name, done, total, 0.0 if not pending else None)
         errors = []
         started = time.perf_counter()
