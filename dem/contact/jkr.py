@@ -113,7 +113,7 @@ def jkr_root(delta, e_star, r_star, gamma, a_guess):
             a = a0
             s = s0
         else:
-            s_m = np.cbrt(0.25 * c * r_star)
+            s_m = np.cbrt(0.25 * c * r_star)    # not 0.25 * cr: that rounds differently
             a = 4.0 * (s_m * s_m)
             s = math.sqrt(a)
         if warm_ok and a_guess < a:

@@ -24,10 +24,10 @@ Steps (``measure_repose``):
    top and the toe), split at the apex (the mean position of the top row) into the left and
    the right flank.  When that leaves a flank with fewer than 3 points (a cohesive lump whose
    top overhangs one side), each row is split at the middle of its filled extent instead: the
-   lump still has a left and a right outline in every row.  A straight line is fitted to each flank's points by orthogonal (total)
-   least squares, which treats u and h alike and stays defined for steep and vertical flanks;
-   flank angle = the line's angle to the horizontal; ``angle_deg`` = atan of the mean of the two
-   slopes (as the paper).  Fit quality: R² (share of the points' variance along the line), RMS
+   lump still has a left and a right outline in every row.  A straight line is fitted to each
+   flank's points by orthogonal (total) least squares, which treats u and h alike and stays
+   defined for steep and vertical flanks; flank angle = the line's angle to the horizontal;
+   ``angle_deg`` = atan of the mean of the two slopes (as the paper).  Fit quality: R² (share of the points' variance along the line), RMS
    perpendicular residual, number of points.  ``base_width_mm`` is the distance between the
    points where the two fitted lines meet the table (robust to single particles at the toe);
    ``footprint_width_mm`` is the silhouette's full horizontal extent.
@@ -224,10 +224,10 @@ def flank_edges(image: np.ndarray, u0: float, pixel_size: float, band=(0.15, 0.8
     u, h, ii, jj = u[keep], h[keep], ii[keep], jj[keep]
     left, right = u < apex_u, u > apex_u
     if min(left.sum(), right.sum()) < MIN_FLANK_POINTS:
-        # the top overhangs one side: split each row at the middle of its filled extent
-        any_row = image.any(axis=1)
-        first = np.where(any_row, np.argmax(image, axis=1), 0)
-        last = np.where(any_row, image.shape[1] - 1 - np.argmax(image[:, ::-1], axis=1), 0)
+        # the top overhangs one side: split each row at the middle of its filled extent (an
+        # edge pixel's row is never empty, so argmax finds its first and last filled column)
+        first = np.argmax(image, axis=1)
+        last = image.shape[1] - 1 - np.argmax(image[:, ::-1], axis=1)
         twice_mid = first[ii] + last[ii]
         left, right = 2 * jj < twice_mid, 2 * jj > twice_mid
     return u[left], h[left], u[right], h[right], height, apex_u
