@@ -28,9 +28,10 @@ Steps (``measure_repose``):
    flank's points by orthogonal (total) least squares, which treats u and h alike and stays
    defined for steep and vertical flanks; flank angle = the line's angle to the horizontal;
    ``angle_deg`` = atan of the mean of the two slopes (as the paper).  Fit quality: R² (share
-   of the points' variance along the line), RMS perpendicular residual, number of points.  ``base_width_mm`` is the distance between the
-   points where the two fitted lines meet the table (robust to single particles at the toe);
-   ``footprint_width_mm`` is the silhouette's full horizontal extent.
+   of the points' variance along the line), RMS perpendicular residual, number of points.
+   ``base_width_mm`` is the distance between the points where the two fitted lines meet the
+   table (robust to single particles at the toe); ``footprint_width_mm`` is the silhouette's
+   full horizontal extent.
 5. Cross-check: the same measurement from ``n_views`` azimuths evenly spaced over [0, 180) deg
    (a view and its opposite give mirror images); ``angle_mean_over_views_deg`` is their mean.
 
