@@ -56,6 +56,7 @@ ALLOWED: dict[str, str] = {
     "response": "one of aor (the DEM funnel angle of repose), synthetic (an analytic test response)",
     "max_runs": "null or an integer in [1, 10000]",
     "max_refinements": "null or an integer in [0, 20]",
+    "max_attempts": "an integer in [1, 10]",
 }
 
 # Factor ranges of a parameter-set object (A..G of the reference method).
@@ -256,6 +257,14 @@ class CalibrationSpec(_Spec):
     max_runs: int | None = Field(None, ge=1, le=10_000, description="run budget, " + ALLOWED["max_runs"])
     max_refinements: int | None = Field(
         None, ge=0, le=20, description="refinement rounds after the first verification, " + ALLOWED["max_refinements"]
+    )
+    max_attempts: int = Field(
+        2, ge=1, le=10, description="attempts of a run that fails with the same error each time (a run "
+        "repeats its seed) before it gives up; a lost worker does not count, " + ALLOWED["max_attempts"]
+    )
+    drop_failed: bool = Field(
+        False, description="go on without runs that gave up (each point's mean over its other "
+        "replicates; recorded as dropped_runs) instead of failing the job"
     )
 
 

@@ -373,6 +373,9 @@ def test_calibrate_and_report_cli(tmp_path, capsys):
     assert dibble(["report", str(tmp_path / "missing.h5")]) == 2
     assert dibble(["calibrate", "--out", str(tmp_path / "x.h5"), "--response", "nope"]) == 2
     assert "--response must be one of synthetic" in capsys.readouterr().err
+    assert dibble(["calibrate", "--out", str(tmp_path / "x.h5"), "--response", "synthetic",
+                   "--max-attempts", "0"]) == 2
+    assert "--max-attempts must be >= 1, got 0" in capsys.readouterr().err
 
 
 def test_registered_response_drives_calibrate(tmp_path, capsys):
@@ -444,3 +447,155 @@ def test_undefined_response_in_screening_stops_the_campaign(tmp_path):
                  InProcessExecutor()).run()
     statuses = {k: v[0] for k, v in _run_values(tmp_path / "c.h5").items()}
     assert "error" in statuses.values() and "undefined" not in statuses.values()
+
+
+# --------------------------------------------------------------------------- failed runs
+
+class FailingRuns:
+    """Synthetic response whose runs in ``failing`` raise ``errors[run_id]`` (or a fixed
+    message) every time, as a run that repeats its seed does; ``calls`` lists the run ids."""
+
+    accepts_run_id = True
+
+    def __init__(self, failing=(), message="overlap beyond half a radius at t = 0.41 s"):
+        self.failing, self.message = set(failing), message
+        self.inner = SyntheticResponse()
+        self.calls = []
+
+    def __call__(self, factors, seed, run_id=None):
+        self.calls.append(run_id)
+        if run_id in self.failing:
+            raise RuntimeError(self.message() if callable(self.message) else self.message)
+        return self.inner(factors, seed)
+
+
+def test_a_run_failing_twice_the_same_way_gives_up_and_can_be_dropped(tmp_path):
+    path = tmp_path / "c.h5"
+    config = small_config(pb_replicates=2)
+    bad = "pb:011-r0"
+    # first failure: the stage stops, the run will be retried
+    with pytest.raises(CampaignRunError, match=r"1 run\(s\) of stage pb failed .*resume the campaign"):
+        Campaign(path, config, FailingRuns([bad]), InProcessExecutor()).run()
+    # second identical failure: it gives up, and the error says what to do
+    second = FailingRuns([bad])
+    with pytest.warns(UserWarning, match="retrying pb:011-r0 \\(attempt 2\\)"):
+        with pytest.raises(CampaignRunError, match=r"failed 2 times in a row .*pb:011-r0: RuntimeError: "
+                           r"overlap beyond .*--retry-failed.*--drop-failed"):
+            Campaign(path, None, second, InProcessExecutor(), resume=True).run()
+    assert second.calls == [bad]
+    with h5py.File(path, "r") as h5:
+        run = h5["stages/pb/runs/011-r0"]
+        assert run.attrs["status"] == "error" and run.attrs["attempts"] == 2 and run.attrs["repeats"] == 2
+    # a third resume does not run it again
+    third = FailingRuns([bad])
+    with pytest.raises(CampaignRunError, match="failed 2 times in a row"):
+        Campaign(path, None, third, InProcessExecutor(), resume=True).run()
+    assert third.calls == []
+    # dropping it: the campaign goes on; row 11's mean is its other replicate
+    dropping = FailingRuns([bad])
+    with pytest.warns(UserWarning, match="stage pb goes on without 1 run\\(s\\).*pb:011-r0"):
+        final = Campaign(path, None, dropping, InProcessExecutor(), resume=True, drop_failed=True).run()
+    assert bad not in dropping.calls and final["n_runs"] > 24
+    summary = load_summary(path)
+    pb = summary["stages"]["pb"]
+    assert pb["outputs"]["dropped_runs"] == [bad] and pb["runs_failed"] == 1
+    response = pb["arrays"]["response"]
+    assert np.isnan(response[11, 0]) and np.isfinite(response[11, 1])
+    assert pb["arrays"]["response_mean"][11] == response[11, 1]
+    np.testing.assert_allclose(pb["arrays"]["response_mean"][:11], response[:11].mean(axis=1))
+    # a finished campaign resumed without the option is still finished
+    assert Campaign(path, None, FailingRuns([bad]), InProcessExecutor(), resume=True).run() == final
+
+
+def test_retry_failed_runs_a_given_up_run_again(tmp_path):
+    path = tmp_path / "c.h5"
+    bad = "pb:003-r0"
+    for _ in range(2):
+        with pytest.raises(CampaignRunError):
+            Campaign(path, small_config(), FailingRuns([bad]), InProcessExecutor(),
+                     resume=path.exists()).run()
+    fixed = FailingRuns()  # "the code was fixed"
+    with pytest.warns(UserWarning, match="retrying pb:003-r0 \\(attempt 3\\)"):
+        Campaign(path, None, fixed, InProcessExecutor(), resume=True, retry_failed=True).run()
+    assert fixed.calls[0] == bad
+    run = {r["run_id"]: r for r in load_summary(path)["stages"]["pb"]["runs"]}[bad]
+    assert run["status"] == "done" and run["attempts"] == 3 and run["same_error_repeats"] is None
+
+
+def test_a_different_error_starts_the_count_again(tmp_path):
+    path = tmp_path / "c.h5"
+    bad = "pb:005-r0"
+    errors = iter(["NaN in the velocities at step 1200", "list full at step 800",
+                   "list full at step 800"])
+    response = FailingRuns([bad], message=lambda: next(errors))
+    with pytest.raises(CampaignRunError, match=r"1 run\(s\) of stage pb failed"):
+        Campaign(path, small_config(), response, InProcessExecutor()).run()
+    with pytest.raises(CampaignRunError, match=r"1 run\(s\) of stage pb failed \(first: pb:005-r0: "
+                       "RuntimeError: list full"):
+        Campaign(path, None, response, InProcessExecutor(), resume=True).run()   # repeats 1
+    with pytest.raises(CampaignRunError, match="failed 2 times in a row"):
+        Campaign(path, None, response, InProcessExecutor(), resume=True).run()   # repeats 2
+
+
+class DyingWorkerExecutor(InProcessExecutor):
+    """Reports the runs in ``dies`` as a dead worker process does (PoolExecutor)."""
+
+    def __init__(self, dies):
+        self.dies = set(dies)
+
+    def run(self, specs, response):
+        for spec in specs:
+            if spec["run_id"] in self.dies:
+                yield {"run_id": spec["run_id"], "value": None, "interrupted": True,
+                       "error": "worker process died: A process in the process pool was "
+                                "terminated abruptly", "elapsed_s": float("nan")}
+            else:
+                yield from super().run([spec], response)
+
+
+def test_a_dead_worker_never_gives_a_run_up(tmp_path):
+    path = tmp_path / "c.h5"
+    bad = "pb:002-r0"
+    for attempt in range(4):
+        with pytest.raises(CampaignRunError, match=r"1 run\(s\) of stage pb failed .*worker process died"):
+            Campaign(path, small_config(), FailingRuns(), DyingWorkerExecutor([bad]),
+                     resume=path.exists()).run()
+    with h5py.File(path, "r") as h5:
+        assert h5["stages/pb/runs/002-r0"].attrs["attempts"] == 4
+    response = FailingRuns()
+    Campaign(path, None, response, InProcessExecutor(), resume=True).run()
+    assert response.calls[0] == bad
+
+
+def test_dropping_needs_a_finished_replicate_per_screening_row(tmp_path):
+    path = tmp_path / "c.h5"
+    row = ["pb:007-r0", "pb:007-r1"]
+    for _ in range(2):
+        with pytest.raises(CampaignRunError):
+            Campaign(path, small_config(pb_replicates=2), FailingRuns(row), InProcessExecutor(),
+                     resume=path.exists()).run()
+    with pytest.raises(CampaignRunError, match="point 007 of stage pb has no finished replicate "
+                       r"\(its runs: pb:007-r0: RuntimeError: overlap"):
+        Campaign(path, None, FailingRuns(row), InProcessExecutor(), resume=True, drop_failed=True).run()
+
+
+def test_a_dropped_box_behnken_point_leaves_the_fit(tmp_path, capsys):
+    path = tmp_path / "c.h5"
+    bad = "bbd:004-r0"
+    for _ in range(2):
+        with pytest.raises(CampaignRunError, match="stage bbd"):
+            Campaign(path, small_config(), FailingRuns([bad]), InProcessExecutor(),
+                     resume=path.exists()).run()
+    with pytest.warns(UserWarning, match="stage bbd goes on without 1 run"):
+        final = Campaign(path, None, FailingRuns([bad]), InProcessExecutor(), resume=True,
+                         drop_failed=True).run()
+    summary = load_summary(path)
+    bbd = summary["stages"]["bbd"]
+    n_points = bbd["arrays"]["design_coded"].shape[0]
+    assert bbd["outputs"]["dropped_runs"] == [bad] and np.isnan(bbd["arrays"]["response_mean"][4])
+    quad = bbd["outputs"]["quadratic"]
+    assert quad["df_model"] + quad["df_resid"] + 1 == n_points - 1  # runs in the fit
+    assert len(summary["stages"]["surrogate"]["arrays"]["y"]) == n_points - 1
+    assert abs(final["measured_mean"] - 32.86) < 2.0
+    assert dibble(["report", str(path), "--plots", str(tmp_path / "plots")]) == 0
+    assert "1 failed (left out of its means: bbd:004-r0)" in capsys.readouterr().out

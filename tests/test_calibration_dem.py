@@ -301,3 +301,47 @@ def test_calibration_job_in_a_service_worker(tmp_path):
     job_dir = store.job_dir(job_id)
     assert {"summary.json", "campaign.h5"} | PLOTS <= {p.name for p in job_dir.iterdir()}
     assert not (job_dir / "checkpoint").exists()  # removed once the job is done
+
+
+class FailsOneRun:
+    """Synthetic response whose run ``FailsOneRun.run_id`` always fails the same way."""
+
+    accepts_run_id = True
+    run_id = "pb:004-r0"
+    calls: list = []
+
+    def __call__(self, factors, seed, run_id=None):
+        FailsOneRun.calls.append(run_id)
+        if run_id == FailsOneRun.run_id:
+            raise RuntimeError("overlap beyond half a radius at t = 0.41 s")
+        return SyntheticResponse()(factors, seed)
+
+
+@pytest.fixture
+def failing_response():
+    FailsOneRun.calls = []
+    commands.register_response("fails-one-test", lambda fidelity: FailsOneRun())
+    yield FailsOneRun
+    commands.RESPONSES.pop("fails-one-test", None)
+
+
+def test_calibration_job_retries_a_failed_run_then_names_it(tmp_path, failing_response):
+    from dem.calibration.campaign import RunsGaveUp
+
+    spec = dict(SPEC, response="fails-one-test", max_attempts=3)
+    with pytest.raises(RunsGaveUp, match="pb:004-r0: RuntimeError: overlap beyond half a radius"):
+        run_calibration_job(spec, tmp_path / "job", lambda f, s: None, lambda: False)
+    assert failing_response.calls.count("pb:004-r0") == 3
+    assert len(failing_response.calls) == 12 + 2  # the other runs once
+
+
+def test_calibration_job_can_go_on_without_a_run_that_gave_up(tmp_path, failing_response):
+    failing_response.run_id = "bbd:010-r0"
+    try:
+        spec = dict(SPEC, response="fails-one-test", drop_failed=True)
+        result = run_calibration_job(spec, tmp_path / "job", lambda f, s: None, lambda: False)
+    finally:
+        failing_response.run_id = "pb:004-r0"
+    assert failing_response.calls.count("bbd:010-r0") == 2
+    assert result["dropped_runs"] == ["bbd:010-r0"] and result["runs_failed"] == 1
+    assert abs(result["verified_angle_deg"] - 32.86) < 2.0

@@ -54,6 +54,7 @@ def test_every_kind_has_usable_defaults(kind):
     ({"kind": "calibration", "target": 95}, "target", "(0, 90) deg"),
     ({"kind": "calibration", "max_runs": 0}, "max_runs", "[1, 10000]"),
     ({"kind": "calibration", "max_refinements": 21}, "max_refinements", "[0, 20]"),
+    ({"kind": "calibration", "max_attempts": 0}, "max_attempts", "[1, 10]"),
     ({"kind": "calibration", "response": "magic"}, "response", "aor"),
     ({"kind": "warp"}, "kind", "press-grid"),
     ({"depth_mm": 5}, "kind", "aor"),

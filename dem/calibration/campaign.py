@@ -4,11 +4,16 @@ One campaign is one HDF5 file holding the configuration, every stage's design, e
 run's spec, seed and result, every fitted model's metrics and the final answer.
 
 Resuming: re-running a campaign on its file reuses the stored designs and results, so a
-finished run is never recomputed; runs that failed are retried. Each finished run is
-written to the file as soon as it arrives, by copy-on-write: the file is copied to a
-temporary name, updated, flushed to disk and renamed over the original (an atomic
-replace), so a campaign killed at any moment leaves the last complete file behind and
-loses no finished run. Campaign files are small (a few kB per run), so the copy is cheap
+finished run is never recomputed; runs that failed are retried. A run repeats its seed, so a
+run that failed ``max_attempts`` times in a row with the same error (default 2) has given up:
+it is not retried (``retry_failed`` runs it again) and its stage stops, naming it, unless
+``drop_failed`` lets the stage go on without it (the mean over each point's other replicates;
+the dropped runs are listed in the stage's outputs). A dead worker process is the
+machine's fault and a run stopped on request was interrupted: neither counts towards
+giving up. Each finished run is written to the file as soon as it arrives, by
+copy-on-write: the file is copied to a temporary name, updated, flushed to disk and
+renamed over the original (an atomic replace), so a campaign killed at any moment leaves
+the last complete file behind and loses no finished run. Campaign files are small (a few kB per run), so the copy is cheap
 next to a DEM run.
 
 Runs go through an executor (:class:`InProcessExecutor`, :class:`PoolExecutor`): it takes
@@ -42,7 +47,7 @@ from typing import Callable, Iterator, Mapping, Protocol
 
 import numpy as np
 
-from ..experiments.common import to_jsonable
+from ..experiments.common import Stopped, to_jsonable
 from .designs import Design, box_behnken, derive_seed, plackett_burman, replicate_runs, \
     select_next_range, steepest_ascent, STEEPEST_MODES
 from .factors import FactorSpace, reference_factors
@@ -107,7 +112,8 @@ class UndefinedResponse(ValueError):
 
 def execute_run(response: Response, spec: Mapping) -> dict:
     """Run one spec, never raising: a failure comes back as ``error`` text (and
-    ``undefined`` True when the response raised :class:`UndefinedResponse`)."""
+    ``undefined`` True when the response raised :class:`UndefinedResponse`, ``interrupted``
+    True when it was stopped on request)."""
     start = time.perf_counter()
     try:
         if getattr(response, "accepts_run_id", False):
@@ -119,7 +125,9 @@ def execute_run(response: Response, spec: Mapping) -> dict:
         return {"run_id": spec["run_id"], "value": value, "error": None, "undefined": False,
                 "elapsed_s": time.perf_counter() - start}
     except Exception as exc:  # a crashed run is recorded and retried on resume
+        # a run stopped on request was interrupted: no fault of the run's
         return {"run_id": spec["run_id"], "value": None, "undefined": isinstance(exc, UndefinedResponse),
+                "interrupted": isinstance(exc, Stopped),
                 "error": f"{type(exc).__name__}: {exc}", "elapsed_s": time.perf_counter() - start}
 
 
@@ -147,7 +155,8 @@ class PoolExecutor:
     ``response`` must be picklable (a module-level function or an instance of a
     module-level class). Worker processes are started with ``spawn`` so they do not
     inherit threads or open HDF5 handles. A worker that dies (e.g. killed by the OS)
-    turns its runs into errors, which a resumed campaign retries.
+    turns its runs into errors flagged ``interrupted``, which a resumed campaign retries
+    however often they happen.
     """
 
     def __init__(self, max_workers: int | None = None, start_method: str = "spawn"):
@@ -170,7 +179,7 @@ class PoolExecutor:
                 try:
                     yield future.result()
                 except BrokenProcessPool as exc:
-                    yield {"run_id": spec["run_id"], "value": None,
+                    yield {"run_id": spec["run_id"], "value": None, "interrupted": True,
                            "error": f"worker process died: {exc}", "elapsed_s": float("nan")}
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
@@ -420,6 +429,11 @@ class CampaignRunError(RuntimeError):
     """Some runs of a stage failed; the finished ones are saved and a resume retries."""
 
 
+class RunsGaveUp(CampaignRunError):
+    """Runs of a stage failed ``max_attempts`` times in a row with the same error, so a
+    plain resume does not retry them (``retry_failed``, ``drop_failed``)."""
+
+
 class BudgetExceeded(RuntimeError):
     """The run budget (``max_runs``) does not allow a required stage."""
 
@@ -456,13 +470,27 @@ class Campaign:
     ``Campaign(path, config, response).run()`` starts a new campaign (the file must not
     exist) or, with ``resume=True``, continues the stored one (its stored configuration
     wins; a different ``config`` is an error). Returns the final answer as a dict.
+
+    Failed runs (module docstring): ``max_attempts`` identical failures in a row give a run
+    up; ``retry_failed`` retries given-up runs anyway; ``drop_failed`` lets a stage go on
+    without its given-up runs (every PB row and verification point still needs one finished
+    replicate; a Box-Behnken point may go altogether; a steepest-ascent level then has no
+    mean). These are choices of how to run, not part of the stored configuration.
     """
 
     def __init__(self, path, config: CampaignConfig | None = None,
                  response: Response | None = None, executor: Executor | None = None,
-                 progress: ProgressCallback | None = None, resume: bool = False):
+                 progress: ProgressCallback | None = None, resume: bool = False,
+                 max_attempts: int = 2, retry_failed: bool = False, drop_failed: bool = False):
         if response is None:
             raise ValueError("a campaign needs a response(factors, seed) callable")
+        if int(max_attempts) < 1:
+            raise ValueError(f"max_attempts must be >= 1, got {max_attempts!r}")
+        self.max_attempts = int(max_attempts)
+        self.retry_failed = bool(retry_failed)
+        self.drop_failed = bool(drop_failed)
+        #: per stage, the run ids left out of its means (drop_failed)
+        self.dropped_runs: dict[str, list[str]] = {}
         self.store = CampaignStore(path)
         bind = getattr(response, "for_campaign", None)
         self.response = bind(self.store.path) if callable(bind) else response
@@ -594,6 +622,8 @@ class Campaign:
                           "value": float(runs[key].attrs.get("value", np.nan)),
                           "attempts": int(runs[key].attrs.get("attempts", 0)),
                           "error": str(runs[key].attrs.get("error", "")),
+                          # identical failures in a row (files from before it was kept: 1)
+                          "repeats": int(runs[key].attrs.get("repeats", 1)),
                           "spec": _json_attr(runs[key], "spec")} for key in runs}
 
     def _count_runs(self) -> int:
@@ -604,17 +634,33 @@ class Campaign:
                            if "runs" in h5[f"stages/{s}"]))
 
     # -- running
-    def _execute(self, stage: _Stage, allow_undefined: bool = False) -> np.ndarray:
+    def _gave_up(self, record: dict) -> bool:
+        """A failed run that repeated the same error ``max_attempts`` times in a row."""
+        return record["status"] == "error" and record["repeats"] >= self.max_attempts
+
+    def _execute(self, stage: _Stage, allow_undefined: bool = False,
+                 whole_points: bool = False) -> np.ndarray:
         """Run the stage's pending runs; return the (n_runs, replicates) result matrix.
 
         With ``allow_undefined``, runs whose response is undefined are final (NaN in the
-        matrix, never re-run); otherwise they fail the stage like any error."""
+        matrix, never re-run); otherwise they fail the stage like any error. Runs that gave
+        up are not run again (unless ``retry_failed``); with ``drop_failed`` the stage goes
+        on without them (NaN in the matrix, listed in ``self.dropped_runs[stage.name]``),
+        as long as every point keeps a finished replicate or ``whole_points`` allows a
+        point to go."""
         records = self._run_values(stage.name)
+        finished = self._stage_outputs(stage.name)
+        if finished is not None:  # its results are stored: nothing to run or decide again
+            self.dropped_runs[stage.name] = list(finished.get("dropped_runs", []))
+            return self._values(stage, records)[0]
         specs = [r["spec"] for r in sorted(records.values(), key=lambda r: r["spec"]["run_id"])]
         total = len(specs)
         final = ("done", "undefined") if allow_undefined else ("done",)
         pending = [s for s in specs if records[s["run_id"].split(":", 1)[1]]["status"] not in final]
-        done = total - len(pending)
+        given_up = [s["run_id"] for s in pending
+                    if not self.retry_failed and self._gave_up(records[s["run_id"].split(":", 1)[1]])]
+        pending = [s for s in pending if s["run_id"] not in given_up]
+        done = total - len(pending) - len(given_up)
         for spec in pending:
             record = records[spec["run_id"].split(":", 1)[1]]
             if record["status"] in ("error", "undefined"):
@@ -622,7 +668,7 @@ class Campaign:
                     f"retrying {spec['run_id']} (attempt {record['attempts'] + 1}); it failed with: "
                     f"{record['error']}. A run repeats its seed, so it fails the same way unless the "
                     "code changed or the failure was the machine's (a killed worker)")
-        self.progress(stage.name, done, total, 0.0 if not pending else None)
+        self.progress(stage.name, done, total, 0.0 if not (pending or given_up) else None)
         errors = []
         started = time.perf_counter()
         finished_now = 0
@@ -637,32 +683,89 @@ class Campaign:
                 if result["error"] is None:
                     run.attrs["status"] = "done"
                     run.attrs["value"] = float(result["value"])
-                    if "error" in run.attrs:
-                        del run.attrs["error"]
+                    for name in ("error", "repeats"):
+                        if name in run.attrs:
+                            del run.attrs[name]
                 else:
+                    error = str(result["error"])
+                    if not result.get("interrupted"):
+                        # the first failure counts 1; a different error starts the count again
+                        same = run.attrs.get("status") == "error" and str(run.attrs.get("error")) == error
+                        run.attrs["repeats"] = int(run.attrs.get("repeats", 1)) + 1 if same else 1
+                    elif "repeats" not in run.attrs:
+                        run.attrs["repeats"] = 0
                     run.attrs["status"] = "undefined" if undefined else "error"
-                    run.attrs["error"] = str(result["error"])
+                    run.attrs["error"] = error
             if result["error"] is None or undefined:
                 done += 1
             else:
                 errors.append(f"{result['run_id']}: {result['error']}")
             finished_now += 1
             elapsed = time.perf_counter() - started
-            remaining = total - done - (len(errors))
+            remaining = total - done - len(errors) - len(given_up)
             eta = elapsed / finished_now * max(remaining, 0) if finished_now else None
             self.progress(stage.name, done, total, eta)
-        if errors:
-            raise CampaignRunError(
-                f"{len(errors)} run(s) of stage {stage.name} failed (first: {errors[0]}); "
-                "finished runs are saved, resume the campaign to retry the failed ones")
         records = self._run_values(stage.name)
-        n_points = stage.coded.shape[0]
-        values = np.full((n_points, stage.replicates), np.nan)
+        failed = {r["spec"]["run_id"]: r for r in records.values() if r["status"] == "error"}
+        retry = [rid for rid, r in failed.items() if not self._gave_up(r)]
+        if retry:
+            first = next(e for e in errors if e.split(": ", 1)[0] in retry) if errors else retry[0]
+            raise CampaignRunError(
+                f"{len(retry)} run(s) of stage {stage.name} failed (first: {first}); "
+                "finished runs are saved, resume the campaign to retry the failed ones")
+        if failed and not self.drop_failed:
+            rid, r = next(iter(sorted(failed.items())))
+            raise RunsGaveUp(
+                f"{len(failed)} run(s) of stage {stage.name} failed {self.max_attempts} times in a "
+                f"row with the same error and are not retried (first: {rid}: {r['error']}); "
+                "resume with --retry-failed to run them again, or with --drop-failed to go on "
+                "without them (each point's mean over its other replicates)")
+        values, kept = self._values(stage, records)
+        empty = [i for i in range(values.shape[0]) if not kept[i].any()]
+        if empty and not whole_points:
+            raise RunsGaveUp(
+                f"point {empty[0]:03d} of stage {stage.name} has no finished replicate (its runs: "
+                + "; ".join(f"{rid}: {r['error']}" for rid, r in sorted(failed.items())
+                            if r["spec"]["run"] == empty[0])
+                + "); the stage cannot go on without it: change the factor ranges or the code "
+                "and resume with --retry-failed")
+        self.dropped_runs[stage.name] = sorted(failed)
+        if failed:
+            warnings.warn(f"stage {stage.name} goes on without {len(failed)} run(s) that failed "
+                          f"{self.max_attempts} times: {', '.join(sorted(failed))}")
+        return values
+
+    @staticmethod
+    def _values(stage: _Stage, records: dict) -> tuple[np.ndarray, np.ndarray]:
+        """The (points, replicates) matrix of finished values (NaN elsewhere) and the mask
+        of runs that are not failed."""
+        values = np.full((stage.coded.shape[0], stage.replicates), np.nan)
+        kept = np.zeros(values.shape, dtype=bool)
         for record in records.values():
             spec = record["spec"]
             if record["status"] == "done":
                 values[spec["run"], spec["replicate"]] = record["value"]
-        return values
+            if record["status"] != "error":
+                kept[spec["run"], spec["replicate"]] = True
+        return values, kept
+
+    def _point_means(self, stage: _Stage, values: np.ndarray) -> np.ndarray:
+        """Mean of each point over its replicates, leaving out the dropped runs (a point
+        with an undefined replicate, or with none left, has no mean: NaN)."""
+        dropped = np.zeros(values.shape, dtype=bool)
+        for rid in self.dropped_runs.get(stage.name, []):
+            run, rep = rid.split(":", 1)[1].split("-r")
+            dropped[int(run), int(rep)] = True
+        means = np.full(values.shape[0], np.nan)
+        for i in range(values.shape[0]):
+            row = values[i][~dropped[i]]
+            if row.size:
+                means[i] = row.mean()
+        return means
+
+    def _dropped_outputs(self, name: str) -> dict:
+        dropped = self.dropped_runs.get(name, [])
+        return {"dropped_runs": dropped} if dropped else {}
 
     def _check_budget(self, extra_runs: int, what: str, required: bool) -> bool:
         if self.config.max_runs is None:
@@ -699,7 +802,7 @@ class Campaign:
         values = self._execute(stage)
         outputs = self._stage_outputs("pb")
         if outputs is None:
-            means = values.mean(axis=1)
+            means = self._point_means(stage, values)
             result = analyze_pb(stage.coded, means, self.space.names,
                                 p_threshold=self.config.p_threshold, top_k=self.config.top_k,
                                 average=False)
@@ -713,6 +816,7 @@ class Campaign:
                 "fixed": {n: self.space[n].midpoint for n in self.space.names
                           if n not in selected_in_order},
                 "t_critical": result.t_critical(self.config.p_threshold),
+                **self._dropped_outputs("pb"),
             })
             self._save_outputs("pb", outputs, {"response_mean": means, "response": values})
         return outputs
@@ -735,12 +839,13 @@ class Campaign:
 
             path = SteepestPath(stage.space, self.config.steepest_mode, stage.coded, {}, {})
             # a level with an undefined replicate (no pile) has no mean and is never the best
-            means = values.mean(axis=1)
+            means = self._point_means(stage, values)
             nxt = select_next_range(path, means, self.config.target)
             outputs = {"best_index": nxt.best_index, "window": list(nxt.window),
                        "ranges": {k: list(v) for k, v in nxt.ranges.items()},
                        "at_edge": nxt.at_edge, "level_means": means.tolist(),
-                       "target": self.config.target, "factors": stage.space.names}
+                       "target": self.config.target, "factors": stage.space.names,
+                       **self._dropped_outputs("steepest")}
             self._save_outputs("steepest", outputs, {"response_mean": means, "response": values})
         return outputs
 
@@ -756,13 +861,16 @@ class Campaign:
                           self.config.bbd_replicates, _STAGE_KEYS["bbd"])
 
         stage = self._stage("bbd", build)
-        values = self._execute(stage)
+        values = self._execute(stage, whole_points=True)
         outputs = self._stage_outputs("bbd")
         if outputs is None:
             coded = np.repeat(stage.coded, stage.replicates, axis=0)
-            quad = fit_quadratic(coded, values.ravel(), stage.space.names)
-            outputs = {"quadratic": quad.to_dict(), "box": stage.space.to_list()}
-            self._save_outputs("bbd", outputs, {"response_mean": values.mean(axis=1),
+            # a dropped run leaves the fit (and a point without runs, the surrogate's data)
+            used = np.isfinite(values.ravel())
+            quad = fit_quadratic(coded[used], values.ravel()[used], stage.space.names)
+            outputs = {"quadratic": quad.to_dict(), "box": stage.space.to_list(),
+                       **self._dropped_outputs("bbd")}
+            self._save_outputs("bbd", outputs, {"response_mean": self._point_means(stage, values),
                                                 "response": values})
         return outputs
 
@@ -820,6 +928,7 @@ class Campaign:
         if stage is None:
             return None
         values = self._execute(stage).ravel()
+        values = values[np.isfinite(values)]  # without dropped runs (one at least is left)
         outputs = self._stage_outputs(name)
         if outputs is None:
             # The factors exactly as simulated (coded round trip included).
@@ -835,6 +944,7 @@ class Campaign:
                 "target": self.config.target,
                 "abs_error": abs(measured - self.config.target),
                 "within_tolerance": abs(measured - self.config.target) <= self.config.verify_tolerance,
+                **self._dropped_outputs(name),
             }
             self._save_outputs(name, outputs, {"response": values})
         return outputs
@@ -870,6 +980,7 @@ class Campaign:
             bbd_values = h5["stages/bbd/response_mean"][()]
         X = bbd_stage.space.decode(bbd_stage.coded)
         y = np.asarray(bbd_values, dtype=float)
+        X, y = X[np.isfinite(y)], y[np.isfinite(y)]  # points whose runs were all dropped
         verified = []
         round_index = 0
         while True:
@@ -915,6 +1026,8 @@ def _run_record(key, attrs) -> dict:
             "value": float(value) if value is not None else None,
             "error": str(attrs["error"]) if "error" in attrs else None,
             "elapsed_s": float(attrs["elapsed_s"]) if "elapsed_s" in attrs else None,
+            "attempts": int(attrs.get("attempts", 0)),
+            "same_error_repeats": int(attrs["repeats"]) if "repeats" in attrs else None,
             "finished_utc": str(attrs.get("finished_utc", "")) or None}
 
 

@@ -340,7 +340,11 @@ def cmd_calibrate(args) -> int:
         if done >= total:
             bar.close()
 
-    campaign = Campaign(out, config, response, executor, progress, resume=args.resume)
+    if args.max_attempts < 1:
+        raise ValueError(f"--max-attempts must be >= 1, got {args.max_attempts}")
+    campaign = Campaign(out, config, response, executor, progress, resume=args.resume,
+                        max_attempts=args.max_attempts, retry_failed=args.retry_failed,
+                        drop_failed=args.drop_failed)
     try:
         final = campaign.run()
     finally:
@@ -396,7 +400,8 @@ def cmd_report(args) -> int:
         "status": summary["status"], "wall_time_s": summary["wall_time_s"],
         "runs_done": summary["runs_done"], "runs_total": summary["runs_total"],
         "stages": {n: {"complete": s["complete"], "runs_done": s.get("runs_done"),
-                       "runs_total": s.get("runs_total"), "runs_failed": s.get("runs_failed")}
+                       "runs_total": s.get("runs_total"), "runs_failed": s.get("runs_failed"),
+                       "dropped_runs": (s.get("outputs") or {}).get("dropped_runs", [])}
                    for n, s in stages.items()},
         "final": summary["final"], "plots": [str(p) for p in written],
         "response_setup": summary.get("response_setup"),
@@ -432,6 +437,8 @@ def cmd_report(args) -> int:
     for name, s in brief["stages"].items():
         runs = f"{s['runs_done']}/{s['runs_total']} runs" if s["runs_total"] is not None else "model"
         failed = f", {s['runs_failed']} failed" if s.get("runs_failed") else ""
+        if s["dropped_runs"]:
+            failed += f" (left out of its means: {', '.join(s['dropped_runs'])})"
         print(f"  {name:<12} {'complete' if s['complete'] else 'incomplete':<11} {runs}{failed}")
     if pb:
         print(f"PB ranking: {', '.join(pb['ranking'])}; significant: "
@@ -562,6 +569,16 @@ def register(subparsers) -> None:
     cal.add_argument("--max-refinements", type=int, default=0,
                      help="refinement rounds after the first verification (default 0)")
     cal.add_argument("--max-runs", type=int, default=None, help="run budget of the campaign")
+    cal.add_argument("--max-attempts", type=int, default=2,
+                     help="a run that failed this many times in a row with the same error is "
+                          "not retried on resume (a run repeats its seed; default 2; a dead "
+                          "worker process never counts)")
+    cal.add_argument("--retry-failed", action="store_true",
+                     help="retry the runs that gave up (e.g. after a fix in the code)")
+    cal.add_argument("--drop-failed", action="store_true",
+                     help="go on without the runs that gave up: each point's mean over its "
+                          "other replicates (a Box-Behnken point may go altogether); the "
+                          "dropped runs are recorded in the stage's outputs and the report")
     cal.add_argument("--quiet", action="store_true", help="no progress bar")
     cal.add_argument("--json", action="store_true")
     cal.set_defaults(func=cmd_calibrate)

@@ -15,6 +15,9 @@ runs (or resumes) one calibration campaign:
   with every finished run saved;
 - the DEM runs fan out over ``executor`` (the service's pool or Dask cluster); without one
   (or with an inline executor) they run in this process, one after the other;
+- a failed run is retried within the job until it finishes or has failed ``max_attempts``
+  times with the same error (a run repeats its seed); then the job fails naming the run,
+  or with ``drop_failed`` goes on without it (recorded as the stage's ``dropped_runs``);
 - when the campaign is complete, ``job_dir`` receives, each written atomically:
   ``summary.json`` (the returned summary), ``campaign.h5`` (a copy of the campaign file),
   the plots of ``dibble report`` (``pb_pareto.png``, ``steepest_path.png``,
@@ -24,7 +27,7 @@ runs (or resumes) one calibration campaign:
 Spec fields (:class:`service.specs.CalibrationSpec`): ``target``, ``fidelity``, ``seed``;
 optional, for server-side callers and tests: ``response`` (a name in
 :data:`dem.calibration.commands.RESPONSES`; default ``aor`` when the DEM is installed),
-``max_runs``, ``max_refinements``.
+``max_runs``, ``max_refinements``, ``max_attempts`` (default 2), ``drop_failed``.
 """
 from __future__ import annotations
 
@@ -37,7 +40,8 @@ from pathlib import Path
 from typing import Callable
 
 from ..experiments.common import to_jsonable
-from .campaign import FIDELITY_PRESETS, Campaign, CampaignConfig, InProcessExecutor, load_summary
+from .campaign import (FIDELITY_PRESETS, Campaign, CampaignConfig, CampaignRunError,
+                       InProcessExecutor, RunsGaveUp, load_summary)
 
 CAMPAIGN_FILE = "campaign.h5"
 SUMMARY_FILE = "summary.json"
@@ -189,6 +193,8 @@ def job_summary(final: dict, summary: dict, response_name: str, job_wall_s: floa
         "runs_done": summary["runs_done"],
         "runs_total": summary["runs_total"],
         "runs_failed": failed,
+        "dropped_runs": sorted(r for s in summary["stages"].values()
+                               for r in (s.get("outputs") or {}).get("dropped_runs", [])),
         "wall_time_s": summary["wall_time_s"],
         "job_wall_time_s": job_wall_s,
         "response": response_name,
@@ -225,13 +231,28 @@ def run_calibration_job(spec: dict, job_dir, progress, should_stop, *, checkpoin
     tracker.check()
     progress(0.0, "resuming" if resume else "starting")  # the tracker's first report follows
     # A resumed job keeps the stored configuration (the spec of a job never changes).
+    max_attempts = int(spec.get("max_attempts") or 2)
+    options = dict(max_attempts=max_attempts, drop_failed=bool(spec.get("drop_failed", False)))
     campaign = Campaign(path, None if resume else config, response, executor, tracker,
-                        resume=resume)
-    try:
-        final = campaign.run()
-    except Exception:
-        tracker.check()  # a run stopped by the cancel request: Cancelled, not a failure
-        raise
+                        resume=resume, **options)
+    # A failed run is retried at once, as a resume would, until it finishes or gives up
+    # (max_attempts identical failures); then the job fails naming it, or goes on without it
+    # (drop_failed). Runs lost with a worker are bounded by the same number of rounds.
+    for attempt in range(1, max_attempts + 1):
+        try:
+            final = campaign.run()
+            break
+        except RunsGaveUp:
+            tracker.check()
+            raise
+        except CampaignRunError:
+            tracker.check()
+            if attempt == max_attempts:
+                raise
+            campaign = Campaign(path, None, response, executor, tracker, resume=True, **options)
+        except Exception:
+            tracker.check()  # a run stopped by the cancel request: Cancelled, not a failure
+            raise
     tracker.check()
     progress(0.99, "writing results")
     _publish_runs(work / RUNS_FOLDER, job_dir / RUNS_FOLDER)
