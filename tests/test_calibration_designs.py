@@ -205,6 +205,41 @@ def test_bbd_4_factors_29_runs():
         box_behnken(reference_factors().subset("AB"))
 
 
+@pytest.mark.parametrize("k, edge_runs", [(6, 48), (7, 56)])
+def test_bbd_6_and_7_factors_are_the_published_designs(k, edge_runs):
+    """Box & Behnken (1960) designs 6 and 7: blocks of three factors run as 2^3 factorials,
+    48 and 56 runs + centre points (54 and 62 with six centre points, as tabulated)."""
+    from dem.calibration.analysis import fit_quadratic
+
+    space = reference_factors().subset("ABCDEFG"[:k])
+    design = box_behnken(space, center=6)
+    assert design.n_runs == edge_runs + 6
+    coded = design.coded
+    nonzero = np.count_nonzero(coded, axis=1)
+    assert np.sum(nonzero == 0) == 6 and np.all(nonzero[nonzero > 0] == 3)
+    edge = coded[nonzero > 0]
+    assert len({tuple(r) for r in edge}) == edge_runs  # no run twice
+    np.testing.assert_array_equal(edge.sum(axis=0), 0)
+    # each factor varies in three blocks (12 runs at +1, 12 at -1); every pair varies together
+    for i in range(k):
+        assert np.sum(edge[:, i] == 1) == np.sum(edge[:, i] == -1) == 12
+    shared = {(i, j): int(np.sum((edge[:, i] != 0) & (edge[:, j] != 0)) // 8)
+              for i, j in itertools.combinations(range(k), 2)}
+    if k == 7:
+        assert set(shared.values()) == {1}            # a balanced incomplete block design
+    else:
+        assert sorted(p for p, n in shared.items() if n == 2) == [(0, 3), (1, 4), (2, 5)]
+        assert min(shared.values()) == 1
+    # the full quadratic model is estimable: a known surface is recovered exactly
+    rng = np.random.default_rng(k)
+    n_terms = 1 + 2 * k + k * (k - 1) // 2
+    truth = rng.normal(size=n_terms)
+    from dem.calibration.analysis import quadratic_matrix
+    y = truth[0] + quadratic_matrix(coded, k) @ truth[1:]
+    fit = fit_quadratic(coded, y + rng.normal(0, 1e-6, size=len(y)), list(space.names))
+    np.testing.assert_allclose(fit.params, truth, atol=1e-4)
+
+
 # ---------------------------------------------------------------- `dibble design`
 
 def _read_csv(path):

@@ -5,7 +5,10 @@
   ``pyDOE3.pbdesign`` (Hadamard construction), never from hand-written generator rows.
 - Steepest ascent: Montgomery, *Design and Analysis of Experiments*, section 11.2.
 - Box & Behnken (1960), "Some new three level designs for the study of quantitative
-  variables", Technometrics 2, 455-475; built by ``pyDOE3.bbdesign``.
+  variables", Technometrics 2, 455-475: for 3-5 factors built by ``pyDOE3.bbdesign``
+  (every pair of factors at its four (+-1, +-1) corners); for 6 and 7 factors the
+  published designs, 2^3 factorials (``pyDOE3.ff2n``) on the paper's blocks of three
+  factors, 48 and 56 runs (``bbdesign`` would give 60 and 84).
 
 Designs are held in coded units (-1/0/+1) with their real values; a run is one row, and
 replicates are separate runs with their own seeds.
@@ -264,11 +267,28 @@ def select_next_range(path: SteepestPath, responses: Sequence[float], target: fl
 
 # --------------------------------------------------------------------------- BBD
 
-def box_behnken(space: FactorSpace, center: int = 5) -> Design:
-    """Box-Behnken design (Box & Behnken 1960) via ``pyDOE3.bbdesign``.
+#: Box & Behnken (1960), designs 6 and 7: the blocks of three factors (1-based) run as a
+#: 2^3 factorial with the other factors at their centre. For 6 factors each pair of factors
+#: shares a block, (1, 4), (2, 5) and (3, 6) two; for 7 each pair shares exactly one.
+BBD_BLOCKS = {
+    6: ((1, 2, 4), (2, 3, 5), (3, 4, 6), (1, 4, 5), (2, 5, 6), (1, 3, 6)),
+    7: ((4, 5, 6), (1, 6, 7), (2, 5, 7), (1, 2, 4), (3, 4, 7), (1, 3, 5), (2, 3, 6)),
+}
 
-    k factors at three levels; 4 factors give 24 edge-midpoint runs plus ``center``
-    centre points (29 runs with the default 5).
+
+def bbd_edge_runs(k: int) -> int:
+    """Runs of a k-factor Box-Behnken design without its centre points."""
+    return 8 * len(BBD_BLOCKS[k]) if k in BBD_BLOCKS else 2 * k * (k - 1)
+
+
+def box_behnken(space: FactorSpace, center: int = 5) -> Design:
+    """Box-Behnken design (Box & Behnken 1960): k factors at three levels.
+
+    3, 4 and 5 factors: ``pyDOE3.bbdesign`` (12, 24 and 40 runs); 4 factors give 24
+    edge-midpoint runs plus ``center`` centre points (29 runs with the default 5).
+    6 and 7 factors: the published designs of :data:`BBD_BLOCKS` (48 and 56 runs).
+    More factors: ``pyDOE3.bbdesign``'s all-pairs construction (2k(k-1) runs; the paper's
+    designs for 9-12 and 16 factors, with fewer runs, are not built here).
     """
     k = len(space)
     if k < 3:
@@ -276,5 +296,14 @@ def box_behnken(space: FactorSpace, center: int = 5) -> Design:
     center = int(center)
     if center < 0:
         raise ValueError(f"center must be >= 0, got {center}")
-    matrix = np.asarray(pyDOE3.bbdesign(k, center=center), dtype=float)
+    if k in BBD_BLOCKS:
+        corners = np.asarray(pyDOE3.ff2n(3), dtype=float)
+        rows = []
+        for block in BBD_BLOCKS[k]:
+            part = np.zeros((corners.shape[0], k))
+            part[:, [b - 1 for b in block]] = corners
+            rows.append(part)
+        matrix = np.vstack(rows + [np.zeros((center, k))])
+    else:
+        matrix = np.asarray(pyDOE3.bbdesign(k, center=center), dtype=float)
     return Design("bbd", space, matrix)

@@ -42,6 +42,7 @@ from typing import Callable
 from ..experiments.common import to_jsonable
 from .campaign import (FIDELITY_PRESETS, Campaign, CampaignConfig, CampaignRunError,
                        InProcessExecutor, RunsGaveUp, load_summary)
+from .designs import bbd_edge_runs
 
 CAMPAIGN_FILE = "campaign.h5"
 SUMMARY_FILE = "summary.json"
@@ -72,7 +73,7 @@ def estimated_runs(config: CampaignConfig) -> dict[str, int]:
     k = max(int(config.min_factors), 4)
     return {"pb": 12 * config.pb_replicates,
             "steepest": config.steepest_levels * config.steepest_replicates,
-            "bbd": (2 * k * (k - 1) + config.bbd_center) * config.bbd_replicates,
+            "bbd": (bbd_edge_runs(k) + config.bbd_center) * config.bbd_replicates,
             "verify": config.verify_replicates}
 
 
