@@ -96,6 +96,19 @@ def test_pb_sizes_follow_factor_count():
     assert d.coded.shape == (16, 11) and d.dummy_coded.shape == (16, 4)
     with pytest.raises(ValueError, match="multiple of 4"):
         plackett_burman(reference_factors(), n_runs=10)
+    with pytest.raises(ValueError, match="no 28-run Plackett-Burman design: n_runs must be 2\\^a"):
+        plackett_burman(reference_factors(), n_runs=28)
+
+
+def test_pb_20_matches_the_published_table():
+    # Plackett & Burman (1946), N = 20, built like N = 12: generator + + - - + + + + - + - + - - - -
+    # + + -, then right shifts, then all minus. pyDOE3 builds it with the signs flipped and
+    # its rows rotated, which the published layout undoes.
+    generator = np.array([1 if c == "+" else -1 for c in "++--++++-+-+----++-"])
+    published = np.vstack([np.roll(generator, i) for i in range(19)] + [-np.ones(19)])
+    design = plackett_burman(reference_factors(), n_runs=20)
+    np.testing.assert_array_equal(np.hstack([design.coded, design.dummy_coded]), published)
+    assert design.dummy_coded.shape == (20, 12)
 
 
 def test_replicates_have_distinct_reproducible_seeds():

@@ -2,7 +2,8 @@
 
 - Plackett & Burman (1946), "The design of optimum multifactorial experiments",
   Biometrika 33, 305-325: two-level screening designs in N = 4m runs; here built by
-  ``pyDOE3.pbdesign`` (Hadamard construction), never from hand-written generator rows.
+  ``pyDOE3.pbdesign`` (Hadamard construction), never from hand-written generator rows;
+  12- and 20-run designs are relabelled into the published cyclic layout.
 - Steepest ascent: Montgomery, *Design and Analysis of Experiments*, section 11.2.
 - Box & Behnken (1960), "Some new three level designs for the study of quantitative
   variables", Technometrics 2, 455-475: for 3-5 factors built by ``pyDOE3.bbdesign``
@@ -111,7 +112,12 @@ def plackett_burman(space: FactorSpace, n_runs: int | None = None) -> Design:
     if n_runs % 4 or n_runs < k + 1:
         raise ValueError(
             f"n_runs must be a multiple of 4 and at least k + 1 = {k + 1}, got {n_runs}")
-    matrix = np.asarray(pyDOE3.pbdesign(n_runs - 1), dtype=float)
+    try:
+        matrix = np.asarray(pyDOE3.pbdesign(n_runs - 1), dtype=float)
+    except AssertionError:  # pyDOE3 builds N = 2^a, 12 * 2^a and 20 * 2^a only
+        raise ValueError(
+            f"pyDOE3 has no {n_runs}-run Plackett-Burman design: n_runs must be 2^a, 12 * 2^a or "
+            "20 * 2^a (8, 12, 16, 20, 24, 32, 40, 48, ...)") from None
     if matrix.shape[0] != n_runs:
         raise ValueError(
             f"pyDOE3 has no {n_runs}-run Plackett-Burman design (it gives {matrix.shape[0]} "
@@ -128,18 +134,47 @@ def _is_cyclic_pb(matrix: np.ndarray) -> bool:
         np.array_equal(rows[i + 1], np.roll(rows[i], 1)) for i in range(rows.shape[0] - 1)))
 
 
+def _quadratic_residue_row(q: int) -> np.ndarray | None:
+    """The first row of Plackett & Burman's (1946) cyclic design in N = q + 1 runs for a
+    prime q = 3 mod 4: + at column 0 and at the quadratic residues mod q, - elsewhere
+    (N = 8, 12, 20, 24, ...); None where q is not such a prime."""
+    if q < 3 or q % 4 != 3 or any(q % d == 0 for d in range(2, int(q ** 0.5) + 1)):
+        return None
+    row = -np.ones(q)
+    row[0] = 1.0
+    row[sorted({(j * j) % q for j in range(1, q)})] = 1.0
+    return row
+
+
 def _published_orientation(matrix: np.ndarray) -> np.ndarray:
     """pyDOE3's matrix in the layout of the published tables where that is a relabelling.
 
-    For 12 runs pyDOE3 returns the Plackett-Burman design with its columns in reverse order
-    and all signs flipped (its last row is all +1); reversing the columns and the signs
-    gives exactly the published table (first row + + - + + + - - - + -). Both are the same
-    orthogonal design; the published layout lets results be compared row by row with
-    papers. Sizes where this relabelling does not give the cyclic layout are left as
-    pyDOE3 builds them.
+    The published layout of N = q + 1 runs (q prime) is cyclic: its first row is
+    :func:`_quadratic_residue_row`, each next row the previous one shifted right by one
+    column, and the last row all -1. pyDOE3 builds the 12- and 20-run designs from the same
+    rows, but with all signs flipped and, for 12, its columns in reverse order, for 20, its
+    rows rotated. Flipping every sign, reversing the columns and rotating the rows keep the
+    design (the same runs, each column still a factor's levels), so the layout among those
+    relabellings whose first row is the published one is returned: results then compare row
+    by row with papers. Sizes where no such relabelling gives the published layout (pyDOE3's
+    8, 16 and 24 runs are Sylvester-type constructions) are left as pyDOE3 builds them.
     """
-    oriented = -matrix[:, ::-1]
-    return oriented if _is_cyclic_pb(oriented) else matrix
+    first = _quadratic_residue_row(matrix.shape[1])
+    if first is None or matrix.shape[0] != matrix.shape[1] + 1:
+        return matrix
+    for sign in (1.0, -1.0):
+        for columns in (slice(None), slice(None, None, -1)):
+            relabelled = sign * matrix[:, columns]
+            last = [i for i in range(relabelled.shape[0]) if np.all(relabelled[i] == -1)]
+            if len(last) != 1:
+                continue
+            rows = [i for i in range(relabelled.shape[0]) if i != last[0]]
+            for shift in range(len(rows)):
+                order = rows[shift:] + rows[:shift] + last
+                candidate = relabelled[order]
+                if np.array_equal(candidate[0], first) and _is_cyclic_pb(candidate):
+                    return candidate
+    return matrix
 
 
 # --------------------------------------------------------------------------- steepest ascent
