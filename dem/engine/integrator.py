@@ -145,13 +145,15 @@ def _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h):
 @njit(cache=True, inline="always")
 def _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h):
     """:func:`_half_kick` with the force and torque of particle i given as values and
-    a = h / m, b = h / I precomputed."""
+    a = h / m, b = h / I precomputed.  Without a torque the spin is left unwritten (adding
+    b * 0 changes nothing), so a free particle's spin stays a clean cache line."""
     vel[i, 0] += a * fx
     vel[i, 1] += a * fy
     vel[i, 2] += a * fz
-    omega[i, 0] += b * tx
-    omega[i, 1] += b * ty
-    omega[i, 2] += b * tz
+    if tx != 0.0 or ty != 0.0 or tz != 0.0:
+        omega[i, 0] += b * tx
+        omega[i, 1] += b * ty
+        omega[i, 2] += b * tz
     vel[i, 0] += h * gx
     vel[i, 1] += h * gy
     vel[i, 2] += h * gz
@@ -180,7 +182,7 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
 
     sum the per-thread force buffers (in thread order; a buffer's row counts
     when it is the chunk's own or its block is flagged in ``dirty``, see
-    :mod:`dem.engine.kernel`) and zero each row read; store the sums in ``force`` / ``torque`` where
+    :mod:`dem.engine.kernel`) and zero each non-zero row read; store the sums in ``force`` / ``torque`` where
     they are read later (clump members; every particle on the last step of a
     call, for the next call's first half kick and the caller); second half kick of
     this step; and, if ``start_next``, the first half kick and the drift of the
@@ -198,15 +200,26 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
             fx = fy = fz = tx = ty = tz = 0.0
             for u in range(nthreads):
                 if u == t or dirty[u, b] != 0:
-                    fx += fbuf[u, i, 0]
-                    fy += fbuf[u, i, 1]
-                    fz += fbuf[u, i, 2]
-                    tx += tbuf[u, i, 0]
-                    ty += tbuf[u, i, 1]
-                    tz += tbuf[u, i, 2]
-                    for c in range(3):
-                        fbuf[u, i, c] = 0.0
-                        tbuf[u, i, c] = 0.0
+                    f0 = fbuf[u, i, 0]
+                    f1 = fbuf[u, i, 1]
+                    f2 = fbuf[u, i, 2]
+                    t0 = tbuf[u, i, 0]
+                    t1 = tbuf[u, i, 1]
+                    t2 = tbuf[u, i, 2]
+                    fx += f0
+                    fy += f1
+                    fz += f2
+                    tx += t0
+                    ty += t1
+                    tz += t2
+                    # zero only rows that hold something: a row without contacts stays a clean
+                    # cache line (no write-back; the gas state is memory-bound)
+                    if f0 != 0.0 or f1 != 0.0 or f2 != 0.0:
+                        for c in range(3):
+                            fbuf[u, i, c] = 0.0
+                    if t0 != 0.0 or t1 != 0.0 or t2 != 0.0:
+                        for c in range(3):
+                            tbuf[u, i, c] = 0.0
             if clump[i] >= 0 or not start_next:   # read later: by the clump pass or the next start
                 force[i, 0] = fx
                 force[i, 1] = fy
