@@ -226,6 +226,8 @@ def test_sigkill_mid_campaign_loses_no_finished_run(tmp_path):
     done = {k: v for k, v in values.items() if v[0] == "done"}
     assert len(done) == 15
     assert sum(k.startswith("pb:") for k in done) == 12
+    with h5py.File(path, "r") as h5:                  # its wall time up to the last finished run
+        assert h5.attrs["wall_time_s"] > 0.0
     # A killed campaign can be reported on: finished stages only, no final answer yet.
     summary = load_summary(path)
     assert summary["status"] == "running" and summary["final"] is None
@@ -237,6 +239,66 @@ def test_sigkill_mid_campaign_loses_no_finished_run(tmp_path):
     assert len(resumed.calls) == final["n_runs"] - 15
     after = _run_values(path)
     assert all(after[k] == v for k, v in done.items())
+
+
+SLOW_MODULE = textwrap.dedent("""
+    import os, time
+    from dem.calibration.campaign import SyntheticResponse
+
+    class Slow:
+        \"\"\"Synthetic; every run takes 60 s once the marker file exists.\"\"\"
+
+        def __init__(self, marker):
+            self.marker = marker
+
+        def __call__(self, factors, seed):
+            if os.path.exists(self.marker):
+                time.sleep(60)
+            return SyntheticResponse()(factors, seed)
+""")
+
+SIGTERM_SCRIPT = textwrap.dedent("""
+    import sys
+    from dem.calibration import commands
+    from slow_response import Slow
+    from service.cli import main
+
+    if __name__ == "__main__":  # the pool's spawned workers import this file too
+        path, marker = sys.argv[1], sys.argv[2]
+        commands.register_response("slow-test", lambda fidelity: Slow(marker))
+        sys.exit(main(["calibrate", "--response", "slow-test", "--fidelity", "quick", "--out", path,
+                       "--workers", "2", "--quiet", "--seed", "1"]))
+""")
+
+
+def test_sigterm_ends_the_running_runs_and_records_the_wall_time(tmp_path):
+    (tmp_path / "slow_response.py").write_text(SLOW_MODULE)
+    script = tmp_path / "drive.py"
+    script.write_text(SIGTERM_SCRIPT)
+    path, marker = tmp_path / "c.h5", tmp_path / "slow"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), str(tmp_path)]))
+    proc = subprocess.Popen([sys.executable, str(script), str(path), str(marker)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if path.exists() and sum(v[0] == "done" for v in _run_values(path).values()) >= 3:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()[1].decode()[-2000:]
+    marker.touch()                                    # the next runs take a minute each
+    time.sleep(3.0)
+    done = {k: v for k, v in _run_values(path).items() if v[0] == "done"}
+    started = time.time()
+    proc.send_signal(signal.SIGTERM)                  # to the campaign process only
+    _, err = proc.communicate(timeout=30)
+    assert time.time() - started < 20, "the campaign waited for its running runs"
+    assert proc.returncode == 128 + signal.SIGTERM, err.decode()[-2000:]
+    after = _run_values(path)
+    assert all(after[k] == v for k, v in done.items())
+    assert all(v[0] in ("done", "pending") for v in after.values())   # the ended runs: not failed
+    with h5py.File(path, "r") as h5:
+        assert h5.attrs["wall_time_s"] >= 3.0
+        assert json.loads(h5.attrs["last_executor"])["type"] == "PoolExecutor"
 
 
 def test_sigkill_at_a_random_moment_leaves_a_readable_file(tmp_path):

@@ -181,8 +181,14 @@ class PoolExecutor:
                 except BrokenProcessPool as exc:
                     yield {"run_id": spec["run_id"], "value": None, "interrupted": True,
                            "error": f"worker process died: {exc}", "elapsed_s": float("nan")}
-        finally:
+        except BaseException:
+            # stopped from outside (SIGTERM, Ctrl-C): end the running runs now rather than
+            # wait for them; each resumes from its own checkpoint next time
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
             pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 # --------------------------------------------------------------------------- configuration
@@ -676,6 +682,7 @@ class Campaign:
             key = result["run_id"].split(":", 1)[1]
             with self.store.write() as h5:
                 run = h5[f"stages/{stage.name}/runs/{key}"]
+                h5.attrs["wall_time_s"] = self._wall_time()
                 run.attrs["attempts"] = int(run.attrs["attempts"]) + 1
                 run.attrs["elapsed_s"] = float(result["elapsed_s"])
                 run.attrs["finished_utc"] = _now()
@@ -949,17 +956,26 @@ class Campaign:
             self._save_outputs(name, outputs, {"response": values})
         return outputs
 
+    def _wall_time(self) -> float:
+        """The campaign's wall time: the stored time of earlier sessions plus this one's."""
+        return self._wall_base + (time.perf_counter() - self._wall_started)
+
     def run(self) -> dict:
-        """Run (or resume) every stage; return the final answer."""
+        """Run (or resume) every stage; return the final answer.
+
+        The wall time of the file (``wall_time_s``) is brought up to date with every
+        finished run and at the end, so a session killed mid-run loses at most the time
+        since its last finished run."""
         with self.store.lock():
-            started = time.perf_counter()
+            self._wall_started = time.perf_counter()
             self._init_file()
+            with self.store.read() as h5:
+                self._wall_base = float(h5.attrs.get("wall_time_s", 0.0))
             try:
                 final = self._run_stages()
             finally:
                 with self.store.write() as h5:
-                    h5.attrs["wall_time_s"] = float(h5.attrs.get("wall_time_s", 0.0)) + (
-                        time.perf_counter() - started)
+                    h5.attrs["wall_time_s"] = self._wall_time()
                     h5.attrs["last_executor"] = dumps({
                         "type": type(self.executor).__name__,
                         "max_workers": getattr(self.executor, "max_workers", None),

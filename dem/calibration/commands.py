@@ -10,6 +10,7 @@ import argparse
 import csv
 import io
 import json
+import signal
 import sys
 from pathlib import Path
 from typing import Callable
@@ -289,6 +290,21 @@ def cmd_fit(args) -> int:
 
 # --------------------------------------------------------------------------- calibrate
 
+def _exit_on_sigterm():
+    """Turn SIGTERM into SystemExit in the main thread, so a terminated campaign unwinds
+    (its wall time is written, worker processes are ended); returns the previous handler,
+    or None where no handler can be set (not the main thread)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def stop(signum, frame):
+        raise SystemExit(128 + signum)
+
+    return signal.signal(signal.SIGTERM, stop)
+
+
 def cmd_calibrate(args) -> int:
     from .campaign import Campaign, InProcessExecutor, PoolExecutor, config_for_fidelity
 
@@ -345,9 +361,12 @@ def cmd_calibrate(args) -> int:
     campaign = Campaign(out, config, response, executor, progress, resume=args.resume,
                         max_attempts=args.max_attempts, retry_failed=args.retry_failed,
                         drop_failed=args.drop_failed)
+    previous = _exit_on_sigterm()
     try:
         final = campaign.run()
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         for bar in bars.values():
             bar.close()
     if args.json:
