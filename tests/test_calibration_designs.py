@@ -100,15 +100,28 @@ def test_pb_sizes_follow_factor_count():
         plackett_burman(reference_factors(), n_runs=28)
 
 
-def test_pb_20_matches_the_published_table():
-    # Plackett & Burman (1946), N = 20, built like N = 12: generator + + - - + + + + - + - + - - - -
-    # + + -, then right shifts, then all minus. pyDOE3 builds it with the signs flipped and
-    # its rows rotated, which the published layout undoes.
-    generator = np.array([1 if c == "+" else -1 for c in "++--++++-+-+----++-"])
-    published = np.vstack([np.roll(generator, i) for i in range(19)] + [-np.ones(19)])
-    design = plackett_burman(reference_factors(), n_runs=20)
+@pytest.mark.parametrize("n_runs, generator", [
+    (8, "+++-+--"), (16, "++++-+-++--+---"), (20, "++--++++-+-+----++-")])
+def test_pb_8_16_20_match_the_published_tables(n_runs, generator):
+    # Plackett & Burman (1946), built like N = 12: the generator row, its right shifts, then a
+    # row of all minus. pyDOE3 builds 20 runs with the signs flipped and the rows rotated, and
+    # 8 and 16 as Sylvester designs; a relabelling (rows, columns, signs) gives the tables.
+    row = np.array([1 if c == "+" else -1 for c in generator])
+    published = np.vstack([np.roll(row, i) for i in range(n_runs - 1)] + [-np.ones(n_runs - 1)])
+    space = FactorSpace(tuple(Factor(f"x{i}", 0, 1) for i in range(3)))
+    design = plackett_burman(space, n_runs=n_runs)
     np.testing.assert_array_equal(np.hstack([design.coded, design.dummy_coded]), published)
-    assert design.dummy_coded.shape == (20, 12)
+
+
+def test_pb_24_is_pyDOE3s_orthogonal_design():
+    # pyDOE3's 24 runs are its 12-run design doubled, not the published cyclic one: kept as is
+    import pyDOE3
+
+    space = FactorSpace(tuple(Factor(f"x{i}", 0, 1) for i in range(20)))
+    design = plackett_burman(space)
+    full = np.hstack([design.coded, design.dummy_coded])
+    np.testing.assert_array_equal(full, pyDOE3.pbdesign(23))
+    np.testing.assert_array_equal(full.T @ full, 24 * np.eye(23))
 
 
 def test_replicates_have_distinct_reproducible_seeds():

@@ -3,7 +3,7 @@
 - Plackett & Burman (1946), "The design of optimum multifactorial experiments",
   Biometrika 33, 305-325: two-level screening designs in N = 4m runs; here built by
   ``pyDOE3.pbdesign`` (Hadamard construction), never from hand-written generator rows;
-  12- and 20-run designs are relabelled into the published cyclic layout.
+  8-, 12-, 16- and 20-run designs are relabelled into the published cyclic layout.
 - Steepest ascent: Montgomery, *Design and Analysis of Experiments*, section 11.2.
 - Box & Behnken (1960), "Some new three level designs for the study of quantitative
   variables", Technometrics 2, 455-475: for 3-5 factors built by ``pyDOE3.bbdesign``
@@ -126,18 +126,17 @@ def plackett_burman(space: FactorSpace, n_runs: int | None = None) -> Design:
     return Design("pb", space, matrix[:, :k], matrix[:, k:])
 
 
-def _is_cyclic_pb(matrix: np.ndarray) -> bool:
-    """True for the cyclic layout of Plackett & Burman (1946): each row the previous one
-    shifted right by one column, and a last row of all -1."""
-    rows = matrix[:-1]
-    return bool(np.all(matrix[-1] == -1) and all(
-        np.array_equal(rows[i + 1], np.roll(rows[i], 1)) for i in range(rows.shape[0] - 1)))
-
-
-def _quadratic_residue_row(q: int) -> np.ndarray | None:
-    """The first row of Plackett & Burman's (1946) cyclic design in N = q + 1 runs for a
-    prime q = 3 mod 4: + at column 0 and at the quadratic residues mod q, - elsewhere
-    (N = 8, 12, 20, 24, ...); None where q is not such a prime."""
+def _published_first_row(n_runs: int) -> np.ndarray | None:
+    """The first row of Plackett & Burman's (1946) cyclic design in ``n_runs`` runs, where
+    it follows from a construction rather than a table: for a prime q = n_runs - 1 = 3 mod 4,
+    + at column 0 and at the quadratic residues mod q (8, 12, 20, 24, 44, ... runs); for 16
+    runs, the maximal-length sequence of x^4 + x^3 + 1 from 1111 (1 as +). None otherwise."""
+    q = n_runs - 1
+    if n_runs == 16:
+        bits = [1, 1, 1, 1]
+        while len(bits) < q:
+            bits.append(bits[-4] ^ bits[-1])
+        return np.where(np.array(bits) == 1, 1.0, -1.0)
     if q < 3 or q % 4 != 3 or any(q % d == 0 for d in range(2, int(q ** 0.5) + 1)):
         return None
     row = -np.ones(q)
@@ -146,22 +145,19 @@ def _quadratic_residue_row(q: int) -> np.ndarray | None:
     return row
 
 
-def _published_orientation(matrix: np.ndarray) -> np.ndarray:
-    """pyDOE3's matrix in the layout of the published tables where that is a relabelling.
+def _published_table(n_runs: int) -> np.ndarray | None:
+    """The published cyclic layout: the first row, each next row the previous one shifted
+    right by one column, and a last row of all -1."""
+    first = _published_first_row(n_runs)
+    if first is None:
+        return None
+    return np.vstack([np.roll(first, i) for i in range(n_runs - 1)] + [-np.ones(n_runs - 1)])
 
-    The published layout of N = q + 1 runs (q prime) is cyclic: its first row is
-    :func:`_quadratic_residue_row`, each next row the previous one shifted right by one
-    column, and the last row all -1. pyDOE3 builds the 12- and 20-run designs from the same
-    rows, but with all signs flipped and, for 12, its columns in reverse order, for 20, its
-    rows rotated. Flipping every sign, reversing the columns and rotating the rows keep the
-    design (the same runs, each column still a factor's levels), so the layout among those
-    relabellings whose first row is the published one is returned: results then compare row
-    by row with papers. Sizes where no such relabelling gives the published layout (pyDOE3's
-    8, 16 and 24 runs are Sylvester-type constructions) are left as pyDOE3 builds them.
-    """
-    first = _quadratic_residue_row(matrix.shape[1])
-    if first is None or matrix.shape[0] != matrix.shape[1] + 1:
-        return matrix
+
+def _rotation_relabelling(matrix: np.ndarray, target: np.ndarray) -> np.ndarray | None:
+    """``target`` as ``matrix`` with every sign flipped or not, its columns reversed or not
+    and its rows rotated (the all -1 row kept last), or None: how pyDOE3's circulant 12- and
+    20-run designs relate to the published ones."""
     for sign in (1.0, -1.0):
         for columns in (slice(None), slice(None, None, -1)):
             relabelled = sign * matrix[:, columns]
@@ -170,11 +166,77 @@ def _published_orientation(matrix: np.ndarray) -> np.ndarray:
                 continue
             rows = [i for i in range(relabelled.shape[0]) if i != last[0]]
             for shift in range(len(rows)):
-                order = rows[shift:] + rows[:shift] + last
-                candidate = relabelled[order]
-                if np.array_equal(candidate[0], first) and _is_cyclic_pb(candidate):
+                candidate = relabelled[rows[shift:] + rows[:shift] + last]
+                if np.array_equal(candidate, target):
                     return candidate
-    return matrix
+    return None
+
+
+def _relabelling(matrix: np.ndarray, target: np.ndarray, budget: int = 20000) -> np.ndarray | None:
+    """``target`` as a relabelling of ``matrix`` (rows reordered, columns reordered, some
+    columns' signs flipped: the same design), or None if none is found within ``budget``
+    steps of the search. One row of ``matrix`` is sent to the all -1 last row (which fixes
+    the signs), then target columns are matched one by one to unused columns, keeping the
+    rows of the matched columns equal as multisets (codes), with backtracking."""
+    n, m = matrix.shape
+    target_bits = (target > 0).astype(np.int64)
+    steps = 0
+    for r0 in range(n):
+        signed = matrix * -matrix[r0]
+        bits = (signed > 0).astype(np.int64)
+        chosen: list[int] = []
+
+        def extend(codes_a, codes_t):
+            nonlocal steps
+            c = len(chosen)
+            if c == m:
+                return True
+            for col in range(m):
+                if col in chosen:
+                    continue
+                steps += 1
+                if steps > budget:
+                    return False
+                next_a = codes_a * 2 + bits[:, col]
+                next_t = codes_t * 2 + target_bits[:, c]
+                if np.array_equal(np.sort(next_a), np.sort(next_t)):
+                    chosen.append(col)
+                    if extend(next_a, next_t):
+                        return True
+                    chosen.pop()
+            return False
+
+        if extend(np.zeros(n, np.int64), np.zeros(n, np.int64)):
+            columns = signed[:, chosen]
+            codes = {tuple(row): i for i, row in enumerate(columns)}
+            candidate = columns[[codes[tuple(row)] for row in target]]
+            if np.array_equal(candidate, target):
+                return candidate
+        if steps > budget:
+            return None
+    return None
+
+
+def _published_orientation(matrix: np.ndarray) -> np.ndarray:
+    """pyDOE3's matrix in the layout of the published tables where that is a relabelling.
+
+    The published layout (Plackett & Burman 1946) is cyclic: a first row
+    (:func:`_published_first_row`), each next row the previous one shifted right by one
+    column, and a last row of all -1. pyDOE3 builds its designs by other constructions
+    (12 runs: the same rows with the signs flipped and the columns reversed; 20: rows
+    rotated; 8 and 16: Sylvester's); reordering rows and columns and flipping a column's
+    signs keep a design (the same runs, each column still one factor's two levels), so
+    where such a relabelling gives the published layout (8, 12, 16 and 20 runs) it is
+    returned, and results compare row by row with papers. Elsewhere (24 runs: pyDOE3's
+    doubled 12-run design is not the published one) pyDOE3's layout is kept.
+    """
+    target = _published_table(matrix.shape[0])
+    if target is None or target.shape != matrix.shape:
+        return matrix
+    found = _rotation_relabelling(matrix, target)
+    if found is None:
+        found = _relabelling(matrix, target)
+    return matrix if found is None else found
 
 
 # --------------------------------------------------------------------------- steepest ascent
