@@ -445,7 +445,7 @@ def cmd_report(args) -> int:
         return 0
     print(f"campaign {args.campaign}: {summary['status']}, {summary['runs_done']}/"
           f"{summary['runs_total']} runs done, wall time {summary['wall_time_s']:.1f} s"
-          + (" (of the sessions that have ended; started " + str(summary.get("created_utc")) + ", last run "
+          + (" (up to its last finished run; started " + str(summary.get("created_utc")) + ", last run "
              "finished " + str(summary.get("last_run_finished_utc")) + ")" if summary["status"] == "running" else ""))
     setup = brief["response_setup"]
     if setup and isinstance(setup.get("aor_preset"), dict):
