@@ -176,6 +176,19 @@ def test_next_range_at_the_ends_of_the_path():
         select_next_range(path, [1, 2, 3], 32.86)
 
 
+def test_gradient_mode_reproduces_montgomerys_steepest_ascent_table():
+    # Montgomery, Design and Analysis of Experiments, Example 11.1 (Table 11.3): fitted
+    # y = 40.34 + 0.775 x1 + 0.325 x2, reaction time 35 +- 5 min, temperature 155 +- 5 F;
+    # step 1 coded unit (5 min) in time, 0.325 / 0.775 = 0.42 (about 2 F) in temperature:
+    # 35/155, 40/157, 45/159, 50/161, 55/163, 60/165 (the table rounds to whole degrees).
+    space = FactorSpace((Factor("time", 30.0, 40.0), Factor("temp", 150.0, 160.0)))
+    path = steepest_ascent(space, 6, "gradient", coefficients={"time": 0.775, "temp": 0.325},
+                           start=0.0, key_step=1.0)
+    np.testing.assert_allclose(path.real[:, 0], [35, 40, 45, 50, 55, 60])
+    np.testing.assert_allclose(path.real[:, 1], [155, 157, 159, 161, 163, 165], atol=0.5)
+    assert path.coded[1, 1] == pytest.approx(0.325 / 0.775)
+
+
 def test_gradient_mode_steps_proportional_to_coefficients():
     space = FactorSpace((Factor("x1", 0.0, 10.0), Factor("x2", 100.0, 200.0)))
     # Key factor x2 (|b| = 4) spans -1..+1; x1 moves b1/b2 = -0.5 as far.
