@@ -131,6 +131,11 @@ def test_resume_after_crashing_runs_recomputes_nothing(tmp_path):
         retried = h5["stages/pb/runs/011-r0"]
         assert retried.attrs["status"] == "done" and retried.attrs["attempts"] == 2
         assert "error" not in retried.attrs
+        sessions = json.loads(h5.attrs["sessions"])
+        wall = float(h5.attrs["wall_time_s"])
+    # each run of the campaign is one session: its runs (finished or failed) and wall time
+    assert [e["runs_finished"] for e in sessions] == [12, final["n_runs"] - 7]
+    assert sum(e["wall_s"] for e in sessions) == pytest.approx(wall)
 
 
 class SetupResponse(CountingResponse):
@@ -299,6 +304,9 @@ def test_sigterm_ends_the_running_runs_and_records_the_wall_time(tmp_path):
     with h5py.File(path, "r") as h5:
         assert h5.attrs["wall_time_s"] >= 3.0
         assert json.loads(h5.attrs["last_executor"])["type"] == "PoolExecutor"
+        (session,) = json.loads(h5.attrs["sessions"])
+        assert session["runs_finished"] == len(done) and session["workers"] == 2
+        assert session["wall_s"] == pytest.approx(h5.attrs["wall_time_s"])
 
 
 def test_sigkill_at_a_random_moment_leaves_a_readable_file(tmp_path):

@@ -682,7 +682,7 @@ class Campaign:
             key = result["run_id"].split(":", 1)[1]
             with self.store.write() as h5:
                 run = h5[f"stages/{stage.name}/runs/{key}"]
-                h5.attrs["wall_time_s"] = self._wall_time()
+                self._record_time(h5, finished_run=True)
                 run.attrs["attempts"] = int(run.attrs["attempts"]) + 1
                 run.attrs["elapsed_s"] = float(result["elapsed_s"])
                 run.attrs["finished_utc"] = _now()
@@ -956,26 +956,39 @@ class Campaign:
             self._save_outputs(name, outputs, {"response": values})
         return outputs
 
-    def _wall_time(self) -> float:
-        """The campaign's wall time: the stored time of earlier sessions plus this one's."""
-        return self._wall_base + (time.perf_counter() - self._wall_started)
+    def _record_time(self, h5, finished_run: bool = False) -> None:
+        """Bring ``wall_time_s`` and this session's entry of ``sessions`` (started, last
+        update, wall seconds, runs finished, workers) up to date in the open file ``h5``."""
+        session_s = time.perf_counter() - self._wall_started
+        h5.attrs["wall_time_s"] = self._wall_base + session_s
+        sessions = _json_attr(h5, "sessions", [])
+        entry = {"started_utc": self._session_started_utc, "updated_utc": _now(),
+                 "wall_s": session_s,
+                 "runs_finished": self._session_runs + int(finished_run),
+                 "workers": getattr(self.executor, "max_workers", None)}
+        self._session_runs = entry["runs_finished"]
+        sessions = sessions[:self._session_index] + [entry]
+        h5.attrs["sessions"] = dumps(sessions)
 
     def run(self) -> dict:
         """Run (or resume) every stage; return the final answer.
 
-        The wall time of the file (``wall_time_s``) is brought up to date with every
-        finished run and at the end, so a session killed mid-run loses at most the time
-        since its last finished run."""
+        The wall time of the file (``wall_time_s``) and this session's entry in
+        ``sessions`` are brought up to date with every finished run and at the end, so a
+        session killed mid-run loses at most the time since its last finished run."""
         with self.store.lock():
             self._wall_started = time.perf_counter()
+            self._session_started_utc = _now()
+            self._session_runs = 0
             self._init_file()
             with self.store.read() as h5:
                 self._wall_base = float(h5.attrs.get("wall_time_s", 0.0))
+                self._session_index = len(_json_attr(h5, "sessions", []))
             try:
                 final = self._run_stages()
             finally:
                 with self.store.write() as h5:
-                    h5.attrs["wall_time_s"] = self._wall_time()
+                    self._record_time(h5)
                     h5.attrs["last_executor"] = dumps({
                         "type": type(self.executor).__name__,
                         "max_workers": getattr(self.executor, "max_workers", None),
@@ -1062,7 +1075,8 @@ def load_summary(path) -> dict:
                    "status": str(h5.attrs.get("status", "")),
                    "wall_time_s": float(h5.attrs.get("wall_time_s", 0.0)),
                    "created_utc": str(h5.attrs.get("created_utc", "")) or None,
-                   "final": _json_attr(h5, "final"), "stages": {}}
+                   "final": _json_attr(h5, "final"), "stages": {},
+                   "sessions": _json_attr(h5, "sessions", [])}
         n_done = n_total = 0
         last_finished = ""
         for name in sorted(h5["stages"], key=stage_order):

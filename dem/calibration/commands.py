@@ -423,6 +423,7 @@ def cmd_report(args) -> int:
                        "dropped_runs": (s.get("outputs") or {}).get("dropped_runs", [])}
                    for n, s in stages.items()},
         "final": summary["final"], "plots": [str(p) for p in written],
+        "sessions": summary.get("sessions") or [],
         "response_setup": summary.get("response_setup"),
     }
     pb = stages.get("pb", {}).get("outputs")
@@ -447,6 +448,11 @@ def cmd_report(args) -> int:
           f"{summary['runs_total']} runs done, wall time {summary['wall_time_s']:.1f} s"
           + (" (up to its last finished run; started " + str(summary.get("created_utc")) + ", last run "
              "finished " + str(summary.get("last_run_finished_utc")) + ")" if summary["status"] == "running" else ""))
+    sessions = summary.get("sessions") or []
+    if sessions:
+        print(f"  {len(sessions)} session(s) recorded: " + "; ".join(
+            f"{e['started_utc'][:16]} {e['wall_s'] / 3600:.2f} h, {e['runs_finished']} runs"
+            for e in sessions))
     setup = brief["response_setup"]
     if setup and isinstance(setup.get("aor_preset"), dict):
         a = setup["aor_preset"]
