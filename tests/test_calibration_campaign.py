@@ -669,3 +669,17 @@ def test_a_dropped_box_behnken_point_leaves_the_fit(tmp_path, capsys):
     assert abs(final["measured_mean"] - 32.86) < 2.0
     assert dibble(["report", str(path), "--plots", str(tmp_path / "plots")]) == 0
     assert "1 failed (left out of its means: bbd:004-r0)" in capsys.readouterr().out
+
+
+def test_a_dropped_steepest_ascent_level_has_no_mean(tmp_path):
+    path = tmp_path / "c.h5"
+    bad = "steepest:002-r0"
+    for _ in range(2):
+        with pytest.raises(CampaignRunError, match="stage steepest"):
+            Campaign(path, small_config(), FailingRuns([bad]), InProcessExecutor(),
+                     resume=path.exists()).run()
+    Campaign(path, None, FailingRuns([bad]), InProcessExecutor(), resume=True, drop_failed=True).run()
+    steep = load_summary(path)["stages"]["steepest"]["outputs"]
+    assert steep["dropped_runs"] == [bad]
+    assert steep["level_means"][2] is None and steep["best_index"] != 2
+    assert all(m is not None for i, m in enumerate(steep["level_means"]) if i != 2)

@@ -839,7 +839,7 @@ class Campaign:
                           pb["fixed"], self.config.steepest_replicates, _STAGE_KEYS["steepest"])
 
         stage = self._stage("steepest", build)
-        values = self._execute(stage, allow_undefined=True)
+        values = self._execute(stage, allow_undefined=True, whole_points=True)
         outputs = self._stage_outputs("steepest")
         if outputs is None:
             from .designs import SteepestPath
