@@ -120,7 +120,9 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
     """Dibble and LIGGGHTS side by side, one row per (state, threads).
 
     The two engines alternate, ``repeats`` times each; a row reports the median
-    of each engine's repeats and keeps every measurement.  ``progress(line)``, if
+    of each engine's repeats and keeps every measurement, and also the ratio of each
+    pair of neighbouring runs (``paired_ratios``, their median ``paired_ratio``): a host
+    whose speed drifts during the comparison moves both runs of a pair alike.  ``progress(line)``, if
     given, receives one line per finished pair of runs (the command prints them
     on stderr, so a long comparison shows where it is and what it measured)."""
     if repeats < 1:
@@ -142,6 +144,8 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
             rows.append({"state": Path(state).name, "threads": t, "steps": steps, "repeats": repeats,
                          "dibble_psps": float(np.median(o)), "liggghts_psps": float(np.median(g)),
                          "speed_ratio": float(np.median(o) / np.median(g)),
+                         "paired_ratios": [a / b for a, b in zip(o, g)],
+                         "paired_ratio": float(np.median([a / b for a, b in zip(o, g)])),
                          "dibble_psps_all": o, "liggghts_psps_all": g,
                          "dibble_bed_height_m": ours[-1]["bed_height_m"],
                          "liggghts_bed_height_m": theirs[-1]["bed_height_m"],
@@ -151,11 +155,13 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
 
 def markdown_table(rows) -> str:
     lines = ["| state (steps timed) | threads | Dibble M p-steps/s | LIGGGHTS M p-steps/s | Dibble / LIGGGHTS "
-             "| bed height Dibble / LIGGGHTS [mm] |",
-             "|---|---|---|---|---|---|"]
+             "| pairs: median (each) | bed height Dibble / LIGGGHTS [mm] |",
+             "|---|---|---|---|---|---|---|"]
     for r in rows:
+        pairs = ", ".join(f"{x:.2f}" for x in r["paired_ratios"])
         lines.append(f"| {r['state'].removesuffix('.txt')} ({r['steps']}) | {r['threads']} | "
                      f"{r['dibble_psps'] / 1e6:.2f} | {r['liggghts_psps'] / 1e6:.2f} | **{r['speed_ratio']:.2f}** | "
+                     f"{r['paired_ratio']:.2f} ({pairs}) | "
                      f"{r['dibble_bed_height_m'] * 1e3:.4f} / {r['liggghts_bed_height_m'] * 1e3:.4f} |")
     return "\n".join(lines)
 

@@ -29,7 +29,11 @@ def test_compare_reports_medians_of_alternating_runs(monkeypatch):
     assert row["dibble_psps"] == 8e6 and row["liggghts_psps"] == 5e6
     assert row["speed_ratio"] == pytest.approx(1.6)
     assert row["dibble_psps_all"] == [7e6, 9e6, 8e6]
-    assert "**1.60**" in bench.markdown_table(rows)
+    # neighbouring runs: 7/5, 9/4, 8/6 -> median 1.4 (the drift-robust reading)
+    assert row["paired_ratios"] == pytest.approx([1.4, 2.25, 4 / 3])
+    assert row["paired_ratio"] == pytest.approx(1.4)
+    table = bench.markdown_table(rows)
+    assert "**1.60**" in table and "| 1.40 (1.40, 2.25, 1.33) |" in table
 
 
 def test_compare_rejects_zero_repeats():
