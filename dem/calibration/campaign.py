@@ -13,8 +13,8 @@ machine's fault and a run stopped on request was interrupted: neither counts tow
 giving up. Each finished run is written to the file as soon as it arrives, by
 copy-on-write: the file is copied to a temporary name, updated, flushed to disk and
 renamed over the original (an atomic replace), so a campaign killed at any moment leaves
-the last complete file behind and loses no finished run. Campaign files are small (a few kB per run), so the copy is cheap
-next to a DEM run.
+the last complete file behind and loses no finished run. Campaign files are small (a few
+kB per run), so the copy is cheap next to a DEM run.
 
 Runs go through an executor (:class:`InProcessExecutor`, :class:`PoolExecutor`): it takes
 run specs, plain dicts ``{"run_id", "stage", "run", "replicate", "factors", "seed"}``,
