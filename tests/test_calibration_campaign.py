@@ -239,6 +239,14 @@ def test_sigkill_mid_campaign_loses_no_finished_run(tmp_path):
     assert summary["stages"]["pb"]["complete"] and not summary["stages"]["steepest"]["complete"]
     assert dibble(["report", str(path), "--plots", str(tmp_path / "partial")]) == 0
     assert [p.name for p in (tmp_path / "partial").glob("*.png")] == ["pb_pareto.png"]
+    # what is left: 3 of the 6 steepest-ascent levels, the Box-Behnken design on the factors
+    # screening carried on (+ 3 centre points at quick), 1 verification run
+    from dem.calibration.commands import remaining_estimate
+    from dem.calibration.designs import bbd_edge_runs
+    left = remaining_estimate(load_summary(path))
+    k = len(summary["stages"]["pb"]["outputs"]["selected"])
+    assert left["runs"] == 3 + bbd_edge_runs(k) + 3 + 1
+    assert left["workers"] == 1 and left["wall_s"] == pytest.approx(left["runs"] * left["median_run_s"])
     resumed = CountingResponse()
     final = Campaign(path, small_config(), resumed, InProcessExecutor(), resume=True).run()
     assert len(resumed.calls) == final["n_runs"] - 15

@@ -1076,7 +1076,8 @@ def load_summary(path) -> dict:
                    "wall_time_s": float(h5.attrs.get("wall_time_s", 0.0)),
                    "created_utc": str(h5.attrs.get("created_utc", "")) or None,
                    "final": _json_attr(h5, "final"), "stages": {},
-                   "sessions": _json_attr(h5, "sessions", [])}
+                   "sessions": _json_attr(h5, "sessions", []),
+                   "last_executor": _json_attr(h5, "last_executor")}
         n_done = n_total = 0
         last_finished = ""
         for name in sorted(h5["stages"], key=stage_order):

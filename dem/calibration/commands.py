@@ -10,6 +10,7 @@ import argparse
 import csv
 import io
 import json
+import math
 import signal
 import sys
 from pathlib import Path
@@ -405,6 +406,39 @@ def _print_runs(runs_by_stage: dict) -> None:
             print(f"  {r['run_id']:<14} {factors}  -> {result:<10} {r['status']:<9} {took}")
 
 
+def remaining_estimate(summary: dict) -> dict | None:
+    """For a running campaign: the runs still to do (stages not built yet estimated from the
+    configuration, Box-Behnken on the factors screening carried on once it has) and the wall
+    time they take at the median run time so far on the last session's workers; None once
+    complete. Refinement rounds after the first verification are not counted."""
+    import statistics
+
+    from .campaign import CampaignConfig
+    from .designs import bbd_edge_runs
+    from .job import estimated_runs
+
+    if summary["status"] == "complete":
+        return None
+    config = CampaignConfig.from_json(json.dumps(summary["config"]))
+    stages = summary["stages"]
+    guess = estimated_runs(config)
+    pb = (stages.get("pb") or {}).get("outputs")
+    if pb:
+        guess["bbd"] = (bbd_edge_runs(len(pb["selected"])) + config.bbd_center) * config.bbd_replicates
+    runs = 0
+    for name in ("pb", "steepest", "bbd", "verify"):
+        built = stages.get(name)
+        runs += (built["runs_total"] - built["runs_done"]) if built and "runs_total" in built else guess[name]
+    times = [r["elapsed_s"] for s in stages.values() for r in s.get("runs", [])
+             if r["status"] == "done" and r["elapsed_s"] is not None and math.isfinite(r["elapsed_s"])]
+    sessions = summary.get("sessions") or []
+    workers = (sessions[-1].get("workers") if sessions else None) or (
+        summary.get("last_executor") or {}).get("max_workers") or 1
+    run_s = statistics.median(times) if times else None
+    return {"runs": int(runs), "median_run_s": run_s, "workers": int(workers),
+            "wall_s": run_s * runs / workers if run_s is not None else None}
+
+
 def cmd_report(args) -> int:
     from .campaign import load_summary
     from .plots import write_campaign_plots
@@ -425,6 +459,7 @@ def cmd_report(args) -> int:
         "final": summary["final"], "plots": [str(p) for p in written],
         "sessions": summary.get("sessions") or [],
         "response_setup": summary.get("response_setup"),
+        "remaining": remaining_estimate(summary),
     }
     pb = stages.get("pb", {}).get("outputs")
     if pb:
@@ -453,6 +488,10 @@ def cmd_report(args) -> int:
         print(f"  {len(sessions)} session(s) recorded: " + "; ".join(
             f"{e['started_utc'][:16]} {e['wall_s'] / 3600:.2f} h, {e['runs_finished']} runs"
             for e in sessions))
+    left = brief["remaining"]
+    if left and left["wall_s"] is not None:
+        print(f"  remaining: about {left['runs']} runs, {left['wall_s'] / 3600:.1f} h at the median "
+              f"run time so far ({left['median_run_s']:.0f} s) on {left['workers']} worker(s)")
     setup = brief["response_setup"]
     if setup and isinstance(setup.get("aor_preset"), dict):
         a = setup["aor_preset"]
