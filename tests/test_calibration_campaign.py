@@ -547,6 +547,15 @@ class FailingRuns:
         return self.inner(factors, seed)
 
 
+def _fail_twice(path, failing, config=None, match=None):
+    """Run a new campaign and resume it once, each time failing on the runs ``failing``: they
+    have given up afterwards."""
+    for _ in range(2):
+        with pytest.raises(CampaignRunError, match=match):
+            Campaign(path, config or small_config(), FailingRuns(failing), InProcessExecutor(),
+                     resume=path.exists()).run()
+
+
 def test_a_run_failing_twice_the_same_way_gives_up_and_can_be_dropped(tmp_path):
     path = tmp_path / "c.h5"
     config = small_config(pb_replicates=2)
@@ -588,10 +597,7 @@ def test_a_run_failing_twice_the_same_way_gives_up_and_can_be_dropped(tmp_path):
 def test_retry_failed_runs_a_given_up_run_again(tmp_path):
     path = tmp_path / "c.h5"
     bad = "pb:003-r0"
-    for _ in range(2):
-        with pytest.raises(CampaignRunError):
-            Campaign(path, small_config(), FailingRuns([bad]), InProcessExecutor(),
-                     resume=path.exists()).run()
+    _fail_twice(path, [bad])
     fixed = FailingRuns()  # "the code was fixed"
     with pytest.warns(UserWarning, match="retrying pb:003-r0 \\(attempt 3\\)"):
         Campaign(path, None, fixed, InProcessExecutor(), resume=True, retry_failed=True).run()
@@ -648,10 +654,7 @@ def test_a_dead_worker_never_gives_a_run_up(tmp_path):
 def test_dropping_needs_a_finished_replicate_per_screening_row(tmp_path):
     path = tmp_path / "c.h5"
     row = ["pb:007-r0", "pb:007-r1"]
-    for _ in range(2):
-        with pytest.raises(CampaignRunError):
-            Campaign(path, small_config(pb_replicates=2), FailingRuns(row), InProcessExecutor(),
-                     resume=path.exists()).run()
+    _fail_twice(path, row, small_config(pb_replicates=2))
     with pytest.raises(CampaignRunError, match="point 007 of stage pb has no finished replicate "
                        r"\(its runs: pb:007-r0: RuntimeError: overlap"):
         Campaign(path, None, FailingRuns(row), InProcessExecutor(), resume=True, drop_failed=True).run()
@@ -660,10 +663,7 @@ def test_dropping_needs_a_finished_replicate_per_screening_row(tmp_path):
 def test_a_dropped_box_behnken_point_leaves_the_fit(tmp_path, capsys):
     path = tmp_path / "c.h5"
     bad = "bbd:004-r0"
-    for _ in range(2):
-        with pytest.raises(CampaignRunError, match="stage bbd"):
-            Campaign(path, small_config(), FailingRuns([bad]), InProcessExecutor(),
-                     resume=path.exists()).run()
+    _fail_twice(path, [bad], match="stage bbd")
     with pytest.warns(UserWarning, match="stage bbd goes on without 1 run"):
         final = Campaign(path, None, FailingRuns([bad]), InProcessExecutor(), resume=True,
                          drop_failed=True).run()
@@ -682,10 +682,7 @@ def test_a_dropped_box_behnken_point_leaves_the_fit(tmp_path, capsys):
 def test_a_dropped_steepest_ascent_level_has_no_mean(tmp_path):
     path = tmp_path / "c.h5"
     bad = "steepest:002-r0"
-    for _ in range(2):
-        with pytest.raises(CampaignRunError, match="stage steepest"):
-            Campaign(path, small_config(), FailingRuns([bad]), InProcessExecutor(),
-                     resume=path.exists()).run()
+    _fail_twice(path, [bad], match="stage steepest")
     Campaign(path, None, FailingRuns([bad]), InProcessExecutor(), resume=True, drop_failed=True).run()
     steep = load_summary(path)["stages"]["steepest"]["outputs"]
     assert steep["dropped_runs"] == [bad]
