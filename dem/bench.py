@@ -141,11 +141,11 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
                              f"{theirs[-1]['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s")
             o = [r["particle_steps_per_s"] for r in ours]
             g = [r["particle_steps_per_s"] for r in theirs]
+            pairs = [a / b for a, b in zip(o, g)]
             rows.append({"state": Path(state).name, "threads": t, "steps": steps, "repeats": repeats,
                          "dibble_psps": float(np.median(o)), "liggghts_psps": float(np.median(g)),
                          "speed_ratio": float(np.median(o) / np.median(g)),
-                         "paired_ratios": [a / b for a, b in zip(o, g)],
-                         "paired_ratio": float(np.median([a / b for a, b in zip(o, g)])),
+                         "paired_ratios": pairs, "paired_ratio": float(np.median(pairs)),
                          "dibble_psps_all": o, "liggghts_psps_all": g,
                          "dibble_bed_height_m": ours[-1]["bed_height_m"],
                          "liggghts_bed_height_m": theirs[-1]["bed_height_m"],
