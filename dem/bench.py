@@ -62,11 +62,15 @@ def settle_simulation(state: dict, threads: int | None = None, surface_energy: f
     return sim
 
 
-def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 1000) -> dict:
-    """Warm-up steps (includes Numba compilation) then ``steps`` timed steps."""
+def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 1000,
+              pair_pass: str = "auto") -> dict:
+    """Warm-up steps (includes Numba compilation) then ``steps`` timed steps; ``pair_pass``
+    "general" times the contact-by-contact pair pass even where the batched one applies."""
     state = read_state(state_path)
     t0 = time.perf_counter()
     sim = settle_simulation(state, threads)
+    sim.pair_pass = pair_pass
+    batched, _ = sim._pair_pass_args()
     sim.run(steps=warmup)
     compile_and_warm = time.perf_counter() - t0
     t1 = time.perf_counter()
@@ -76,7 +80,7 @@ def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 
             "particle_steps_per_s": sim.n * steps / wall, "kinetic_energy_J": sim.kinetic_energy(),
             "bed_height_m": 2.0 * sim.centre_of_mass_height(), "warmup_steps": warmup,
             "warmup_and_compile_s": compile_and_warm, "rebuilds": sim.rebuilds,
-            "state": str(state_path)}
+            "pair_pass": "batched" if batched else "general", "state": str(state_path)}
 
 
 def run_liggghts(state_path, steps: int, threads: int = 1, warmup: int = 1000, deck_dir=None) -> dict:

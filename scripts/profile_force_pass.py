@@ -23,7 +23,7 @@ def main(gamma=0.0, repeats=60, state_path="../shared/anchors/bed100ms_10000.txt
     (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
      wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
      motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
-    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP = rest[-9:]
+    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, batched, uniform = rest[-11:]
     fb, tb, wb = sim._buffers()
     err = np.zeros(4, dtype=np.int64)
     ck = np.empty(nl_nbr.size, np.int32)
@@ -33,7 +33,7 @@ def main(gamma=0.0, repeats=60, state_path="../shared/anchors/bed100ms_10000.txt
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
-                       RDAMP, 1e-9, sim._chunks, fb, tb, wb, sim._dirty, ck, ci, err, 0)
+                       RDAMP, 1e-9, sim._chunks, fb, tb, wb, sim._dirty, ck, ci, err, 0, batched, uniform)
     once()
     rounds = []
     for _ in range(5):
@@ -43,7 +43,8 @@ def main(gamma=0.0, repeats=60, state_path="../shared/anchors/bed100ms_10000.txt
         rounds.append((time.perf_counter() - t) / repeats / sim.n * 1e9)
     print(f"surface energy {gamma} J/m2: {nl_nbr.size / sim.n:.2f} list entries and {touch.sum() / sim.n:.2f} "
           f"touching pairs per particle, pair history {hist.shape[1]} columns; force pass "
-          f"{min(rounds):.1f} ns per particle-step (min of 5 rounds), median {np.median(rounds):.1f}")
+          f"{min(rounds):.1f} ns per particle-step (min of 5 rounds), median {np.median(rounds):.1f}; "
+          f"{'batched' if batched else 'contact-by-contact'} pair pass")
 
 
 if __name__ == "__main__":

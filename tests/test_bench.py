@@ -1,4 +1,5 @@
 """The side-by-side benchmark table: medians of alternating runs, per-state steps."""
+import numpy as np
 import pytest
 
 from dem import bench
@@ -51,3 +52,23 @@ def test_compare_command_names_a_missing_state(tmp_path, capsys):
     assert main(["bench", "--compare-liggghts", "--states", str(tmp_path / "nope.txt")]) == 2
     err = capsys.readouterr().err
     assert "--states" in err and "nope.txt" in err
+
+
+def test_bench_names_its_pair_pass_and_the_two_passes_agree(tmp_path):
+    """The anchor deck is plain Hertz–Mindlin: the batched pair pass by default, the
+    contact-by-contact one on request, and the same bed either way (a 400-sphere state of
+    close-packed, jostling spheres, so that contacts open and close)."""
+    rng = np.random.default_rng(0)
+    g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
+    pos = (g + 0.5) * 0.66e-3
+    d = rng.uniform(0.6e-3, 0.66e-3, len(g))
+    vel = rng.normal(0, 0.1, (len(g), 3))
+    rows = [f"{k + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} {dk:.17g} {v[0]:.17g} {v[1]:.17g} {v[2]:.17g} 0 0 0"
+            for k, (p, dk, v) in enumerate(zip(pos, d, vel))]
+    state = tmp_path / "bed_400.txt"
+    state.write_text(f"# jostling spheres N={len(g)} L=6.6e-3\n" + "\n".join(rows) + "\n")
+    auto = bench.run_bench(state, 300, threads=1, warmup=50)
+    general = bench.run_bench(state, 300, threads=1, warmup=50, pair_pass="general")
+    assert auto["pair_pass"] == "batched" and general["pair_pass"] == "general"
+    assert auto["bed_height_m"] == pytest.approx(general["bed_height_m"], rel=1e-9)
+    assert auto["kinetic_energy_J"] == pytest.approx(general["kinetic_energy_J"], rel=1e-6)

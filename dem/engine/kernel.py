@@ -28,6 +28,8 @@ from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_t
 from ..contact.jkr import jkr_break_overlap, jkr_force_s, jkr_pull_off_force, jkr_root
 from ..contact.eepa import LOADING, eepa_k1_hertz, eepa_min_force, eepa_normal_force
 from ..contact.rolling import cdt_torque, epsd_torque
+from .batched_pairs import (BATCH, STRIDE, G_RI, G_RJ, G_ROWS, R_APART, R_DELTA, R_FX, R_FY, R_FZ, R_ROWS, R_SX, R_SY,
+                            R_SZ, R_TIX, R_TIY, R_TIZ, R_TJX, R_TJY, R_TJZ, compute, gather, pair_constants)
 from ..geometry.stl import closest_point_on_triangle_xyz
 from ..geometry.walls import MESH, PLANE, REVOLUTION
 
@@ -231,6 +233,74 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, rx, ry, rz, nx, ny, nz, cri, crj, F, TQ)
 
 
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def hertz_pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
+                        material, hist, touch, E, TR, BETA, MU, MUR, RMODEL, uniform_material, dt, F, TQ, dirty,
+                        err, step):
+    """Candidates c_lo..c_hi-1 of chunk t (rows below ``hi`` its own) through the batched
+    Hertz–Mindlin pass of :mod:`dem.engine.batched_pairs`: gather, compute, then the
+    scatter below, which does what :func:`pair_contact` and :func:`apply_pair` do.
+    ``uniform_material`` is the material of every particle, or -1 if they differ."""
+    G = np.empty(G_ROWS * STRIDE)
+    R = np.empty(R_ROWS * STRIDE)
+    ncol = hist.shape[1]
+    uniform = uniform_material >= 0
+    if uniform:                               # the constants once, for every column
+        for q in range(BATCH):
+            pair_constants(G, q, uniform_material, uniform_material, E, TR, BETA, MU, MUR, RMODEL)
+    for c0 in range(c_lo, c_hi, BATCH):
+        m = min(BATCH, c_hi - c0)
+        # a short batch repeats its first column; two loops, so that neither tests ``uniform``
+        # per contact (a test there made the whole pass 1.45x slower)
+        if uniform:
+            for q in range(BATCH):
+                c = c0 + q if q < m else c0
+                k = cand_k[c]
+                gather(G, q, cand_i[c], nl_nbr[k], k, pos, vel, omega, radius, mass, inertia, hist)
+        else:
+            for q in range(BATCH):
+                c = c0 + q if q < m else c0
+                k = cand_k[c]
+                i = cand_i[c]
+                j = nl_nbr[k]
+                gather(G, q, i, j, k, pos, vel, omega, radius, mass, inertia, hist)
+                pair_constants(G, q, material[i], material[j], E, TR, BETA, MU, MUR, RMODEL)
+        compute(G, R, dt)
+        for q in range(m):
+            k = cand_k[c0 + q]
+            i = cand_i[c0 + q]
+            j = nl_nbr[k]
+            if R[R_APART * STRIDE + q] != 0.0:          # touched last step, apart now
+                for c in range(ncol):
+                    hist[k, c] = 0.0
+                touch[k] = 0
+                continue
+            limit = MAX_OVERLAP_FRACTION * min(G[G_RI * STRIDE + q], G[G_RJ * STRIDE + q])
+            if R[R_DELTA * STRIDE + q] > limit and err[0] == ERR_NONE:
+                err[0] = ERR_OVERLAP
+                err[1] = step
+                err[2] = i
+                err[3] = j
+            touch[k] = 1
+            hist[k, H_SX] = R[R_SX * STRIDE + q]
+            hist[k, H_SY] = R[R_SY * STRIDE + q]
+            hist[k, H_SZ] = R[R_SZ * STRIDE + q]
+            F[i, 0] += R[R_FX * STRIDE + q]
+            F[i, 1] += R[R_FY * STRIDE + q]
+            F[i, 2] += R[R_FZ * STRIDE + q]
+            F[j, 0] -= R[R_FX * STRIDE + q]
+            F[j, 1] -= R[R_FY * STRIDE + q]
+            F[j, 2] -= R[R_FZ * STRIDE + q]
+            TQ[i, 0] += R[R_TIX * STRIDE + q]
+            TQ[i, 1] += R[R_TIY * STRIDE + q]
+            TQ[i, 2] += R[R_TIZ * STRIDE + q]
+            TQ[j, 0] -= R[R_TJX * STRIDE + q]
+            TQ[j, 1] -= R[R_TJY * STRIDE + q]
+            TQ[j, 2] -= R[R_TJZ * STRIDE + q]
+            if j >= hi:
+                dirty[t, j >> BLOCK_SHIFT] = 1
+
+
 @njit(cache=True, inline="always")
 def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia, material,
                  wall_mat, wall_vel, wall_ref, WH, E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
@@ -316,7 +386,8 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
                    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
-                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step):
+                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, batched=False,
+                   uniform_material=-1):
     """All contact forces and torques at the current positions.
 
     Chunk t adds its share into fbuf[t], tbuf[t] (zero on entry) and wbuf[t], and
@@ -324,7 +395,10 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
     them in thread order and zeroes every row it read (see
     :func:`dem.engine.integrator.finish_and_start`), so the buffers are all zero
     again at the next call.  ``cand_k`` / ``cand_i``
-    are int32 scratch arrays with at least one slot per list entry."""
+    are int32 scratch arrays with at least one slot per list entry.  ``batched``: the
+    pairs go through :func:`hertz_pairs_batched` (only valid where
+    :func:`dem.engine.batched_pairs.batched_path_applies`), with ``uniform_material`` the
+    material of every particle or -1."""
     nthreads = chunks.shape[0] - 1
     nwall = wall_kind.shape[0]
     for t in prange(nthreads):
@@ -357,13 +431,18 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 cand_i[nc] = i
                 nc += (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
         # pass 2: contact forces of those pairs
-        for c in range(base, nc):
-            k = cand_k[c]
-            j = nl_nbr[k]
-            pair_contact(cand_i[c], j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                         E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
-            if j >= hi:
-                dirty[t, j >> BLOCK_SHIFT] = 1
+        if batched:
+            hertz_pairs_batched(base, nc, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
+                                material, hist, touch, E, TR, BETA, MU, MUR, RMODEL, uniform_material, dt, F, TQ,
+                                dirty, err, step)
+        else:
+            for c in range(base, nc):
+                k = cand_k[c]
+                j = nl_nbr[k]
+                pair_contact(cand_i[c], j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
+                             E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
+                if j >= hi:
+                    dirty[t, j >> BLOCK_SHIFT] = 1
         # walls and meshes
         for i in range(lo, hi):
             mask = wall_mask[i]

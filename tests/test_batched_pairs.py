@@ -1,0 +1,101 @@
+"""The batched Hertz–Mindlin pair pass agrees with the contact-by-contact path."""
+import numpy as np
+import pytest
+
+from dem.engine.batched_pairs import batched_path_applies
+from dem.engine.simulation import Simulation
+from dem.geometry.walls import Box
+from dem.materials import STEEL, SUBSTRATE, Interaction, InteractionTable, Material
+
+PERLITE = Material.from_youngs("perlite", 5e7, 0.3, 400.0)
+
+
+def mixed_table(rolling=True):
+    """Two particle materials (one pair without rolling resistance) and steel walls."""
+    t = InteractionTable([SUBSTRATE, PERLITE, STEEL])
+    t.set("substrate", "substrate", Interaction(0.62, 0.0349, 0.5448))
+    t.set("substrate", "perlite", Interaction(0.4, 0.02 if rolling else 0.0, 0.3))
+    t.set("perlite", "perlite", Interaction(0.3, 0.05, 0.6))
+    for m in ("substrate", "perlite"):
+        t.set(m, "steel", Interaction(0.25, 0.0233, 0.16))
+    return t
+
+
+def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06):
+    """A bed dropped into a box, then stirred with random velocities so contacts open and close."""
+    sim = Simulation(mixed_table(), threads=1)
+    sim.add_walls(Box((0, 0, 0), (6e-3, 6e-3, 0.03), material="steel"))
+    rng = np.random.default_rng(seed)
+    g = np.stack(np.meshgrid(np.arange(5), np.arange(5), np.arange(n // 25 + 1), indexing="ij"), -1)
+    g = g.reshape(-1, 3)[:n] * 1.15e-3 + 0.6e-3
+    radius = rng.uniform(0.25e-3, 0.5e-3, len(g))
+    mats = np.array(materials)[rng.integers(0, len(materials), len(g))]
+    for m in materials:
+        sel = mats == m
+        sim.add_spheres(g[sel], radius[sel], m)
+    sim.run(duration=settle_s)
+    sim.a["vel"][:] += np.random.default_rng(seed + 1).normal(0, 0.05, (sim.n, 3))
+    return sim
+
+
+def test_the_batched_pass_applies_only_to_plain_hertz_mindlin_tables():
+    t = mixed_table()
+    p = t.arrays()
+    assert batched_path_applies(p["gamma"], p["eepa"], p["roll_model"])
+    t.set("substrate", "perlite", Interaction(0.4, 0.02, 0.3, surface_energy=0.1))
+    p = t.arrays()
+    assert not batched_path_applies(p["gamma"], p["eepa"], p["roll_model"])
+    sim = Simulation(t, threads=1)
+    assert sim._pair_pass_args()[0] is False
+    sim.pair_pass = "fast"
+    with pytest.raises(ValueError, match="pair_pass = 'fast' must be 'auto' or 'general'"):
+        sim._pair_pass_args()
+
+
+@pytest.mark.parametrize("materials", [("substrate", "perlite"), ("perlite",)])
+def test_batched_forces_equal_the_general_path_to_rounding(materials):
+    """Same state, both passes: forces, torques and the new shear springs agree to 1e-12 of
+    their scale, and the same pairs are flagged touching."""
+    sim = stirred_bed(materials)
+    batched, uniform = sim._pair_pass_args()
+    assert batched and (uniform >= 0) == (len(materials) == 1)
+    hist0, touch0 = sim._nl[2].copy(), sim._nl[3].copy()
+    out = {}
+    for mode in ("general", "auto"):
+        sim._nl[2][:] = hist0
+        sim._nl[3][:] = touch0
+        sim.pair_pass = mode
+        sim._initial_forces()
+        out[mode] = sim.force.copy(), sim.torque.copy(), sim._nl[2].copy(), sim._nl[3].copy()
+    (fg, tg, hg, cg), (fb, tb, hb, cb) = out["general"], out["auto"]
+    assert np.count_nonzero(cg) > sim.n // 2                # a settling bed: contacts everywhere
+    np.testing.assert_array_equal(cb, cg)
+    for a, b in ((fb, fg), (tb, tg), (hb, hg)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
+
+
+def test_batched_run_follows_the_general_run():
+    """500 steps of a stirred bed (contacts opening and closing) stay within rounding
+    amplified by the flow: 1e-9 of a radius."""
+    a, b = stirred_bed(), stirred_bed()
+    np.testing.assert_array_equal(a.a["pos"], b.a["pos"])       # the same start (bitwise)
+    a.pair_pass = "general"
+    a.run(steps=500)
+    b.run(steps=500)
+    assert np.abs(a.a["pos"] - b.a["pos"]).max() < 1e-9 * a.a["radius"].min()
+    assert np.abs(a.a["omega"] - b.a["omega"]).max() < 1e-6 * np.abs(a.a["omega"]).max()
+    assert a.rebuilds == b.rebuilds
+
+
+def test_a_contact_that_opens_forgets_its_spring_in_the_batched_pass():
+    sim = Simulation(mixed_table(), threads=1)
+    sim.add_spheres([[0, 0, 0], [0.99e-3, 0, 0]], 5e-4, "substrate",
+                    velocities=[[0.02, 0.01, 0], [-0.02, -0.01, 0]])
+    sim.gravity[:] = 0.0
+    sim.run(steps=2)
+    assert sim._pair_pass_args() == (True, 0)
+    assert sim._nl[3][0] == 1 and np.abs(sim._nl[2][0]).max() > 0   # touching, spring loaded
+    sim.a["vel"][0, 0], sim.a["vel"][1, 0] = -0.5, 0.5
+    sim.run(steps=20)                         # 50 um apart: still in the list (within the skin)
+    assert sim.a["pos"][1, 0] - sim.a["pos"][0, 0] > 1e-3 + 2e-5
+    assert sim._nl[1].size == 1 and sim._nl[3][0] == 0 and not np.any(sim._nl[2][0])
