@@ -3,8 +3,9 @@
 Reading order, top to bottom: :func:`normal_law` (Hertz, JKR or EEPA),
 :func:`contact_law` (normal force, damping, Mindlin tangential spring, rolling
 resistance), :func:`pair_contact` (one particle pair),
-:func:`wall_contact` (one particle against one wall surface point), and
-:func:`compute_forces`, the parallel loop that applies them.
+:func:`hertz_pairs_batched` (the same for many plain Hertz–Mindlin pairs at once, see
+:mod:`dem.engine.batched_pairs`), :func:`wall_contact` (one particle against one wall
+surface point), and :func:`compute_forces`, the parallel loop that applies them.
 
 Race-free parallel accumulation: particles are split into T fixed chunks (T =
 thread count); chunk t writes only into its own force buffer ``fbuf[t]`` and
