@@ -48,6 +48,22 @@ def read_state(path) -> dict:
     return out
 
 
+def tile_state(state: dict, k: int) -> dict:
+    """The state repeated k x k times side by side in x and y (box k L): a bed of k^2 N
+    particles with the same depth and packing, for the cost per particle-step at large N."""
+    if not (isinstance(k, int) and k >= 1):
+        raise ValueError(f"tile = {k!r} must be an integer >= 1")
+    L = state["box"]
+    shifts = np.array([(a * L, b * L, 0.0) for a in range(k) for b in range(k)])
+    out = {"n": state["n"] * k * k, "box": k * L,
+           "pos": (state["pos"][None, :, :] + shifts[:, None, :]).reshape(-1, 3),
+           "radius": np.tile(state["radius"], k * k)}
+    for key in ("vel", "omega"):
+        if key in state:
+            out[key] = np.tile(state[key], (k * k, 1))
+    return out
+
+
 def settle_simulation(state: dict, threads: int | None = None, surface_energy: float = 0.0):
     """The anchor deck's settle problem; ``surface_energy`` [J/m2] > 0 adds JKR cohesion to
     both pairs (for profiling the cohesive contact path; the anchor deck itself has none)."""
@@ -63,10 +79,13 @@ def settle_simulation(state: dict, threads: int | None = None, surface_energy: f
 
 
 def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 1000,
-              pair_pass: str = "auto") -> dict:
+              pair_pass: str = "auto", tile: int = 1) -> dict:
     """Warm-up steps (includes Numba compilation) then ``steps`` timed steps; ``pair_pass``
-    "general" times the contact-by-contact pair pass even where the batched one applies."""
+    "general" times the contact-by-contact pair pass even where the batched one applies;
+    ``tile`` k > 1 runs the state repeated k x k times (:func:`tile_state`)."""
     state = read_state(state_path)
+    if tile != 1:
+        state = tile_state(state, tile)
     t0 = time.perf_counter()
     sim = settle_simulation(state, threads)
     sim.pair_pass = pair_pass
@@ -80,7 +99,7 @@ def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 
             "particle_steps_per_s": sim.n * steps / wall, "kinetic_energy_J": sim.kinetic_energy(),
             "bed_height_m": 2.0 * sim.centre_of_mass_height(), "warmup_steps": warmup,
             "warmup_and_compile_s": compile_and_warm, "rebuilds": sim.rebuilds,
-            "pair_pass": "batched" if batched else "general", "state": str(state_path)}
+            "pair_pass": "batched" if batched else "general", "tile": tile, "state": str(state_path)}
 
 
 def run_liggghts(state_path, steps: int, threads: int = 1, warmup: int = 1000, deck_dir=None) -> dict:

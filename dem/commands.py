@@ -29,6 +29,9 @@ def register(sub):
     p.add_argument("--pair-pass", choices=("auto", "general"), default="auto",
                    help="general: the contact-by-contact pair pass even where the batched Hertz-Mindlin "
                         "pass applies (to compare the two)")
+    p.add_argument("--tile", type=int, default=1,
+                   help="run the state repeated K x K times side by side (e.g. the 40k bed with --tile 5: "
+                        "1,000,000 particles), for the cost per particle-step at large N")
     p.add_argument("--json", action="store_true")
     p.add_argument("--compare-liggghts", action="store_true",
                    help="also run LIGGGHTS on the same states (1 and 2 cores) and print the side-by-side table")
@@ -93,7 +96,7 @@ def _bench(args):
     if not args.state:
         raise ValueError("--state is required (or use --compare-liggghts)")
     r = bench.run_bench(args.state, args.steps or 20000, threads=args.threads, warmup=args.warmup,
-                        pair_pass=args.pair_pass)
+                        pair_pass=args.pair_pass, tile=args.tile)
     print(json.dumps(r, indent=2) if args.json else
           f"{r['particles']} particles, {r['steps']} steps, {r['threads']} thread(s): "
           f"{r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, bed height {r['bed_height_m'] * 1e3:.3f} mm "

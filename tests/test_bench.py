@@ -72,3 +72,19 @@ def test_bench_names_its_pair_pass_and_the_two_passes_agree(tmp_path):
     assert auto["pair_pass"] == "batched" and general["pair_pass"] == "general"
     assert auto["bed_height_m"] == pytest.approx(general["bed_height_m"], rel=1e-9)
     assert auto["kinetic_energy_J"] == pytest.approx(general["kinetic_energy_J"], rel=1e-6)
+
+
+def test_tiling_repeats_the_bed_side_by_side():
+    st = {"n": 2, "box": 1e-2, "pos": np.array([[1e-3, 2e-3, 5e-4], [6e-3, 7e-3, 5e-4]]),
+          "radius": np.array([4e-4, 5e-4]), "vel": np.array([[1.0, 0, 0], [0, 2.0, 0]])}
+    t = bench.tile_state(st, 3)
+    assert t["n"] == 18 and t["box"] == pytest.approx(3e-2) and t["pos"].shape == (18, 3)
+    assert t["radius"].tolist() == [4e-4, 5e-4] * 9 and t["vel"].shape == (18, 3)
+    # each copy is the original shifted by whole boxes in x and y, never in z
+    shift = t["pos"].reshape(9, 2, 3) - st["pos"][None]
+    assert np.allclose(shift[..., 2], 0.0)
+    assert sorted({(round(a / 1e-2), round(b / 1e-2)) for a, b in shift[:, 0, :2]}) == \
+        [(a, b) for a in range(3) for b in range(3)]
+    assert bench.tile_state(st, 1)["pos"].tolist() == st["pos"].tolist()
+    with pytest.raises(ValueError, match="tile = 0 must be an integer >= 1"):
+        bench.tile_state(st, 0)
