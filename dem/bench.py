@@ -172,7 +172,8 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
                          "dibble_psps_all": o, "liggghts_psps_all": g,
                          "dibble_bed_height_m": ours[-1]["bed_height_m"],
                          "liggghts_bed_height_m": theirs[-1]["bed_height_m"],
-                         "dibble_ke_J": ours[-1]["kinetic_energy_J"], "liggghts_ke_J": theirs[-1]["kinetic_energy_J"]})
+                         "dibble_ke_J": ours[-1]["kinetic_energy_J"], "liggghts_ke_J": theirs[-1]["kinetic_energy_J"],
+                         "dibble_pair_pass": ours[-1].get("pair_pass")})
     return rows
 
 

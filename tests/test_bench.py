@@ -12,7 +12,8 @@ def test_compare_reports_medians_of_alternating_runs(monkeypatch):
 
     def fake_ours(state, steps, threads=None):
         calls.append(("dibble", steps, threads))
-        return {"particle_steps_per_s": next(ours), "bed_height_m": 8e-3, "kinetic_energy_J": 1e-8}
+        return {"particle_steps_per_s": next(ours), "bed_height_m": 8e-3, "kinetic_energy_J": 1e-8,
+                "pair_pass": "batched"}
 
     def fake_theirs(state, steps, threads=1):
         calls.append(("liggghts", steps, threads))
@@ -29,7 +30,7 @@ def test_compare_reports_medians_of_alternating_runs(monkeypatch):
     (row,) = rows
     assert row["dibble_psps"] == 8e6 and row["liggghts_psps"] == 5e6
     assert row["speed_ratio"] == pytest.approx(1.6)
-    assert row["dibble_psps_all"] == [7e6, 9e6, 8e6]
+    assert row["dibble_psps_all"] == [7e6, 9e6, 8e6] and row["dibble_pair_pass"] == "batched"
     # neighbouring runs: 7/5, 9/4, 8/6 -> median 1.4 (the drift-robust reading)
     assert row["paired_ratios"] == pytest.approx([1.4, 2.25, 4 / 3])
     assert row["paired_ratio"] == pytest.approx(1.4)
