@@ -645,8 +645,9 @@ class Campaign:
         return record["status"] == "error" and record["repeats"] >= self.max_attempts
 
     def _execute(self, stage: _Stage, allow_undefined: bool = False,
-                 whole_points: bool = False) -> np.ndarray:
-        """Run the stage's pending runs; return the (n_runs, replicates) result matrix.
+                 whole_points: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Run the stage's pending runs; return the (n_runs, replicates) result matrix and
+        the mask of the runs it keeps (False: dropped, see :meth:`_values`).
 
         With ``allow_undefined``, runs whose response is undefined are final (NaN in the
         matrix, never re-run); otherwise they fail the stage like any error. Runs that gave
@@ -658,7 +659,7 @@ class Campaign:
         finished = self._stage_outputs(stage.name)
         if finished is not None:  # its results are stored: nothing to run or decide again
             self.dropped_runs[stage.name] = list(finished.get("dropped_runs", []))
-            return self._values(stage, records)[0]
+            return self._values(stage, records)
         specs = [r["spec"] for r in sorted(records.values(), key=lambda r: r["spec"]["run_id"])]
         total = len(specs)
         final = ("done", "undefined") if allow_undefined else ("done",)
@@ -740,7 +741,7 @@ class Campaign:
         if failed:
             warnings.warn(f"stage {stage.name} goes on without {len(failed)} run(s) that failed "
                           f"{self.max_attempts} times: {', '.join(sorted(failed))}")
-        return values
+        return values, kept
 
     @staticmethod
     def _values(stage: _Stage, records: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -756,16 +757,13 @@ class Campaign:
                 kept[spec["run"], spec["replicate"]] = True
         return values, kept
 
-    def _point_means(self, stage: _Stage, values: np.ndarray) -> np.ndarray:
-        """Mean of each point over its replicates, leaving out the dropped runs (a point
-        with an undefined replicate, or with none left, has no mean: NaN)."""
-        dropped = np.zeros(values.shape, dtype=bool)
-        for rid in self.dropped_runs.get(stage.name, []):
-            run, rep = rid.split(":", 1)[1].split("-r")
-            dropped[int(run), int(rep)] = True
+    @staticmethod
+    def _point_means(values: np.ndarray, kept: np.ndarray) -> np.ndarray:
+        """Mean of each point over its kept replicates (``kept`` False: a dropped run); a
+        point with an undefined replicate, or with none left, has no mean (NaN)."""
         means = np.full(values.shape[0], np.nan)
         for i in range(values.shape[0]):
-            row = values[i][~dropped[i]]
+            row = values[i][kept[i]]
             if row.size:
                 means[i] = row.mean()
         return means
@@ -806,10 +804,10 @@ class Campaign:
                           _STAGE_KEYS["pb"], design.dummy_coded)
 
         stage = self._stage("pb", build)
-        values = self._execute(stage)
+        values, kept = self._execute(stage)
         outputs = self._stage_outputs("pb")
         if outputs is None:
-            means = self._point_means(stage, values)
+            means = self._point_means(values, kept)
             result = analyze_pb(stage.coded, means, self.space.names,
                                 p_threshold=self.config.p_threshold, top_k=self.config.top_k,
                                 average=False)
@@ -839,14 +837,14 @@ class Campaign:
                           pb["fixed"], self.config.steepest_replicates, _STAGE_KEYS["steepest"])
 
         stage = self._stage("steepest", build)
-        values = self._execute(stage, allow_undefined=True, whole_points=True)
+        values, kept = self._execute(stage, allow_undefined=True, whole_points=True)
         outputs = self._stage_outputs("steepest")
         if outputs is None:
             from .designs import SteepestPath
 
             path = SteepestPath(stage.space, self.config.steepest_mode, stage.coded, {}, {})
             # a level with an undefined replicate (no pile) has no mean and is never the best
-            means = self._point_means(stage, values)
+            means = self._point_means(values, kept)
             nxt = select_next_range(path, means, self.config.target)
             outputs = {"best_index": nxt.best_index, "window": list(nxt.window),
                        "ranges": {k: list(v) for k, v in nxt.ranges.items()},
@@ -868,7 +866,7 @@ class Campaign:
                           self.config.bbd_replicates, _STAGE_KEYS["bbd"])
 
         stage = self._stage("bbd", build)
-        values = self._execute(stage, whole_points=True)
+        values, kept = self._execute(stage, whole_points=True)
         outputs = self._stage_outputs("bbd")
         if outputs is None:
             coded = np.repeat(stage.coded, stage.replicates, axis=0)
@@ -877,7 +875,7 @@ class Campaign:
             quad = fit_quadratic(coded[used], values.ravel()[used], stage.space.names)
             outputs = {"quadratic": quad.to_dict(), "box": stage.space.to_list(),
                        **self._dropped_outputs("bbd")}
-            self._save_outputs("bbd", outputs, {"response_mean": self._point_means(stage, values),
+            self._save_outputs("bbd", outputs, {"response_mean": self._point_means(values, kept),
                                                 "response": values})
         return outputs
 
@@ -934,7 +932,7 @@ class Campaign:
         stage = self._stage(name, build, required=(round_index == 0))
         if stage is None:
             return None
-        values = self._execute(stage).ravel()
+        values = self._execute(stage)[0].ravel()
         values = values[np.isfinite(values)]  # without dropped runs (one at least is left)
         outputs = self._stage_outputs(name)
         if outputs is None:
