@@ -11,14 +11,15 @@ candidate contacts are taken BATCH at a time:
 1. gather: each contact's inputs (centre distance, radii, velocities, spins, masses,
    moments of inertia, the pair's constants and its shear spring) into one column of a
    small scratch table;
-2. compute: the contact law on the columns, without branches (the Coulomb cap and the
-   CDT guards are selections), so consecutive contacts' chains run side by side;
+2. compute: the contact law on the columns, vectorised (four columns per instruction), so
+   consecutive contacts' chains run side by side;
 3. scatter: forces and torques added to both bodies in the order of the general path,
    the shear spring and the "touching" flag written back.
 
-The arithmetic is the general path's, operation for operation (the same formulas of
-:mod:`dem.contact.hertz_mindlin` and :mod:`dem.contact.rolling`), so the two paths
-agree to rounding; a test holds them to 1e-12.
+The compute step calls the same sub-model functions as the general path
+(:mod:`dem.contact.hertz_mindlin`, :mod:`dem.contact.rolling`); the compiler turns their
+branches (Coulomb cap, CDT guards) into selections, so the two paths agree to rounding; a test
+holds them to 1e-12.
 """
 from __future__ import annotations
 
@@ -27,7 +28,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ..contact.hertz_mindlin import SQRT_5_6
+from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_tangential
+from ..contact.rolling import cdt_torque
 
 #: contacts per batch: the scratch tables (G_ROWS + R_ROWS rows of STRIDE doubles, 22 kB) stay in L1
 BATCH = 64
@@ -121,58 +123,26 @@ def compute(G, R, dt):
         vry = G[G_VY * STRIDE + q] - (wsz * nx - wsx * nz)
         vrz = G[G_VZ * STRIDE + q] - (wsx * ny - wsy * nx)
         # Hertz normal force and stiffness
-        e_star = G[G_E * STRIDE + q]
-        a = math.sqrt(r_star * dpos)
-        f_el = 4.0 / 3.0 * e_star * a * dpos
-        sn = 2.0 * e_star * a
+        f_el, sn, _ = hertz_normal(dpos, G[G_E * STRIDE + q], r_star)
         vn = vrx * nx + vry * ny + vrz * nz
         vtx = vrx - vn * nx
         vty = vry - vn * ny
         vtz = vrz - vn * nz
-        gamma_n = -2.0 * SQRT_5_6 * G[G_BETA * STRIDE + q] * math.sqrt(sn * G[G_MSTAR * STRIDE + q])
+        gamma_n = damping_coefficient(G[G_BETA * STRIDE + q], sn, G[G_MSTAR * STRIDE + q])
         fn = f_el - gamma_n * vn
-        limit = G[G_MU * STRIDE + q] * abs(fn)
-        # Mindlin spring with the Coulomb cap
+        # Mindlin spring with the Coulomb cap (the compiler turns its branch into selections)
         tr = G[G_TR * STRIDE + q]
-        kt = sn * tr * tr
-        gamma_t = gamma_n * tr
-        sx = G[G_SX * STRIDE + q] + vtx * dt
-        sy = G[G_SY * STRIDE + q] + vty * dt
-        sz = G[G_SZ * STRIDE + q] + vtz * dt
-        s_n = sx * nx + sy * ny + sz * nz
-        sx -= s_n * nx
-        sy -= s_n * ny
-        sz -= s_n * nz
-        ftx = -kt * sx
-        fty = -kt * sy
-        ftz = -kt * sz
-        f2 = kt * kt * (sx * sx + sy * sy + sz * sz)
-        sliding = f2 > limit * limit
-        ratio = limit / math.sqrt(f2)
-        # both branches of the cap are formed and one is selected (bit for bit the general path)
-        ftx = ftx * ratio if sliding else ftx - gamma_t * vtx
-        fty = fty * ratio if sliding else fty - gamma_t * vty
-        ftz = ftz * ratio if sliding else ftz - gamma_t * vtz
-        R[R_SX * STRIDE + q] = sx * ratio if sliding else sx
-        R[R_SY * STRIDE + q] = sy * ratio if sliding else sy
-        R[R_SZ * STRIDE + q] = sz * ratio if sliding else sz
-        # CDT rolling torque (relative spin with its normal part removed)
-        wx = G[G_WIX * STRIDE + q] - G[G_WJX * STRIDE + q]
-        wy = G[G_WIY * STRIDE + q] - G[G_WJY * STRIDE + q]
-        wz = G[G_WIZ * STRIDE + q] - G[G_WJZ * STRIDE + q]
-        wn = wx * nx + wy * ny + wz * nz
-        wx -= wn * nx
-        wy -= wn * ny
-        wz -= wn * nz
-        wmag = math.sqrt(wx * wx + wy * wy + wz * wz)
-        tmag = G[G_MUR * STRIDE + q] * f_el * r_star
-        i_red = G[G_ISTAR * STRIDE + q]
-        tmag = i_red * wmag / dt if tmag * dt > i_red * wmag else tmag
-        rolls = G[G_MUR * STRIDE + q] != 0.0 and wmag > 0.0 and f_el > 0.0
-        srol = -tmag / wmag
-        rx = srol * wx if rolls else 0.0
-        ry = srol * wy if rolls else 0.0
-        rz = srol * wz if rolls else 0.0
+        sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
+            G[G_SX * STRIDE + q], G[G_SY * STRIDE + q], G[G_SZ * STRIDE + q], vtx, vty, vtz, nx, ny, nz, dt,
+            sn * tr * tr, gamma_n * tr, G[G_MU * STRIDE + q] * abs(fn))
+        R[R_SX * STRIDE + q] = sx
+        R[R_SY * STRIDE + q] = sy
+        R[R_SZ * STRIDE + q] = sz
+        # CDT rolling torque (mu_r = 0 for a pair without rolling resistance)
+        rx, ry, rz = cdt_torque(G[G_WIX * STRIDE + q] - G[G_WJX * STRIDE + q],
+                                G[G_WIY * STRIDE + q] - G[G_WJY * STRIDE + q],
+                                G[G_WIZ * STRIDE + q] - G[G_WJZ * STRIDE + q], nx, ny, nz,
+                                G[G_MUR * STRIDE + q], f_el, r_star, G[G_ISTAR * STRIDE + q], dt)
         R[R_FX * STRIDE + q] = fn * nx + ftx
         R[R_FY * STRIDE + q] = fn * ny + fty
         R[R_FZ * STRIDE + q] = fn * nz + ftz
