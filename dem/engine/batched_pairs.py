@@ -34,8 +34,8 @@ from ..contact.rolling import cdt_torque
 #: contacts per batch: the scratch tables (G_ROWS + R_ROWS rows of STRIDE doubles, 22 kB) stay in L1
 BATCH = 64
 #: doubles from one row of a scratch table to the next: not a multiple of 512, so that rows
-#: (and the two tables) are not 4 kB apart, where loads wait on unrelated stores (4K aliasing;
-#: a 24-row table of 64-double rows ran the pass 1.45x slower)
+#: (and the two tables) are not 4 kB apart, where loads can wait on unrelated stores (4K
+#: aliasing); a precaution: on this machine strides of 64 and 72 timed the same
 STRIDE = BATCH + 8
 
 # rows of the gather table

@@ -387,8 +387,8 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
                    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
-                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, batched=False,
-                   uniform_material=-1):
+                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, batched,
+                   uniform_material):
     """All contact forces and torques at the current positions.
 
     Chunk t adds its share into fbuf[t], tbuf[t] (zero on entry) and wbuf[t], and
