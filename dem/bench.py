@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .engine.batched_pairs import BATCHED_HERTZ, BATCHED_JKR, GENERAL
 from .geometry.walls import Box
 from .materials import Interaction, InteractionTable, Material
 
@@ -78,18 +79,25 @@ def settle_simulation(state: dict, threads: int | None = None, surface_energy: f
     return sim
 
 
+#: the names of the force kernel's pair-pass modes (dem.engine.batched_pairs) in bench rows
+PAIR_PASS_NAMES = {GENERAL: "general", BATCHED_HERTZ: "batched", BATCHED_JKR: "batched-jkr"}
+
+
 def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 1000,
-              pair_pass: str = "auto", tile: int = 1) -> dict:
+              pair_pass: str = "auto", tile: int = 1, surface_energy: float = 0.0) -> dict:
     """Warm-up steps (includes Numba compilation) then ``steps`` timed steps; ``pair_pass``
     "general" times the contact-by-contact pair pass even where the batched one applies;
-    ``tile`` k > 1 runs the state repeated k x k times (:func:`tile_state`)."""
+    ``tile`` k > 1 runs the state repeated k x k times (:func:`tile_state`);
+    ``surface_energy`` [J/m2] > 0 adds JKR cohesion to the deck (:func:`settle_simulation`)."""
+    if not (math.isfinite(surface_energy) and 0.0 <= surface_energy <= 100.0):
+        raise ValueError(f"surface_energy = {surface_energy!r} J/m2 is outside the allowed range [0, 100]")
     state = read_state(state_path)
     if tile != 1:
         state = tile_state(state, tile)
     t0 = time.perf_counter()
-    sim = settle_simulation(state, threads)
+    sim = settle_simulation(state, threads, surface_energy=surface_energy)
     sim.pair_pass = pair_pass
-    batched, _ = sim._pair_pass_args()
+    mode, _ = sim._pair_pass_args()
     sim.run(steps=warmup)
     compile_and_warm = time.perf_counter() - t0
     t1 = time.perf_counter()
@@ -99,7 +107,8 @@ def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 
             "particle_steps_per_s": sim.n * steps / wall, "kinetic_energy_J": sim.kinetic_energy(),
             "bed_height_m": 2.0 * sim.centre_of_mass_height(), "warmup_steps": warmup,
             "warmup_and_compile_s": compile_and_warm, "rebuilds": sim.rebuilds,
-            "pair_pass": "batched" if batched else "general", "tile": tile, "state": str(state_path)}
+            "pair_pass": PAIR_PASS_NAMES[mode], "tile": tile, "surface_energy_J_m2": surface_energy,
+            "state": str(state_path)}
 
 
 def run_liggghts(state_path, steps: int, threads: int = 1, warmup: int = 1000, deck_dir=None) -> dict:

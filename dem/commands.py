@@ -27,8 +27,11 @@ def register(sub):
     p.add_argument("--warmup", type=int, default=1000)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--pair-pass", choices=("auto", "general"), default="auto",
-                   help="general: the contact-by-contact pair pass even where the batched Hertz-Mindlin "
-                        "pass applies (to compare the two)")
+                   help="general: the contact-by-contact pair pass even where a batched pass (Hertz-Mindlin "
+                        "or JKR) applies (to compare the two)")
+    p.add_argument("--surface-energy", type=float, default=0.0,
+                   help="JKR surface energy [J/m2] of both pairs of the deck (default 0: the anchor deck, "
+                        "no cohesion), to time the cohesive contact law of calibration and pressing runs")
     p.add_argument("--tile", type=int, default=1,
                    help="run the state repeated K x K times side by side (e.g. the 40k bed with --tile 5: "
                         "1,000,000 particles), for the cost per particle-step at large N")
@@ -96,7 +99,7 @@ def _bench(args):
     if not args.state:
         raise ValueError("--state is required (or use --compare-liggghts)")
     r = bench.run_bench(args.state, args.steps or 20000, threads=args.threads, warmup=args.warmup,
-                        pair_pass=args.pair_pass, tile=args.tile)
+                        pair_pass=args.pair_pass, tile=args.tile, surface_energy=args.surface_energy)
     print(json.dumps(r, indent=2) if args.json else
           f"{r['particles']} particles, {r['steps']} steps, {r['threads']} thread(s): "
           f"{r['particle_steps_per_s'] / 1e6:.2f} M particle-steps/s, bed height {r['bed_height_m'] * 1e3:.3f} mm "

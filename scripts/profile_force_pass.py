@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 import dem.bench as B
+from dem.bench import PAIR_PASS_NAMES
 from dem.engine.kernel import compute_forces
 
 
@@ -44,7 +45,7 @@ def main(gamma=0.0, repeats=60, state_path="../shared/anchors/bed100ms_10000.txt
     print(f"surface energy {gamma} J/m2: {nl_nbr.size / sim.n:.2f} list entries and {touch.sum() / sim.n:.2f} "
           f"touching pairs per particle, pair history {hist.shape[1]} columns; force pass "
           f"{min(rounds):.1f} ns per particle-step (min of 5 rounds), median {np.median(rounds):.1f}; "
-          f"{'batched' if batched else 'contact-by-contact'} pair pass")
+          f"{PAIR_PASS_NAMES[batched]} pair pass")
 
 
 if __name__ == "__main__":

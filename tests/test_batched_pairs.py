@@ -1,8 +1,8 @@
-"""The batched Hertz–Mindlin pair pass agrees with the contact-by-contact path."""
+"""The batched Hertz–Mindlin and JKR pair passes agree with the contact-by-contact path."""
 import numpy as np
 import pytest
 
-from dem.engine.batched_pairs import batched_path_applies
+from dem.engine.batched_pairs import BATCHED_HERTZ, BATCHED_JKR, GENERAL, batched_mode
 from dem.engine.simulation import Simulation
 from dem.geometry.walls import Box
 from dem.materials import STEEL, SUBSTRATE, Interaction, InteractionTable, Material
@@ -10,20 +10,22 @@ from dem.materials import STEEL, SUBSTRATE, Interaction, InteractionTable, Mater
 PERLITE = Material.from_youngs("perlite", 5e7, 0.3, 400.0)
 
 
-def mixed_table(rolling=True):
-    """Two particle materials (one pair without rolling resistance) and steel walls."""
+def mixed_table(rolling=True, surface_energy=0.0):
+    """Two particle materials (one pair without rolling resistance) and steel walls;
+    ``surface_energy`` > 0: JKR cohesion on the substrate pairs (perlite-perlite stays Hertz)."""
+    g = surface_energy
     t = InteractionTable([SUBSTRATE, PERLITE, STEEL])
-    t.set("substrate", "substrate", Interaction(0.62, 0.0349, 0.5448))
-    t.set("substrate", "perlite", Interaction(0.4, 0.02 if rolling else 0.0, 0.3))
+    t.set("substrate", "substrate", Interaction(0.62, 0.0349, 0.5448, surface_energy=g))
+    t.set("substrate", "perlite", Interaction(0.4, 0.02 if rolling else 0.0, 0.3, surface_energy=0.5 * g))
     t.set("perlite", "perlite", Interaction(0.3, 0.05, 0.6))
     for m in ("substrate", "perlite"):
         t.set(m, "steel", Interaction(0.25, 0.0233, 0.16))
     return t
 
 
-def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06):
+def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06, surface_energy=0.0):
     """A bed dropped into a box, then stirred with random velocities so contacts open and close."""
-    sim = Simulation(mixed_table(), threads=1)
+    sim = Simulation(mixed_table(surface_energy=surface_energy), threads=1)
     sim.add_walls(Box((0, 0, 0), (6e-3, 6e-3, 0.03), material="steel"))
     rng = np.random.default_rng(seed)
     g = np.stack(np.meshgrid(np.arange(5), np.arange(5), np.arange(n // 25 + 1), indexing="ij"), -1)
@@ -38,15 +40,22 @@ def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06
     return sim
 
 
-def test_the_batched_pass_applies_only_to_plain_hertz_mindlin_tables():
+def test_the_batched_pass_follows_the_table_s_pair_laws():
     t = mixed_table()
     p = t.arrays()
-    assert batched_path_applies(p["gamma"], p["eepa"], p["roll_model"])
+    assert batched_mode(p["gamma"], p["eepa"], p["roll_model"]) == BATCHED_HERTZ
     t.set("substrate", "perlite", Interaction(0.4, 0.02, 0.3, surface_energy=0.1))
     p = t.arrays()
-    assert not batched_path_applies(p["gamma"], p["eepa"], p["roll_model"])
+    assert batched_mode(p["gamma"], p["eepa"], p["roll_model"]) == BATCHED_JKR
+    t.set("perlite", "perlite", Interaction(0.3, 0.05, 0.6, rolling_model="epsd"))
+    p = t.arrays()
+    assert batched_mode(p["gamma"], p["eepa"], p["roll_model"]) == GENERAL
     sim = Simulation(t, threads=1)
-    assert sim._pair_pass_args()[0] is False
+    assert sim._pair_pass_args()[0] == GENERAL
+    sim = Simulation(mixed_table(surface_energy=0.2), threads=1)
+    assert sim._pair_pass_args()[0] == BATCHED_JKR
+    sim.pair_pass = "general"
+    assert sim._pair_pass_args()[0] == GENERAL
     sim.pair_pass = "fast"
     with pytest.raises(ValueError, match="pair_pass = 'fast' must be 'auto' or 'general'"):
         sim._pair_pass_args()
@@ -57,8 +66,8 @@ def test_batched_forces_equal_the_general_path_to_rounding(materials):
     """Same state, both passes: forces, torques and the new shear springs agree to 1e-12 of
     their scale, and the same pairs are flagged touching."""
     sim = stirred_bed(materials)
-    batched, uniform = sim._pair_pass_args()
-    assert batched and (uniform >= 0) == (len(materials) == 1)
+    mode, uniform = sim._pair_pass_args()
+    assert mode == BATCHED_HERTZ and (uniform >= 0) == (len(materials) == 1)
     hist0, touch0 = sim._nl[2].copy(), sim._nl[3].copy()
     out = {}
     for mode in ("general", "auto"):
@@ -93,9 +102,96 @@ def test_a_contact_that_opens_forgets_its_spring_in_the_batched_pass():
                     velocities=[[0.02, 0.01, 0], [-0.02, -0.01, 0]])
     sim.gravity[:] = 0.0
     sim.run(steps=2)
-    assert sim._pair_pass_args() == (True, 0)
+    assert sim._pair_pass_args() == (BATCHED_HERTZ, 0)
     assert sim._nl[3][0] == 1 and np.abs(sim._nl[2][0]).max() > 0   # touching, spring loaded
     sim.a["vel"][0, 0], sim.a["vel"][1, 0] = -0.5, 0.5
     sim.run(steps=20)                         # 50 um apart: still in the list (within the skin)
     assert sim.a["pos"][1, 0] - sim.a["pos"][0, 0] > 1e-3 + 2e-5
     assert sim._nl[1].size == 1 and sim._nl[3][0] == 0 and not np.any(sim._nl[2][0])
+
+
+def _one_force_pass_both_ways(sim):
+    hist0, touch0, wall0 = sim._nl[2].copy(), sim._nl[3].copy(), sim._wall_hist.copy()
+    out = {}
+    for mode in ("general", "auto"):
+        sim._nl[2][:] = hist0
+        sim._nl[3][:] = touch0
+        sim._wall_hist[:] = wall0
+        sim.pair_pass = mode
+        sim._initial_forces()
+        out[mode] = sim.force.copy(), sim.torque.copy(), sim._nl[2].copy(), sim._nl[3].copy()
+    return out["general"], out["auto"]
+
+
+def _necks(sim):
+    """Touching pairs at negative overlap (held by the JKR neck)."""
+    start, nbr, touch = sim._nl[0], sim._nl[1], sim._nl[3]
+    i_of = np.repeat(np.arange(sim.n), np.diff(start))
+    pos, r = sim.a["pos"], sim.a["radius"]
+    d = np.linalg.norm(pos[i_of] - pos[nbr], axis=1)
+    return int(np.count_nonzero((touch == 1) & (d > r[i_of] + r[nbr])))
+
+
+@pytest.mark.parametrize("materials", [("substrate", "perlite"), ("substrate",)])
+def test_batched_jkr_forces_equal_the_general_path_to_rounding(materials):
+    """A cohesive stirred bed (JKR on the substrate pairs, Hertz between perlite spheres), taken
+    when some adhesive necks hold at negative overlap: forces, torques, springs and contact
+    radii agree to 1e-12 of their scale and the same pairs are touching."""
+    sim = stirred_bed(materials, surface_energy=0.1)
+    assert sim._pair_pass_args()[0] == BATCHED_JKR
+    for _ in range(12):                       # the stirred contacts stretch and open
+        sim.run(steps=50)
+        if _necks(sim):
+            break
+    assert _necks(sim) > 0
+    (fg, tg, hg, cg), (fb, tb, hb, cb) = _one_force_pass_both_ways(sim)
+    assert np.count_nonzero(cg) > sim.n // 2
+    np.testing.assert_array_equal(cb, cg)
+    for a, b in ((fb, fg), (tb, tg), (hb, hg)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
+
+
+def test_batched_jkr_run_follows_the_general_run():
+    """600 steps of a cohesive stirred bed (necks forming, stretching and breaking; new contacts
+    taking the scalar cold start) stay within rounding amplified by the flow."""
+    a, b = stirred_bed(surface_energy=0.1), stirred_bed(surface_energy=0.1)
+    np.testing.assert_array_equal(a.a["pos"], b.a["pos"])
+    a.pair_pass = "general"
+    touching0 = int(a._nl[3].sum())
+    a.run(steps=600)
+    b.run(steps=600)
+    assert touching0 > 0 and a._nl[3].sum() > 0
+    assert np.abs(a.a["pos"] - b.a["pos"]).max() < 1e-9 * a.a["radius"].min()
+    assert np.abs(a.a["omega"] - b.a["omega"]).max() < 1e-6 * np.abs(a.a["omega"]).max()
+    assert a.rebuilds == b.rebuilds
+
+
+def test_a_jkr_neck_breaks_at_the_same_step_in_both_passes():
+    """Two cohesive spheres pulled apart at constant speed: the contact outlives zero overlap
+    and breaks below delta_c; the batched pass (break test taken cubed) breaks it at the
+    general path's step."""
+    from dem.contact.jkr import jkr_break_overlap
+    broke = {}
+    for mode in ("general", "auto"):
+        sim = Simulation(mixed_table(surface_energy=0.3), threads=1)
+        sim.add_spheres([[0, 0, 0], [0.995e-3, 0, 0]], 5e-4, "substrate",
+                        velocities=[[0.0, 0, 0], [0.0, 0, 0]])
+        sim.gravity[:] = 0.0
+        sim.pair_pass = mode
+        sim.run(steps=5)
+        assert sim._nl[3][0] == 1
+        steps = 0
+        min_overlap = 0.0
+        while sim._nl[3][0] == 1 and steps < 2000:
+            sim.a["vel"][:] = 0.0
+            sim.a["vel"][0, 0], sim.a["vel"][1, 0] = -0.01, 0.01
+            sim.run(steps=1)
+            steps += 1
+            if sim._nl[3][0] == 1:
+                min_overlap = min(min_overlap, 1e-3 - (sim.a["pos"][1, 0] - sim.a["pos"][0, 0]))
+        broke[mode] = steps
+        p = sim.pair
+        e, g = p["E_star"][0, 0], p["gamma"][0, 0]
+        dc = jkr_break_overlap(e, 2.5e-4, g)
+        assert min_overlap < 0.5 * dc < 0.0        # held together well below zero overlap
+    assert broke["general"] == broke["auto"] < 2000

@@ -73,6 +73,16 @@ def test_bench_names_its_pair_pass_and_the_two_passes_agree(tmp_path):
     assert auto["pair_pass"] == "batched" and general["pair_pass"] == "general"
     assert auto["bed_height_m"] == pytest.approx(general["bed_height_m"], rel=1e-9)
     assert auto["kinetic_energy_J"] == pytest.approx(general["kinetic_energy_J"], rel=1e-6)
+    # with JKR cohesion on the deck: the batched JKR pass, and again the same bed
+    jkr = bench.run_bench(state, 300, threads=1, warmup=50, surface_energy=0.05)
+    jkr_general = bench.run_bench(state, 300, threads=1, warmup=50, surface_energy=0.05, pair_pass="general")
+    assert jkr["pair_pass"] == "batched-jkr" and jkr_general["pair_pass"] == "general"
+    assert jkr["surface_energy_J_m2"] == 0.05
+    assert jkr["bed_height_m"] == pytest.approx(jkr_general["bed_height_m"], rel=1e-9)
+    assert jkr["kinetic_energy_J"] == pytest.approx(jkr_general["kinetic_energy_J"], rel=1e-6)
+    assert jkr["kinetic_energy_J"] != pytest.approx(auto["kinetic_energy_J"], rel=1e-3)   # cohesion acts
+    with pytest.raises(ValueError, match=r"surface_energy = -1.0 J/m2 is outside the allowed range \[0, 100\]"):
+        bench.run_bench(state, 10, threads=1, warmup=5, surface_energy=-1.0)
 
 
 def test_tiling_repeats_the_bed_side_by_side():

@@ -3,7 +3,7 @@
 Reading order, top to bottom: :func:`normal_law` (Hertz, JKR or EEPA),
 :func:`contact_law` (normal force, damping, Mindlin tangential spring, rolling
 resistance), :func:`pair_contact` (one particle pair),
-:func:`hertz_pairs_batched` (the same for many plain Hertz–Mindlin pairs at once, see
+:func:`pairs_batched` (the same for many Hertz–Mindlin or JKR pairs at once, see
 :mod:`dem.engine.batched_pairs`), :func:`wall_contact` (one particle against one wall
 surface point), and :func:`compute_forces`, the parallel loop that applies them.
 
@@ -29,8 +29,9 @@ from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_t
 from ..contact.jkr import jkr_break_overlap, jkr_force_s, jkr_pull_off_force, jkr_root
 from ..contact.eepa import LOADING, eepa_k1_hertz, eepa_min_force, eepa_normal_force
 from ..contact.rolling import cdt_torque, epsd_torque
-from .batched_pairs import (BATCH, STRIDE, G_RI, G_RJ, G_ROWS, R_APART, R_DELTA, R_FX, R_FY, R_FZ, R_ROWS, R_SX, R_SY,
-                            R_SZ, R_TIX, R_TIY, R_TIZ, R_TJX, R_TJY, R_TJZ, compute, gather, pair_constants)
+from .batched_pairs import (BATCH, BATCHED_JKR, GENERAL, STRIDE, G_AW, G_RI, G_RJ, G_ROWS, R_A, R_APART, R_DELTA,
+                            R_FX, R_FY, R_FZ, R_ROWS, R_SCALAR, R_SX, R_SY, R_SZ, R_TIX, R_TIY, R_TIZ, R_TJX, R_TJY,
+                            R_TJZ, compute, compute_jkr, gather, jkr_constants, jkr_tables, pair_constants)
 from ..geometry.stl import closest_point_on_triangle_xyz
 from ..geometry.walls import MESH, PLANE, REVOLUTION
 
@@ -235,20 +236,26 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def hertz_pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
-                        material, hist, touch, E, TR, BETA, MU, MUR, RMODEL, uniform_material, dt, F, TQ, dirty,
-                        err, step):
+def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
+                  material, hist, touch, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, JC, JK, mode,
+                  uniform_material, dt, F, TQ, dirty, err, step):
     """Candidates c_lo..c_hi-1 of chunk t (rows below ``hi`` its own) through the batched
-    Hertz–Mindlin pass of :mod:`dem.engine.batched_pairs`: gather, compute, then the
-    scatter below, which does what :func:`pair_contact` and :func:`apply_pair` do.
-    ``uniform_material`` is the material of every particle, or -1 if they differ."""
+    pair pass of :mod:`dem.engine.batched_pairs`: gather, compute (:func:`compute`, or
+    :func:`compute_jkr` when ``mode`` is BATCHED_JKR), then the scatter below, which does what
+    :func:`pair_contact` and :func:`apply_pair` do and hands a column the vector loop left
+    (R_SCALAR) to :func:`pair_contact` itself.  ``uniform_material`` is the material of every
+    particle, or -1 if they differ; JC, JK the JKR constants of
+    :func:`dem.engine.batched_pairs.jkr_tables`."""
     G = np.empty(G_ROWS * STRIDE)
     R = np.empty(R_ROWS * STRIDE)
     ncol = hist.shape[1]
+    jkr = mode == BATCHED_JKR
     uniform = uniform_material >= 0
     if uniform:                               # the constants once, for every column
         for q in range(BATCH):
             pair_constants(G, q, uniform_material, uniform_material, E, TR, BETA, MU, MUR, RMODEL)
+            if jkr:
+                jkr_constants(G, q, uniform_material, uniform_material, GAM, JC, JK)
     for c0 in range(c_lo, c_hi, BATCH):
         m = min(BATCH, c_hi - c0)
         # a short batch repeats its first column; two loops, so that neither tests ``uniform``
@@ -266,12 +273,26 @@ def hertz_pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, ome
                 j = nl_nbr[k]
                 gather(G, q, i, j, k, pos, vel, omega, radius, mass, inertia, hist)
                 pair_constants(G, q, material[i], material[j], E, TR, BETA, MU, MUR, RMODEL)
-        compute(G, R, dt)
+                if jkr:
+                    jkr_constants(G, q, material[i], material[j], GAM, JC, JK)
+        if jkr:
+            for q in range(BATCH):
+                c = c0 + q if q < m else c0
+                G[G_AW * STRIDE + q] = hist[cand_k[c], H_A]
+            compute_jkr(G, R, dt)
+        else:
+            compute(G, R, dt)
         for q in range(m):
             k = cand_k[c0 + q]
             i = cand_i[c0 + q]
             j = nl_nbr[k]
-            if R[R_APART * STRIDE + q] != 0.0:          # touched last step, apart now
+            if j >= hi:
+                dirty[t, j >> BLOCK_SHIFT] = 1
+            if jkr and R[R_SCALAR * STRIDE + q] != 0.0:  # cold start near pull-off, or slow root
+                pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
+                             E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
+                continue
+            if R[R_APART * STRIDE + q] != 0.0:          # apart now (or the adhesive neck broke)
                 for c in range(ncol):
                     hist[k, c] = 0.0
                 touch[k] = 0
@@ -286,6 +307,8 @@ def hertz_pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, ome
             hist[k, H_SX] = R[R_SX * STRIDE + q]
             hist[k, H_SY] = R[R_SY * STRIDE + q]
             hist[k, H_SZ] = R[R_SZ * STRIDE + q]
+            if jkr:
+                hist[k, H_A] = R[R_A * STRIDE + q]
             F[i, 0] += R[R_FX * STRIDE + q]
             F[i, 1] += R[R_FY * STRIDE + q]
             F[i, 2] += R[R_FZ * STRIDE + q]
@@ -298,8 +321,6 @@ def hertz_pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, ome
             TQ[j, 0] -= R[R_TJX * STRIDE + q]
             TQ[j, 1] -= R[R_TJY * STRIDE + q]
             TQ[j, 2] -= R[R_TJZ * STRIDE + q]
-            if j >= hi:
-                dirty[t, j >> BLOCK_SHIFT] = 1
 
 
 @njit(cache=True, inline="always")
@@ -387,7 +408,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
                    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
-                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, batched,
+                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, pair_mode,
                    uniform_material):
     """All contact forces and torques at the current positions.
 
@@ -396,12 +417,14 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
     them in thread order and zeroes every row it read (see
     :func:`dem.engine.integrator.finish_and_start`), so the buffers are all zero
     again at the next call.  ``cand_k`` / ``cand_i``
-    are int32 scratch arrays with at least one slot per list entry.  ``batched``: the
-    pairs go through :func:`hertz_pairs_batched` (only valid where
-    :func:`dem.engine.batched_pairs.batched_path_applies`), with ``uniform_material`` the
+    are int32 scratch arrays with at least one slot per list entry.  ``pair_mode``: GENERAL
+    (contact by contact, :func:`pair_contact`) or a batched mode of
+    :mod:`dem.engine.batched_pairs` (:func:`pairs_batched`; valid only as far as
+    :func:`dem.engine.batched_pairs.batched_mode` allows), with ``uniform_material`` the
     material of every particle or -1."""
     nthreads = chunks.shape[0] - 1
     nwall = wall_kind.shape[0]
+    JC, JK = jkr_tables(E, GAM)
     for t in prange(nthreads):
         F = fbuf[t]
         TQ = tbuf[t]
@@ -432,10 +455,10 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 cand_i[nc] = i
                 nc += (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
         # pass 2: contact forces of those pairs
-        if batched:
-            hertz_pairs_batched(base, nc, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
-                                material, hist, touch, E, TR, BETA, MU, MUR, RMODEL, uniform_material, dt, F, TQ,
-                                dirty, err, step)
+        if pair_mode != GENERAL:
+            pairs_batched(base, nc, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
+                          material, hist, touch, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, JC, JK, pair_mode,
+                          uniform_material, dt, F, TQ, dirty, err, step)
         else:
             for c in range(base, nc):
                 k = cand_k[c]

@@ -24,7 +24,7 @@ from ..particles import ClumpTemplate
 from .integrator import (finish_and_start, integrate_clumps, members_max_displacement, rotation_matrix,
                          start_step)
 from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
-from .batched_pairs import batched_path_applies
+from .batched_pairs import GENERAL, batched_mode
 from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces,
                      pair_history_width)
 from .neighbours import (balanced_chunks, build_mesh_candidates, build_pair_list, build_wall_mask,
@@ -77,7 +77,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
             member_start, member_idx, member_offset,
             bond_i, bond_j, bond_state, bond_intact, bond_law,
-            E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, batched, uniform_material,
+            E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, pair_mode, uniform_material,
             chunks, fbuf, tbuf, wbuf, dirty, force, torque, err):
     """Run up to ``nsteps`` velocity-Verlet steps, two parallel passes each:
     forces (pairs, walls, meshes; then the bonds, if any, serially), then one
@@ -114,7 +114,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
-                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, batched,
+                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, pair_mode,
                        uniform_material)
         if bond_i.shape[0] > 0:
             bond_forces(pos, vel, omega, radius, bond_i, bond_j, bond_state, bond_intact, bond_law, dt,
@@ -210,7 +210,7 @@ class Simulation:
         self._drifted = False      # True between a drift and the rebuild it asked for
         self._next_id = 0
         self.sort_every = 1        # reorder particles in space every k-th list build (0 = never)
-        self.pair_pass = "auto"    # "general": never the batched Hertz–Mindlin pair pass
+        self.pair_pass = "auto"    # "general": never the batched (Hertz–Mindlin or JKR) pair pass
 
     # ------------------------------------------------------------------ set-up
     @property
@@ -604,17 +604,17 @@ class Simulation:
                 p["roll_model"], p["roll_damp"], *self._pair_pass_args())
 
     def _pair_pass_args(self):
-        """(batched, uniform_material) for the force pass: the batched Hertz–Mindlin pass of
-        :mod:`dem.engine.batched_pairs` where every pair law allows it and ``pair_pass`` is
-        "auto" ("general": always the contact-by-contact path), and the one material of all
-        particles (-1 if they differ)."""
+        """(pair_mode, uniform_material) for the force pass: the batched pass of
+        :mod:`dem.engine.batched_pairs` that the pair laws allow (``batched_mode``) where
+        ``pair_pass`` is "auto" ("general": always the contact-by-contact path, GENERAL), and
+        the one material of all particles (-1 if they differ)."""
         if self.pair_pass not in ("auto", "general"):
             raise ValueError(f"pair_pass = {self.pair_pass!r} must be 'auto' or 'general'")
         p = self.pair
-        batched = self.pair_pass == "auto" and batched_path_applies(p["gamma"], p["eepa"], p["roll_model"])
+        mode = batched_mode(p["gamma"], p["eepa"], p["roll_model"]) if self.pair_pass == "auto" else GENERAL
         m = self.a["material"]
         uniform = int(m[0]) if m.size and bool(np.all(m == m[0])) else -1
-        return batched, uniform
+        return mode, uniform
 
     def _wide_enough(self, hist):
         """A copy of the pair history with at least the columns this simulation's laws need."""
