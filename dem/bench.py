@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .engine.batched_pairs import BATCHED_HERTZ, BATCHED_JKR, GENERAL
+from .engine.batched_pairs import PAIR_PASS_NAMES
 from .geometry.walls import Box
 from .materials import Interaction, InteractionTable, Material
 
@@ -77,10 +77,6 @@ def settle_simulation(state: dict, threads: int | None = None, surface_energy: f
     sim.add_walls(Box((0, 0, 0), (L, L, 1.0), open_top=True, material="wall"))
     sim.add_spheres(state["pos"], state["radius"], "particle", state.get("vel"), state.get("omega"))
     return sim
-
-
-#: the names of the force kernel's pair-pass modes (dem.engine.batched_pairs) in bench rows
-PAIR_PASS_NAMES = {GENERAL: "general", BATCHED_HERTZ: "batched", BATCHED_JKR: "batched-jkr"}
 
 
 def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 1000,

@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 import dem.bench as B
-from dem.bench import PAIR_PASS_NAMES
+from dem.engine.batched_pairs import PAIR_PASS_NAMES
 from dem.engine.kernel import compute_forces
 
 

@@ -65,8 +65,9 @@ G_ROWS = 28
  R_A, R_SCALAR) = range(16)
 R_ROWS = 16
 
-#: pair-pass modes of the force kernel
+#: pair-pass modes of the force kernel, and their names in result files and benchmark rows
 GENERAL, BATCHED_HERTZ, BATCHED_JKR = 0, 1, 2
+PAIR_PASS_NAMES = {GENERAL: "general", BATCHED_HERTZ: "batched", BATCHED_JKR: "batched-jkr"}
 
 
 def batched_mode(GAM, EPA, RMODEL) -> int:

@@ -24,7 +24,7 @@ from ..particles import ClumpTemplate
 from .integrator import (finish_and_start, integrate_clumps, members_max_displacement, rotation_matrix,
                          start_step)
 from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
-from .batched_pairs import GENERAL, batched_mode
+from .batched_pairs import GENERAL, PAIR_PASS_NAMES, batched_mode
 from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces,
                      pair_history_width)
 from .neighbours import (balanced_chunks, build_mesh_candidates, build_pair_list, build_wall_mask,
@@ -65,6 +65,14 @@ def _move_walls(motion_t, motion_v, motion_n, t, wall_off, wall_vel, wall_ref0, 
     for w in range(wall_off.shape[0]):
         for c in range(3):
             wall_ref[w, c] = wall_ref0[w, c] + wall_off[w, c]
+
+
+def _dibble_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("dibble")
+    except PackageNotFoundError:     # a source tree that is not installed
+        return "unknown"
 
 
 @njit(cache=True)
@@ -615,6 +623,12 @@ class Simulation:
         m = self.a["material"]
         uniform = int(m[0]) if m.size and bool(np.all(m == m[0])) else -1
         return mode, uniform
+
+    def engine_info(self) -> dict:
+        """What a result file records of the engine that computed it: the Dibble version, the
+        pair pass in use (``general``, ``batched`` or ``batched-jkr``) and the thread count."""
+        return {"dibble_version": _dibble_version(), "pair_pass": PAIR_PASS_NAMES[self._pair_pass_args()[0]],
+                "threads": int(self.threads)}
 
     def _wide_enough(self, hist):
         """A copy of the pair history with at least the columns this simulation's laws need."""

@@ -221,7 +221,7 @@ def run_aor(params="xia2025", fidelity="standard", seed: int = 0, out="aor.h5", 
     measurement = (res.to_dict() if res else {"no_pile": no_pile})
     meta = {"kind": "aor", "spec": {"params": ps.to_dict(), "fidelity": fid.name, "seed": int(seed)},
             "seed": int(seed), "threads": int(threads), "fidelity": fid.to_dict(),
-            "simulated_params": sim_ps.to_dict()}
+            "simulated_params": sim_ps.to_dict(), "engine": sim.engine_info()}
     with ResultWriter(out, meta) as w:
         col.write(w)
         w.set_group("geometry", {"json": json.dumps(to_jsonable(geom))})

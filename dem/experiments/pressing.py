@@ -456,7 +456,7 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
     meta = {"kind": "press", "spec": {"depth_mm": depth_mm, "speed_mm_s": speed_mm_s, "params": ps.to_dict(),
                                       "fidelity": fid.name, "seed": int(seed), "simulation_options": given},
             "seed": int(seed), "threads": int(threads), "fidelity": fid.to_dict(),
-            "simulated_params": sim_ps.to_dict(), "interaction_table": sim.table.to_dict()}
+            "simulated_params": sim_ps.to_dict(), "interaction_table": sim.table.to_dict(), "engine": sim.engine_info()}
     with ResultWriter(out, meta) as w:
         col.write(w)
         w.set_group("measurement", {"json": json.dumps(to_jsonable(hole.to_dict())),
