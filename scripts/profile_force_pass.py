@@ -15,7 +15,7 @@ import numpy as np
 
 import dem.bench as B
 from dem.engine.batched_pairs import PAIR_PASS_NAMES
-from dem.engine.kernel import compute_forces
+from dem.engine.kernel import compute_forces, list_owners
 
 
 def main(gamma=0.0, repeats=60, state_path="../shared/anchors/bed100ms_10000.txt"):
@@ -34,7 +34,7 @@ def main(gamma=0.0, repeats=60, state_path="../shared/anchors/bed100ms_10000.txt
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
-                       RDAMP, 1e-9, sim._chunks, fb, tb, wb, sim._dirty, ck, ci, err, 0, batched, uniform)
+                       RDAMP, 1e-9, sim._chunks, fb, tb, wb, sim._dirty, ck, ci, *list_owners(nl_start, wall_mask), err, 0, batched, uniform)
     once()
     rounds = []
     for _ in range(5):

@@ -402,13 +402,25 @@ def revolution_distance(px, py, pz, g, off):
     return 0.0, ux, uy, 0.0
 
 
+@njit(cache=True)
+def list_owners(nl_start, wall_mask):
+    """(owner, wall_list) of a list build: ``owner[k]`` the particle i of list entry k, and the
+    particles with a wall or mesh nearby (``wall_mask`` != 0), ascending."""
+    n = nl_start.shape[0] - 1
+    owner = np.empty(nl_start[n], dtype=np.int32)
+    for i in range(n):
+        for k in range(nl_start[i], nl_start[i + 1]):
+            owner[k] = i
+    return owner, np.nonzero(wall_mask)[0].astype(np.int32)
+
+
 @njit(parallel=True, cache=True, fastmath=FASTMATH)
 def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    nl_start, nl_nbr, hist, touch,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
                    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
-                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, pair_mode,
+                   dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, owner, wall_list, err, step, pair_mode,
                    uniform_material):
     """All contact forces and torques at the current positions.
 
@@ -417,7 +429,8 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
     them in thread order and zeroes every row it read (see
     :func:`dem.engine.integrator.finish_and_start`), so the buffers are all zero
     again at the next call.  ``cand_k`` / ``cand_i``
-    are int32 scratch arrays with at least one slot per list entry.  ``pair_mode``: GENERAL
+    are int32 scratch arrays with at least one slot per list entry; ``owner`` and ``wall_list``
+    come from :func:`list_owners` (valid until the next list build).  ``pair_mode``: GENERAL
     (contact by contact, :func:`pair_contact`) or a batched mode of
     :mod:`dem.engine.batched_pairs` (:func:`pairs_batched`; valid only as far as
     :func:`dem.engine.batched_pairs.batched_mode` allows), with ``uniform_material`` the
@@ -438,22 +451,20 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         WF[:, :] = 0.0
         # pass 1 (branch-free): the list entries that touch now or touched last step, written
         # into this chunk's slice of the scratch arrays (one list entry each at most)
+        # (one loop over the chunk's list entries, each with its owner i: a loop over particles
+        # with an inner loop over their 0-8 entries paid a mispredicted loop exit per particle)
         base = nl_start[lo]
         nc = base
-        for i in range(lo, hi):
-            xi = pos[i, 0]
-            yi = pos[i, 1]
-            zi = pos[i, 2]
-            ri = radius[i]
-            for k in range(nl_start[i], nl_start[i + 1]):
-                j = nl_nbr[k]
-                dx = xi - pos[j, 0]
-                dy = yi - pos[j, 1]
-                dz = zi - pos[j, 2]
-                rs = ri + radius[j]
-                cand_k[nc] = k
-                cand_i[nc] = i
-                nc += (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
+        for k in range(base, nl_start[hi]):
+            i = owner[k]
+            j = nl_nbr[k]
+            dx = pos[i, 0] - pos[j, 0]
+            dy = pos[i, 1] - pos[j, 1]
+            dz = pos[i, 2] - pos[j, 2]
+            rs = radius[i] + radius[j]
+            cand_k[nc] = k
+            cand_i[nc] = i
+            nc += (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
         # pass 2: contact forces of those pairs
         if pair_mode != GENERAL:
             pairs_batched(base, nc, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
@@ -467,11 +478,10 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                              E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
                 if j >= hi:
                     dirty[t, j >> BLOCK_SHIFT] = 1
-        # walls and meshes
-        for i in range(lo, hi):
+        # walls and meshes: the chunk's particles near a wall (wall_list, ascending)
+        for wl in range(np.searchsorted(wall_list, lo), np.searchsorted(wall_list, hi)):
+            i = wall_list[wl]
             mask = wall_mask[i]
-            if mask == 0:
-                continue
             ri = radius[i]
             k = mc_start[i]                 # this particle's candidate triangles, grouped by wall
             kend = mc_start[i + 1]

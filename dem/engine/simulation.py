@@ -25,7 +25,7 @@ from .integrator import (finish_and_start, integrate_clumps, members_max_displac
                          start_step)
 from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
 from .batched_pairs import GENERAL, PAIR_PASS_NAMES, batched_mode
-from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces,
+from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces, list_owners,
                      pair_history_width)
 from .neighbours import (balanced_chunks, build_mesh_candidates, build_pair_list, build_wall_mask,
                          spatial_order)
@@ -115,6 +115,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             return 0, True
     cand_k = np.empty(nl_nbr.shape[0], dtype=np.int32)    # scratch of the force pass
     cand_i = np.empty(nl_nbr.shape[0], dtype=np.int32)
+    owner, wall_list = list_owners(nl_start, wall_mask)
     h_mass = h / mass
     h_inertia = h / inertia
     for s in range(nsteps):
@@ -122,8 +123,8 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                        tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
-                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, err, step, pair_mode,
-                       uniform_material)
+                       RDAMP, dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, owner, wall_list, err, step,
+                       pair_mode, uniform_material)
         if bond_i.shape[0] > 0:
             bond_forces(pos, vel, omega, radius, bond_i, bond_j, bond_state, bond_intact, bond_law, dt,
                         fbuf[0], tbuf[0], dirty[0])
@@ -651,7 +652,8 @@ class Simulation:
                        self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"],
                        p["gamma"], p["eepa"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb,
                        self._dirty, np.empty(self._nl[1].size, dtype=np.int32),
-                       np.empty(self._nl[1].size, dtype=np.int32), err, self.step, *self._pair_pass_args())
+                       np.empty(self._nl[1].size, dtype=np.int32), *list_owners(self._nl[0], self._wall_mask), err,
+                       self.step, *self._pair_pass_args())
         if a["bond_i"].size:
             bond_forces(a["pos"], a["vel"], a["omega"], a["radius"], a["bond_i"], a["bond_j"], a["bond_state"],
                         a["bond_intact"], a["bond_law"], 0.0, fb[0], tb[0], self._dirty[0])
