@@ -23,9 +23,9 @@ def mixed_table(rolling=True, surface_energy=0.0):
     return t
 
 
-def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06, surface_energy=0.0):
+def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06, surface_energy=0.0, threads=1):
     """A bed dropped into a box, then stirred with random velocities so contacts open and close."""
-    sim = Simulation(mixed_table(surface_energy=surface_energy), threads=1)
+    sim = Simulation(mixed_table(surface_energy=surface_energy), threads=threads)
     sim.add_walls(Box((0, 0, 0), (6e-3, 6e-3, 0.03), material="steel"))
     rng = np.random.default_rng(seed)
     g = np.stack(np.meshgrid(np.arange(5), np.arange(5), np.arange(n // 25 + 1), indexing="ij"), -1)
@@ -151,12 +151,15 @@ def test_batched_jkr_forces_equal_the_general_path_to_rounding(materials):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
 
 
-def test_batched_jkr_run_follows_the_general_run():
+@pytest.mark.parametrize("threads", [1, 2])
+def test_batched_jkr_run_follows_the_general_run(threads):
     """600 steps of a cohesive stirred bed (necks forming, stretching and breaking; new contacts
-    taking the scalar cold start) stay within rounding amplified by the flow."""
-    a, b = stirred_bed(surface_energy=0.1), stirred_bed(surface_energy=0.1)
+    taking the scalar cold start) stay within rounding amplified by the flow, on one thread and
+    on two (pairs reaching into the other thread's rows)."""
+    a, b = (stirred_bed(surface_energy=0.1, threads=threads) for _ in range(2))
     np.testing.assert_array_equal(a.a["pos"], b.a["pos"])
     a.pair_pass = "general"
+    assert a.threads == threads
     touching0 = int(a._nl[3].sum())
     a.run(steps=600)
     b.run(steps=600)
