@@ -288,7 +288,7 @@ def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, ra
             j = nl_nbr[k]
             if j >= hi:
                 dirty[t, j >> BLOCK_SHIFT] = 1
-            if jkr and R[R_SCALAR * STRIDE + q] != 0.0:  # cold start near pull-off, or slow root
+            if jkr and R[R_SCALAR * STRIDE + q] != 0.0:  # a start other than the warm one, or a slow root
                 pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
                              E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
                 continue
