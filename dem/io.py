@@ -62,9 +62,9 @@ _RESERVED_GROUPS = {"snapshots", "series", "xdmf"}
 
 
 def library_versions() -> dict[str, str]:
-    """Versions of Python and the numerical libraries, for run metadata."""
+    """Versions of Dibble, Python and the numerical libraries, for run metadata."""
     out = {"python": platform.python_version(), "hdf5": h5py.version.hdf5_version}
-    for pkg in ("numpy", "numba", "h5py"):
+    for pkg in ("dibble", "numpy", "numba", "h5py"):
         try:
             out[pkg] = _importlib_metadata.version(pkg)
         except _importlib_metadata.PackageNotFoundError:  # pragma: no cover

@@ -118,8 +118,9 @@ def test_aor_pile_comes_to_rest_with_two_flanks(aor_run):
     assert stages and all(0 <= f <= 1 for f, _ in stages)
     # the file names the engine that computed it: the repose table is cohesive (JKR)
     from dem.io import read_metadata
-    engine = read_metadata(out)["engine"]
-    assert engine["pair_pass"] == "batched-jkr" and engine["threads"] == 1 and engine["dibble_version"]
+    meta = read_metadata(out)
+    engine = meta["engine"]
+    assert engine["pair_pass"] == "batched-jkr" and engine["threads"] == 1 and meta["versions"]["dibble"]
 
 
 def test_aor_is_remeasured_from_the_file(aor_run, capsys, tmp_path):

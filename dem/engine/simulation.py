@@ -67,14 +67,6 @@ def _move_walls(motion_t, motion_v, motion_n, t, wall_off, wall_vel, wall_ref0, 
             wall_ref[w, c] = wall_ref0[w, c] + wall_off[w, c]
 
 
-def _dibble_version() -> str:
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("dibble")
-    except PackageNotFoundError:     # a source tree that is not installed
-        return "unknown"
-
-
 @njit(cache=True)
 def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             pos, vel, omega, radius, mass, inertia, material, clump,
@@ -626,10 +618,10 @@ class Simulation:
         return mode, uniform
 
     def engine_info(self) -> dict:
-        """What a result file records of the engine that computed it: the Dibble version, the
-        pair pass in use (``general``, ``batched`` or ``batched-jkr``) and the thread count."""
-        return {"dibble_version": _dibble_version(), "pair_pass": PAIR_PASS_NAMES[self._pair_pass_args()[0]],
-                "threads": int(self.threads)}
+        """What a result file records of the engine that computed it, beside the versions that
+        :func:`dem.io.library_versions` records: the pair pass in use (``general``, ``batched``
+        or ``batched-jkr``) and the thread count."""
+        return {"pair_pass": PAIR_PASS_NAMES[self._pair_pass_args()[0]], "threads": int(self.threads)}
 
     def _wide_enough(self, hist):
         """A copy of the pair history with at least the columns this simulation's laws need."""
