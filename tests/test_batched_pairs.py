@@ -198,3 +198,35 @@ def test_a_jkr_neck_breaks_at_the_same_step_in_both_passes():
         dc = jkr_break_overlap(e, 2.5e-4, g)
         assert min_overlap < 0.5 * dc < 0.0        # held together well below zero overlap
     assert broke["general"] == broke["auto"] < 2000
+
+
+@pytest.mark.parametrize("pass_name", ["general", "auto"])
+def test_every_force_buffer_row_written_lies_in_a_flagged_block(pass_name):
+    """The summing pass reads only flagged blocks, so the force pass must flag every row it
+    writes: its own rows, rows of a later chunk, and rows touched by a wall (2 threads, JKR
+    necks, a box)."""
+    from dem.engine.kernel import BLOCK_SHIFT, compute_forces, list_owners
+    sim = stirred_bed(surface_energy=0.05, threads=2)
+    sim.pair_pass = pass_name
+    (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
+     wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
+     motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
+    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, mode, uniform = rest[-11:]
+    fb, tb, wb = sim._buffers()
+    assert not fb.any() and not tb.any()                   # the invariant between steps
+    err = np.zeros(4, dtype=np.int64)
+    compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
+                   wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
+                   tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
+                   RDAMP, 1e-7, sim._chunks, fb, tb, wb, sim._dirty, np.empty(nl_nbr.size, np.int32),
+                   np.empty(nl_nbr.size, np.int32), *list_owners(nl_start, wall_mask), err, sim.step, mode, uniform)
+    assert err[0] == 0
+    rows = np.arange(sim.n)
+    for t in range(2):
+        written = np.flatnonzero(np.any(fb[t] != 0, axis=1) | np.any(tb[t] != 0, axis=1))
+        assert written.size > 0
+        assert np.all(sim._dirty[t, written >> BLOCK_SHIFT] == 1), f"thread {t}"
+    own = (rows >= sim._chunks[0]) & (rows < sim._chunks[1])
+    assert np.any(fb[0][own] != 0) and np.any(wb[0] != 0)  # own rows and walls were written
+    fb[:] = 0.0
+    tb[:] = 0.0

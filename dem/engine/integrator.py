@@ -181,7 +181,7 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
     """One fused pass per particle (a single parallel region, one task per chunk):
 
     sum the per-thread force buffers (in thread order; a buffer's row counts
-    when it is the chunk's own or its block is flagged in ``dirty``, see
+    when its block is flagged in ``dirty``: a row never written is zero, see
     :mod:`dem.engine.kernel`) and zero each non-zero row read; store the sums in ``force`` / ``torque`` where
     they are read later (clump members; every particle on the last step of a
     call, for the next call's first half kick and the caller); second half kick of
@@ -199,7 +199,7 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
             b = i >> BLOCK_SHIFT
             fx = fy = fz = tx = ty = tz = 0.0
             for u in range(nthreads):
-                if u == t or dirty[u, b] != 0:
+                if dirty[u, b] != 0:
                     f0 = fbuf[u, i, 0]
                     f1 = fbuf[u, i, 1]
                     f2 = fbuf[u, i, 2]

@@ -11,10 +11,11 @@ Race-free parallel accumulation: particles are split into T fixed chunks (T =
 thread count); chunk t writes only into its own force buffer ``fbuf[t]`` and
 the buffers are summed in a fixed order, so a run is bit-reproducible for a
 given thread count.  With a half list, chunk t writes its own rows and, for a
-pair (i, j > i) reaching into a later chunk, row j; those rows are flagged per
-block of 2**BLOCK_SHIFT particles in ``dirty[t]``.  Only the own rows and the
-flagged blocks are summed, so the threads do not stream each other's whole
-buffers every step; the summing pass zeroes each row right after reading it
+pair (i, j > i) reaching into a later chunk, row j; every row written is flagged
+per block of 2**BLOCK_SHIFT particles in ``dirty[t]``.  Only flagged blocks are
+summed, so the threads do not stream each other's whole buffers every step, and
+a block without contacts (most of a falling gas) reads no buffer at all; the
+summing pass zeroes each row right after reading it
 (the line is in cache then), so the force pass never clears its buffers
 (invariant: between steps every row is zero).
 """
@@ -286,8 +287,8 @@ def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, ra
             k = cand_k[c0 + q]
             i = cand_i[c0 + q]
             j = nl_nbr[k]
-            if j >= hi:
-                dirty[t, j >> BLOCK_SHIFT] = 1
+            dirty[t, i >> BLOCK_SHIFT] = 1
+            dirty[t, j >> BLOCK_SHIFT] = 1
             if jkr and R[R_SCALAR * STRIDE + q] != 0.0:  # a start other than the warm one, or a slow root
                 pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
                              E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
@@ -474,10 +475,11 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
             for c in range(base, nc):
                 k = cand_k[c]
                 j = nl_nbr[k]
-                pair_contact(cand_i[c], j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
+                i = cand_i[c]
+                pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
                              E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
-                if j >= hi:
-                    dirty[t, j >> BLOCK_SHIFT] = 1
+                dirty[t, i >> BLOCK_SHIFT] = 1
+                dirty[t, j >> BLOCK_SHIFT] = 1
         # walls and meshes: the chunk's particles near a wall (wall_list, ascending)
         for wl in range(np.searchsorted(wall_list, lo), np.searchsorted(wall_list, hi)):
             i = wall_list[wl]
@@ -536,6 +538,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 # a contact that was open can only end in the band ri <= dist < 2 ri (a step moves a
                 # particle far less than ri), so the history flag is read only there
                 if (dist < ri or (dist < 2.0 * ri and wall_hist[i, w, H_FLAG] != 0.0)) and dist > -ri:
+                    dirty[t, i >> BLOCK_SHIFT] = 1
                     if wall_contact(i, w, ri - dist, nx, ny, nz, pos, vel, omega, radius, mass, inertia,
                                     material, wall_mat, wall_vel, wall_ref, wall_hist, E, TR, BETA, MU, MUR, GAM,
                                     RMODEL, RDAMP, dt, F, TQ, WF) and err[0] == ERR_NONE:
