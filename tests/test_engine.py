@@ -311,6 +311,23 @@ def test_deterministic_and_thread_count_recorded():
     assert np.array_equal(a.a["pos"], b.a["pos"])
 
 
+def test_lists_are_rebuilt_at_the_same_steps_with_the_displacement_bound():
+    """Within one call the rebuild test reads a speed bound, between calls every particle's
+    build position: one 8000-step call and 8000 one-step calls (a bed dropping onto a floor
+    and bouncing, where paths are longer than displacements, and a particle thrown sideways
+    and up) rebuild at the same steps and end on the same bits."""
+    runs = []
+    for calls in (1, 8000):
+        sim = drop_sim()
+        sim.add_spheres([[3e-3, 3e-3, 0.02]], 3e-4, "substrate", velocities=[[0.0, 0.02, 0.05]])
+        for _ in range(calls):
+            sim.run(steps=8000 // calls)
+        runs.append((sim.rebuilds, sim.a["pos"].copy(), sim.a["vel"].copy()))
+    (r1, p1, v1), (r2, p2, v2) = runs
+    assert r1 == r2 and r1 > 5
+    assert np.array_equal(p1, p2) and np.array_equal(v1, v2)
+
+
 def test_two_threads_match_one_thread_physics():
     a, b = drop_sim(threads=1), drop_sim(threads=2)
     a.run(steps=2000)

@@ -175,9 +175,27 @@ def _drift(i, pos, vel, pos_build, dt, err, step):
     return d2
 
 
+@njit(cache=True, inline="always")
+def _drift_speed2(i, pos, vel, dt, err, step):
+    """x += dt v for particle i; flags a non-finite position; returns |v|^2 (the step moved
+    the particle by dt |v|: the displacement bound of :func:`dem.engine.simulation.advance`
+    needs no build position)."""
+    v2 = 0.0
+    for c in range(3):
+        v = vel[i, c]
+        pos[i, c] += dt * v
+        v2 += v * v
+    if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
+        if err[0] == 0:
+            err[0] = 1
+            err[1] = step + 1
+            err[2] = i
+    return v2
+
+
 @njit(parallel=True, cache=True)
 def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, h_mass, h_inertia, clump,
-                     gx, gy, gz, h, dt, start_next, pos_build, err, step):
+                     gx, gy, gz, h, dt, start_next, err, step):
     """One fused pass per particle (a single parallel region, one task per chunk):
 
     sum the per-thread force buffers (in thread order; a buffer's row counts
@@ -187,9 +205,9 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
     call, for the next call's first half kick and the caller); second half kick of
     this step; and, if ``start_next``, the first half kick and the drift of the
     next step.  ``h_mass`` = h / m and ``h_inertia`` = h / I (the same values, bit
-    for bit, as dividing here).  Returns the largest displacement since the last list build (0
-    when no drift was done).  Clump members are only summed here; their clumps
-    are integrated by :func:`integrate_clumps`."""
+    for bit, as dividing here).  Returns the largest speed |v| of a particle drifted (0 when
+    no drift was done): the step moved none of them farther than dt times it.  Clump members
+    are only summed here; their clumps are integrated by :func:`integrate_clumps`."""
     nthreads = fbuf.shape[0]
     nchunks = chunks.shape[0] - 1
     chunk_max = np.zeros(nchunks)
@@ -234,7 +252,7 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
             _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h)
             if start_next:
                 _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h)
-                m = max(m, _drift(i, pos, vel, pos_build, dt, err, step))
+                m = max(m, _drift_speed2(i, pos, vel, dt, err, step))
         chunk_max[t] = m
     return math.sqrt(chunk_max.max())
 
@@ -253,6 +271,24 @@ def start_step(pos, vel, omega, force, torque, mass, inertia, clump, gx, gy, gz,
                 continue
             _half_kick(i, vel, omega, force, torque, mass, inertia, gx, gy, gz, h)
             m = max(m, _drift(i, pos, vel, pos_build, dt, err, step))
+        block_max[b] = m
+    return math.sqrt(block_max.max())
+
+
+@njit(parallel=True, cache=True)
+def max_displacement(pos, pos_build):
+    """Largest |x - x_build| over all particles (the same arithmetic as :func:`_drift`)."""
+    n = pos.shape[0]
+    nblocks = 64
+    block_max = np.zeros(nblocks)
+    for b in prange(nblocks):
+        m = 0.0
+        for i in range(b * n // nblocks, (b + 1) * n // nblocks):
+            d2 = 0.0
+            for c in range(3):
+                dd = pos[i, c] - pos_build[i, c]
+                d2 += dd * dd
+            m = max(m, d2)
         block_max[b] = m
     return math.sqrt(block_max.max())
 

@@ -21,8 +21,8 @@ from ..geometry.motion import update_walls
 from ..geometry.walls import MESH, TriangleMesh, Wall
 from ..materials import InteractionTable, rayleigh_time
 from ..particles import ClumpTemplate
-from .integrator import (finish_and_start, integrate_clumps, members_max_displacement, rotation_matrix,
-                         start_step)
+from .integrator import (finish_and_start, integrate_clumps, max_displacement, members_max_displacement,
+                         rotation_matrix, start_step)
 from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
 from .batched_pairs import GENERAL, PAIR_PASS_NAMES, batched_mode
 from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces, list_owners,
@@ -88,13 +88,25 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
     already drifted into step ``step0 + 1`` after a list rebuild (``drifted``
     True).  Returns (steps_completed, drifted): ``drifted`` True means the run
     stopped after a drift because the neighbour lists must be rebuilt before
-    the next force pass."""
+    the next force pass.
+
+    The list is rebuilt when some particle has moved more than skin/2 since the build (or a
+    wall more than the rest of the skin).  From the second drift of a call on, that test reads
+    a bound instead of every particle's build position: ``bound`` grows each step by
+    dt times the largest speed (a particle moves dt |v| per drift), and only when the bound
+    crosses the threshold are the true displacements taken (:func:`max_displacement`) and
+    the bound reset to them.  The bound is never below the true largest displacement, so the
+    lists are rebuilt at exactly the steps at which the per-particle test rebuilds them; each
+    step reads no build positions (most steps of a falling gas)."""
     h = 0.5 * dt
     has_clumps = body_pos.shape[0] > 0
     moving = wall_kind.shape[0] > 0    # moving walls and meshes: lists are rebuilt when they move
-    if not drifted:
+    if drifted:
+        bound = max_displacement(pos, pos_build)
+    else:
         disp = start_step(pos, vel, omega, force, torque, mass, inertia, clump, gx, gy, gz, h, dt,
                           pos_build, err, step0)
+        bound = disp
         if has_clumps:
             integrate_clumps(body_pos, body_vel, body_angmom, body_quat, body_omega, body_mass, body_inertia,
                              member_start, member_idx, member_offset, pos, vel, omega, force, torque,
@@ -121,8 +133,11 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
             bond_forces(pos, vel, omega, radius, bond_i, bond_j, bond_state, bond_intact, bond_law, dt,
                         fbuf[0], tbuf[0], dirty[0])
         more = s + 1 < nsteps
-        disp = finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, h_mass, h_inertia, clump,
-                                gx, gy, gz, h, dt, more, pos_build, err, step)
+        vmax = finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, h_mass, h_inertia,
+                                clump, gx, gy, gz, h, dt, more, err, step)
+        if more:   # margins far above the rounding of x += dt v (relative 1e-9, 1e-15 m a step)
+            bound += dt * vmax * (1.0 + 1e-9) + 1e-15
+        disp = bound
         for t in range(1, wbuf.shape[0]):
             for w in range(wbuf.shape[1]):
                 for c in range(6):
@@ -139,7 +154,11 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
         if more:
             _move_walls(motion_t, motion_v, motion_n, (step + 1) * dt, wall_off, wall_vel, wall_ref0, wall_ref)
             if 2.0 * disp > skin or (moving and disp + _walls_moved(wall_off, wall_off_build, wall_vel, 0.0) > skin):
-                return s + 1, True
+                disp = max_displacement(pos, pos_build)      # members included
+                bound = disp
+                if 2.0 * disp > skin or (moving and disp + _walls_moved(wall_off, wall_off_build, wall_vel, 0.0)
+                                         > skin):
+                    return s + 1, True
     return nsteps, False
 
 
