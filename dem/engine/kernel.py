@@ -426,8 +426,8 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
     """All contact forces and torques at the current positions.
 
     Chunk t adds its share into fbuf[t], tbuf[t] (zero on entry) and wbuf[t], and
-    flags in dirty[t] the blocks it wrote beyond its own rows; the caller sums
-    them in thread order and zeroes every row it read (see
+    flags in dirty[t] every block of rows it wrote; the caller sums the flagged rows
+    in thread order and zeroes every row it read (see
     :func:`dem.engine.integrator.finish_and_start`), so the buffers are all zero
     again at the next call.  ``cand_k`` / ``cand_i``
     are int32 scratch arrays with at least one slot per list entry; ``owner`` and ``wall_list``
