@@ -16,12 +16,14 @@ import shutil
 import subprocess
 import tempfile
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 from .engine.batched_pairs import PAIR_PASS_NAMES
 from .geometry.walls import Box
+from .io import library_versions
 from .materials import Interaction, InteractionTable, Material
 
 PARTICLE = Material.from_youngs("particle", 2.8e7, 0.4, 632.0)
@@ -155,10 +157,12 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
     on stderr, so a long comparison shows where it is and what it measured)."""
     if repeats < 1:
         raise ValueError(f"repeats = {repeats} must be >= 1")
+    versions = library_versions()
     rows = []
     for state in states:
         steps = steps_for(state)
         for t in threads_list:
+            started = datetime.now(timezone.utc).isoformat(timespec="seconds")
             ours, theirs = [], []
             for i in range(repeats):
                 ours.append(run_bench(state, steps, threads=t))
@@ -178,7 +182,9 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
                          "dibble_bed_height_m": ours[-1]["bed_height_m"],
                          "liggghts_bed_height_m": theirs[-1]["bed_height_m"],
                          "dibble_ke_J": ours[-1]["kinetic_energy_J"], "liggghts_ke_J": theirs[-1]["kinetic_energy_J"],
-                         "dibble_pair_pass": ours[-1].get("pair_pass")})
+                         "dibble_pair_pass": ours[-1].get("pair_pass"),
+                         "started_utc": started, "finished_utc": datetime.now(timezone.utc).isoformat(
+                             timespec="seconds"), "versions": versions})
     return rows
 
 

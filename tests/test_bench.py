@@ -34,6 +34,9 @@ def test_compare_reports_medians_of_alternating_runs(monkeypatch):
     # neighbouring runs: 7/5, 9/4, 8/6 -> median 1.4 (the drift-robust reading)
     assert row["paired_ratios"] == pytest.approx([1.4, 2.25, 4 / 3])
     assert row["paired_ratio"] == pytest.approx(1.4)
+    # the raw rows say when they ran and which engine ran them
+    assert row["started_utc"] <= row["finished_utc"] and row["started_utc"].endswith("+00:00")
+    assert row["versions"]["dibble"] and row["versions"]["numba"]
     table = bench.markdown_table(rows)
     assert "**1.60**" in table and "| 1.40 (1.40, 2.25, 1.33) |" in table
 
