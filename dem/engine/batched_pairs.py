@@ -129,6 +129,57 @@ def gather(G, q, i, j, k, pos, vel, omega, radius, mass, inertia, hist):
     G[G_SZ * STRIDE + q] = hist[k, 2]
 
 
+@njit(cache=True, inline="always")
+def _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_load, f_base):
+    """The part of the law after the normal force, common to :func:`compute` and
+    :func:`compute_jkr`: Tsuji damping, the Mindlin spring with its Coulomb cap (mu |F_n|, or
+    mu times ``f_base`` = F_JKR + 6 pi gamma R* when that is >= 0: the adhesive pair's cap),
+    the CDT torque from ``f_load`` and the outputs of column q."""
+    nx = dx / d
+    ny = dy / d
+    nz = dz / d
+    cri = ri - 0.5 * delta
+    crj = rj - 0.5 * delta
+    # contact-point velocity of i relative to j
+    wsx = cri * G[G_WIX * STRIDE + q] + crj * G[G_WJX * STRIDE + q]
+    wsy = cri * G[G_WIY * STRIDE + q] + crj * G[G_WJY * STRIDE + q]
+    wsz = cri * G[G_WIZ * STRIDE + q] + crj * G[G_WJZ * STRIDE + q]
+    vrx = G[G_VX * STRIDE + q] - (wsy * nz - wsz * ny)
+    vry = G[G_VY * STRIDE + q] - (wsz * nx - wsx * nz)
+    vrz = G[G_VZ * STRIDE + q] - (wsx * ny - wsy * nx)
+    vn = vrx * nx + vry * ny + vrz * nz
+    vtx = vrx - vn * nx
+    vty = vry - vn * ny
+    vtz = vrz - vn * nz
+    gamma_n = damping_coefficient(G[G_BETA * STRIDE + q], sn, G[G_MSTAR * STRIDE + q])
+    fn = f_el - gamma_n * vn
+    limit = G[G_MU * STRIDE + q] * (abs(fn) if f_base < 0.0 else f_base)
+    tr = G[G_TR * STRIDE + q]
+    sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
+        G[G_SX * STRIDE + q], G[G_SY * STRIDE + q], G[G_SZ * STRIDE + q], vtx, vty, vtz, nx, ny, nz, dt,
+        sn * tr * tr, gamma_n * tr, limit)
+    R[R_SX * STRIDE + q] = sx
+    R[R_SY * STRIDE + q] = sy
+    R[R_SZ * STRIDE + q] = sz
+    # CDT rolling torque (mu_r = 0 for a pair without rolling resistance)
+    rx, ry, rz = cdt_torque(G[G_WIX * STRIDE + q] - G[G_WJX * STRIDE + q],
+                            G[G_WIY * STRIDE + q] - G[G_WJY * STRIDE + q],
+                            G[G_WIZ * STRIDE + q] - G[G_WJZ * STRIDE + q], nx, ny, nz,
+                            G[G_MUR * STRIDE + q], f_load, r_star, G[G_ISTAR * STRIDE + q], dt)
+    R[R_FX * STRIDE + q] = fn * nx + ftx
+    R[R_FY * STRIDE + q] = fn * ny + fty
+    R[R_FZ * STRIDE + q] = fn * nz + ftz
+    tx = ny * ftz - nz * fty
+    ty = nz * ftx - nx * ftz
+    tz = nx * fty - ny * ftx
+    R[R_TIX * STRIDE + q] = rx - cri * tx
+    R[R_TIY * STRIDE + q] = ry - cri * ty
+    R[R_TIZ * STRIDE + q] = rz - cri * tz
+    R[R_TJX * STRIDE + q] = rx + crj * tx
+    R[R_TJY * STRIDE + q] = ry + crj * ty
+    R[R_TJZ * STRIDE + q] = rz + crj * tz
+
+
 @njit(cache=True, fastmath={"contract", "arcp", "afn", "reassoc"}, error_model="numpy")
 def compute(G, R, dt):
     """The Hertz–Mindlin–CDT law on the BATCH columns of G into R (see the module docstring).
@@ -151,51 +202,8 @@ def compute(G, R, dt):
         R[R_DELTA * STRIDE + q] = delta
         dpos = max(delta, 0.0)
         r_star = ri * rj / rsum
-        nx = dx / d
-        ny = dy / d
-        nz = dz / d
-        cri = ri - 0.5 * delta
-        crj = rj - 0.5 * delta
-        # contact-point velocity of i relative to j
-        wsx = cri * G[G_WIX * STRIDE + q] + crj * G[G_WJX * STRIDE + q]
-        wsy = cri * G[G_WIY * STRIDE + q] + crj * G[G_WJY * STRIDE + q]
-        wsz = cri * G[G_WIZ * STRIDE + q] + crj * G[G_WJZ * STRIDE + q]
-        vrx = G[G_VX * STRIDE + q] - (wsy * nz - wsz * ny)
-        vry = G[G_VY * STRIDE + q] - (wsz * nx - wsx * nz)
-        vrz = G[G_VZ * STRIDE + q] - (wsx * ny - wsy * nx)
-        # Hertz normal force and stiffness
         f_el, sn, _ = hertz_normal(dpos, G[G_E * STRIDE + q], r_star)
-        vn = vrx * nx + vry * ny + vrz * nz
-        vtx = vrx - vn * nx
-        vty = vry - vn * ny
-        vtz = vrz - vn * nz
-        gamma_n = damping_coefficient(G[G_BETA * STRIDE + q], sn, G[G_MSTAR * STRIDE + q])
-        fn = f_el - gamma_n * vn
-        # Mindlin spring with the Coulomb cap (the compiler turns its branch into selections)
-        tr = G[G_TR * STRIDE + q]
-        sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-            G[G_SX * STRIDE + q], G[G_SY * STRIDE + q], G[G_SZ * STRIDE + q], vtx, vty, vtz, nx, ny, nz, dt,
-            sn * tr * tr, gamma_n * tr, G[G_MU * STRIDE + q] * abs(fn))
-        R[R_SX * STRIDE + q] = sx
-        R[R_SY * STRIDE + q] = sy
-        R[R_SZ * STRIDE + q] = sz
-        # CDT rolling torque (mu_r = 0 for a pair without rolling resistance)
-        rx, ry, rz = cdt_torque(G[G_WIX * STRIDE + q] - G[G_WJX * STRIDE + q],
-                                G[G_WIY * STRIDE + q] - G[G_WJY * STRIDE + q],
-                                G[G_WIZ * STRIDE + q] - G[G_WJZ * STRIDE + q], nx, ny, nz,
-                                G[G_MUR * STRIDE + q], f_el, r_star, G[G_ISTAR * STRIDE + q], dt)
-        R[R_FX * STRIDE + q] = fn * nx + ftx
-        R[R_FY * STRIDE + q] = fn * ny + fty
-        R[R_FZ * STRIDE + q] = fn * nz + ftz
-        tx = ny * ftz - nz * fty
-        ty = nz * ftx - nx * ftz
-        tz = nx * fty - ny * ftx
-        R[R_TIX * STRIDE + q] = rx - cri * tx
-        R[R_TIY * STRIDE + q] = ry - cri * ty
-        R[R_TIZ * STRIDE + q] = rz - cri * tz
-        R[R_TJX * STRIDE + q] = rx + crj * tx
-        R[R_TJY * STRIDE + q] = ry + crj * ty
-        R[R_TJZ * STRIDE + q] = rz + crj * tz
+        _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_el, -1.0)
 
 
 @njit(cache=True, inline="always")
@@ -261,44 +269,4 @@ def compute_jkr(G, R, dt):
         sn = 2.0 * e_star * a if jkr else sn_hz
         f_base = f_jkr + 6.0 * math.pi * gamma * r_star if jkr else -1.0
         R[R_A * STRIDE + q] = a if jkr else a_guess
-        nx = dx / d
-        ny = dy / d
-        nz = dz / d
-        cri = ri - 0.5 * delta
-        crj = rj - 0.5 * delta
-        wsx = cri * G[G_WIX * STRIDE + q] + crj * G[G_WJX * STRIDE + q]
-        wsy = cri * G[G_WIY * STRIDE + q] + crj * G[G_WJY * STRIDE + q]
-        wsz = cri * G[G_WIZ * STRIDE + q] + crj * G[G_WJZ * STRIDE + q]
-        vrx = G[G_VX * STRIDE + q] - (wsy * nz - wsz * ny)
-        vry = G[G_VY * STRIDE + q] - (wsz * nx - wsx * nz)
-        vrz = G[G_VZ * STRIDE + q] - (wsx * ny - wsy * nx)
-        vn = vrx * nx + vry * ny + vrz * nz
-        vtx = vrx - vn * nx
-        vty = vry - vn * ny
-        vtz = vrz - vn * nz
-        gamma_n = damping_coefficient(G[G_BETA * STRIDE + q], sn, G[G_MSTAR * STRIDE + q])
-        fn = f_el - gamma_n * vn
-        limit = G[G_MU * STRIDE + q] * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
-        tr = G[G_TR * STRIDE + q]
-        sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-            G[G_SX * STRIDE + q], G[G_SY * STRIDE + q], G[G_SZ * STRIDE + q], vtx, vty, vtz, nx, ny, nz, dt,
-            sn * tr * tr, gamma_n * tr, limit)
-        R[R_SX * STRIDE + q] = sx
-        R[R_SY * STRIDE + q] = sy
-        R[R_SZ * STRIDE + q] = sz
-        rx, ry, rz = cdt_torque(G[G_WIX * STRIDE + q] - G[G_WJX * STRIDE + q],
-                                G[G_WIY * STRIDE + q] - G[G_WJY * STRIDE + q],
-                                G[G_WIZ * STRIDE + q] - G[G_WJZ * STRIDE + q], nx, ny, nz,
-                                G[G_MUR * STRIDE + q], f_load, r_star, G[G_ISTAR * STRIDE + q], dt)
-        R[R_FX * STRIDE + q] = fn * nx + ftx
-        R[R_FY * STRIDE + q] = fn * ny + fty
-        R[R_FZ * STRIDE + q] = fn * nz + ftz
-        tx = ny * ftz - nz * fty
-        ty = nz * ftx - nx * ftz
-        tz = nx * fty - ny * ftx
-        R[R_TIX * STRIDE + q] = rx - cri * tx
-        R[R_TIY * STRIDE + q] = ry - cri * ty
-        R[R_TIZ * STRIDE + q] = rz - cri * tz
-        R[R_TJX * STRIDE + q] = rx + crj * tx
-        R[R_TJY * STRIDE + q] = ry + crj * ty
-        R[R_TJZ * STRIDE + q] = rz + crj * tz
+        _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_load, f_base)
