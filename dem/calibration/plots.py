@@ -41,6 +41,7 @@ def pareto_chart(t_values: Mapping[str, float], t_critical: float, path,
     if effects is not None:
         for i, n in enumerate(names):
             ax.text(values[i], i, f"  {effects[n]:+.3g}", va="center", fontsize=8)
+        ax.set_xlim(0.0, 1.2 * max(max(values), t_critical))   # room for the longest bar's label
     ax.set_xlabel("standardised effect |t|")
     ax.set_title("Plackett-Burman screening: main effects")
     ax.legend(loc="lower right")
