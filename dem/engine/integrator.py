@@ -160,6 +160,16 @@ def _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h):
 
 
 @njit(cache=True, inline="always")
+def _flag_non_finite(i, pos, err, step):
+    """Record the first non-finite position (particle i, after the drift of step + 1) in err."""
+    if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
+        if err[0] == 0:
+            err[0] = 1
+            err[1] = step + 1
+            err[2] = i
+
+
+@njit(cache=True, inline="always")
 def _drift(i, pos, vel, pos_build, dt, err, step):
     """x += dt v for particle i; flags a non-finite position; returns |x - x_build|^2."""
     d2 = 0.0
@@ -167,11 +177,7 @@ def _drift(i, pos, vel, pos_build, dt, err, step):
         pos[i, c] += dt * vel[i, c]
         dd = pos[i, c] - pos_build[i, c]
         d2 += dd * dd
-    if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
-        if err[0] == 0:
-            err[0] = 1
-            err[1] = step + 1
-            err[2] = i
+    _flag_non_finite(i, pos, err, step)
     return d2
 
 
@@ -185,11 +191,7 @@ def _drift_speed2(i, pos, vel, dt, err, step):
         v = vel[i, c]
         pos[i, c] += dt * v
         v2 += v * v
-    if not (math.isfinite(pos[i, 0]) and math.isfinite(pos[i, 1]) and math.isfinite(pos[i, 2])):
-        if err[0] == 0:
-            err[0] = 1
-            err[1] = step + 1
-            err[2] = i
+    _flag_non_finite(i, pos, err, step)
     return v2
 
 
