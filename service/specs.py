@@ -57,6 +57,7 @@ ALLOWED: dict[str, str] = {
     "max_runs": "null or an integer in [1, 10000]",
     "max_refinements": "null or an integer in [0, 20]",
     "max_attempts": "an integer in [1, 10]",
+    "steepest_patience": "an integer in [0, 20]",
 }
 
 # Factor ranges of a parameter-set object (A..G of the reference method).
@@ -265,6 +266,10 @@ class CalibrationSpec(_Spec):
     drop_failed: bool = Field(
         False, description="go on without runs that gave up (each point's mean over its other "
         "replicates; recorded as dropped_runs) instead of failing the job"
+    )
+    steepest_patience: int = Field(
+        0, ge=0, le=20, description="end the steepest-ascent path once this many levels in a row "
+        "after the one nearest the target moved farther from it (0: every level), " + ALLOWED["steepest_patience"]
     )
 
 

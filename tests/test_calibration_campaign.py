@@ -688,3 +688,63 @@ def test_a_dropped_steepest_ascent_level_has_no_mean(tmp_path):
     assert steep["dropped_runs"] == [bad]
     assert steep["level_means"][2] is None and steep["best_index"] != 2
     assert all(m is not None for i, m in enumerate(steep["level_means"]) if i != 2)
+
+
+def test_steepest_patience_skips_the_levels_past_the_target_and_picks_the_same_box(tmp_path, capsys):
+    full_response, short_response = CountingResponse(), CountingResponse()
+    full = Campaign(tmp_path / "full.h5", small_config(), full_response, InProcessExecutor()).run()
+    path = tmp_path / "short.h5"
+    short = Campaign(path, small_config(), short_response, InProcessExecutor(), steepest_patience=2).run()
+    a = load_summary(tmp_path / "full.h5")["stages"]["steepest"]
+    b = load_summary(path)["stages"]["steepest"]
+    # the synthetic path is nearest the target at level 3 (index 2); 2 levels farther end it
+    assert a["outputs"]["best_index"] == b["outputs"]["best_index"] == 2
+    assert b["outputs"]["skipped_levels"] == [5] and b["outputs"]["patience"] == 2
+    assert b["runs_skipped"] == 1 and b["outputs"]["level_means"][5] is None
+    assert a["outputs"]["ranges"] == b["outputs"]["ranges"] and a["outputs"]["window"] == b["outputs"]["window"]
+    assert short["factors"] == full["factors"]
+    asked = {json.dumps(f, sort_keys=True) for f, _ in short_response.calls}
+    skipped = [r for r in b["runs"] if r["status"] == "skipped"]
+    assert json.dumps(skipped[0]["factors"], sort_keys=True) not in asked
+    assert len(full_response.calls) - len(short_response.calls) == 1
+    # a resume, with or without the option, runs nothing: the stage's decision is stored
+    again = CountingResponse()
+    Campaign(path, None, again, InProcessExecutor(), resume=True).run()
+    assert again.calls == []
+    assert dibble(["report", str(path), "--plots", str(tmp_path / "plots")]) == 0
+    out = capsys.readouterr().out
+    assert "1 skipped" in out and "levels 6 not run" in out
+    with pytest.raises(ValueError, match="steepest_patience"):
+        Campaign(tmp_path / "x.h5", small_config(), CountingResponse(), InProcessExecutor(),
+                 steepest_patience=-1)
+
+
+def test_a_resumed_steepest_stage_whose_known_levels_already_moved_away_runs_nothing_more(tmp_path):
+    path = tmp_path / "c.h5"
+    with pytest.raises(CampaignRunError):  # level 5 crashed; the others finished
+        Campaign(path, small_config(), FailingRuns(["steepest:004-r0"]), InProcessExecutor()).run()
+    again = FailingRuns()
+    Campaign(path, None, again, InProcessExecutor(), resume=True, steepest_patience=1).run()
+    steep = load_summary(path)["stages"]["steepest"]
+    # levels 1-4 known, level 3 nearest, level 4 farther: the crashed level 5 is not retried
+    assert not any(c.startswith("steepest") for c in again.calls) and again.calls
+    assert steep["outputs"]["best_index"] == 2
+    assert steep["outputs"]["skipped_levels"] == [4] and steep["runs_skipped"] == 1
+    assert steep["outputs"]["level_means"][5] is not None
+
+
+def sleep_unless_first(factors, seed):
+    """A response that answers at once for seed 0 and takes a minute otherwise (picklable)."""
+    if seed:
+        time.sleep(60.0)
+    return 1.0
+
+
+def test_closing_the_pool_executor_ends_its_running_runs():
+    specs = [{"run_id": f"s:{i}", "factors": {}, "seed": i} for i in range(3)]
+    results = PoolExecutor(max_workers=2).run(specs, sleep_unless_first)
+    first = next(results)
+    started = time.perf_counter()
+    results.close()
+    assert first["run_id"] == "s:0" and first["value"] == 1.0
+    assert time.perf_counter() - started < 30.0  # not the minute a running run would take

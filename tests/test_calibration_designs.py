@@ -350,3 +350,24 @@ def test_next_range_skips_levels_without_a_response():
         select_next_range(path, [np.nan] * 6, 32.86)
     with pytest.raises(ValueError, match="finite"):
         select_next_range(path, [10.0, np.inf, 30.0, 1.0, 2.0, 3.0], 32.86)
+
+
+def test_path_moved_away_is_montgomerys_stopping_rule_read_for_a_target():
+    from dem.calibration.designs import path_moved_away
+    nan = float("nan")
+    # the reference's path: level 2 nearest, then 35.1 and 38.0 farther and farther
+    y = [26.0, 32.5, 35.1, 38.0, 41.0, 44.0]
+    assert not path_moved_away(y[:3], 32.86, 2)
+    assert path_moved_away(y[:4], 32.86, 2)
+    assert path_moved_away(y[:3], 32.86, 1)
+    assert not path_moved_away(y, 32.86, 0)  # 0: every level
+    # levels not finished yet end what is known, whatever comes after them
+    assert not path_moved_away([26.0, 32.5, nan, 38.0, 41.0, nan], 32.86, 2)
+    # a response that comes back towards the target within the patience does not stop the path
+    assert not path_moved_away([1.3, 85.0, 60.0], 32.86, 2)
+    assert path_moved_away([1.3, 85.0, 89.0], 32.86, 2)
+    # still approaching the target: never stop
+    assert not path_moved_away([10.0, 20.0, 25.0, 30.0], 32.86, 1)
+    assert not path_moved_away([nan, 1.0, 2.0], 32.86, 1)
+    with pytest.raises(ValueError, match="patience"):
+        path_moved_away(y, 32.86, -1)

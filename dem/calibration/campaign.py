@@ -49,7 +49,7 @@ import numpy as np
 
 from ..experiments.common import Stopped, to_jsonable
 from .designs import Design, box_behnken, derive_seed, plackett_burman, replicate_runs, \
-    select_next_range, steepest_ascent, STEEPEST_MODES
+    path_moved_away, select_next_range, steepest_ascent, STEEPEST_MODES
 from .factors import FactorSpace, reference_factors
 
 FORMAT_NAME = "dibble-calibration-campaign"
@@ -481,13 +481,17 @@ class Campaign:
     up; ``retry_failed`` retries given-up runs anyway; ``drop_failed`` lets a stage go on
     without its given-up runs (every PB row and verification point still needs one finished
     replicate; a Box-Behnken point may go altogether; a steepest-ascent level then has no
-    mean). These are choices of how to run, not part of the stored configuration.
+    mean). ``steepest_patience`` K > 0 ends the steepest-ascent path once K levels in a row
+    after the one nearest the target moved farther away (:func:`path_moved_away`); the runs
+    of the levels beyond are recorded as ``skipped`` and the stage's outputs name them. These
+    are choices of how to run, not part of the stored configuration.
     """
 
     def __init__(self, path, config: CampaignConfig | None = None,
                  response: Response | None = None, executor: Executor | None = None,
                  progress: ProgressCallback | None = None, resume: bool = False,
-                 max_attempts: int = 2, retry_failed: bool = False, drop_failed: bool = False):
+                 max_attempts: int = 2, retry_failed: bool = False, drop_failed: bool = False,
+                 steepest_patience: int = 0):
         if response is None:
             raise ValueError("a campaign needs a response(factors, seed) callable")
         if int(max_attempts) < 1:
@@ -495,6 +499,9 @@ class Campaign:
         self.max_attempts = int(max_attempts)
         self.retry_failed = bool(retry_failed)
         self.drop_failed = bool(drop_failed)
+        if int(steepest_patience) < 0:
+            raise ValueError(f"steepest_patience must be >= 0 (0 = every level), got {steepest_patience!r}")
+        self.steepest_patience = int(steepest_patience)
         #: per stage, the run ids left out of its means (drop_failed)
         self.dropped_runs: dict[str, list[str]] = {}
         self.store = CampaignStore(path)
@@ -644,8 +651,8 @@ class Campaign:
         """A failed run that repeated the same error ``max_attempts`` times in a row."""
         return record["status"] == "error" and record["repeats"] >= self.max_attempts
 
-    def _execute(self, stage: _Stage, allow_undefined: bool = False,
-                 whole_points: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    def _execute(self, stage: _Stage, allow_undefined: bool = False, whole_points: bool = False,
+                 stop_when: Callable[[dict], bool] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Run the stage's pending runs; return the (n_runs, replicates) result matrix and
         the mask of the runs it keeps (False: dropped, see :meth:`_values`).
 
@@ -654,7 +661,8 @@ class Campaign:
         up are not run again (unless ``retry_failed``); with ``drop_failed`` the stage goes
         on without them (NaN in the matrix, listed in ``self.dropped_runs[stage.name]``),
         as long as every point keeps a finished replicate or ``whole_points`` allows a
-        point to go."""
+        point to go. ``stop_when(records)``, asked after each finished run, ends the stage
+        early: the runs not finished by then are recorded as ``skipped`` (final, NaN)."""
         records = self._run_values(stage.name)
         finished = self._stage_outputs(stage.name)
         if finished is not None:  # its results are stored: nothing to run or decide again
@@ -662,13 +670,15 @@ class Campaign:
             return self._values(stage, records)
         specs = [r["spec"] for r in sorted(records.values(), key=lambda r: r["spec"]["run_id"])]
         total = len(specs)
-        final = ("done", "undefined") if allow_undefined else ("done",)
+        final = ("done", "undefined", "skipped") if allow_undefined else ("done", "skipped")
         pending = [s for s in specs if records[s["run_id"].split(":", 1)[1]]["status"] not in final]
         given_up = [s["run_id"] for s in pending
                     if not self.retry_failed and self._gave_up(records[s["run_id"].split(":", 1)[1]])]
         pending = [s for s in pending if s["run_id"] not in given_up]
         done = total - len(pending) - len(given_up)
-        for spec in pending:
+        # a resumed stage may have enough levels already
+        stopped = stop_when is not None and bool(pending) and stop_when(records)
+        for spec in [] if stopped else pending:
             record = records[spec["run_id"].split(":", 1)[1]]
             if record["status"] in ("error", "undefined"):
                 warnings.warn(
@@ -679,7 +689,8 @@ class Campaign:
         errors = []
         started = time.perf_counter()
         finished_now = 0
-        for result in self.executor.run(pending, self.response):
+        results = self.executor.run([] if stopped else pending, self.response)
+        for result in results:
             key = result["run_id"].split(":", 1)[1]
             with self.store.write() as h5:
                 run = h5[f"stages/{stage.name}/runs/{key}"]
@@ -713,6 +724,21 @@ class Campaign:
             remaining = total - done - len(errors) - len(given_up)
             eta = elapsed / finished_now * max(remaining, 0) if finished_now else None
             self.progress(stage.name, done, total, eta)
+            if stop_when is not None and stop_when(self._run_values(stage.name)):
+                stopped = True
+                break
+        if stopped:
+            close = getattr(results, "close", None)
+            if callable(close):
+                close()  # a pool ends its running runs; they are not needed
+            with self.store.write() as h5:
+                for spec in pending:
+                    run = h5[f"stages/{stage.name}/runs/{spec['run_id'].split(':', 1)[1]}"]
+                    if run.attrs["status"] not in ("done", "undefined"):
+                        run.attrs["status"] = "skipped"
+                        run.attrs["skipped_utc"] = _now()
+            done = total
+            self.progress(stage.name, done, total, 0.0)
         records = self._run_values(stage.name)
         failed = {r["spec"]["run_id"]: r for r in records.values() if r["status"] == "error"}
         retry = [rid for rid, r in failed.items() if not self._gave_up(r)]
@@ -837,20 +863,36 @@ class Campaign:
                           pb["fixed"], self.config.steepest_replicates, _STAGE_KEYS["steepest"])
 
         stage = self._stage("steepest", build)
-        values, kept = self._execute(stage, allow_undefined=True, whole_points=True)
+        patience = self.steepest_patience
+
+        def moved_away(records: dict) -> bool:
+            means = np.full(stage.coded.shape[0], np.nan)
+            for level in range(means.size):
+                runs = [r for r in records.values() if r["spec"]["run"] == level]
+                if runs and all(r["status"] == "done" for r in runs):
+                    means[level] = float(np.mean([r["value"] for r in runs]))
+            return path_moved_away(means, self.config.target, patience)
+
+        values, kept = self._execute(stage, allow_undefined=True, whole_points=True,
+                                     stop_when=moved_away if patience else None)
         outputs = self._stage_outputs("steepest")
         if outputs is None:
             from .designs import SteepestPath
 
             path = SteepestPath(stage.space, self.config.steepest_mode, stage.coded, {}, {})
-            # a level with an undefined replicate (no pile) has no mean and is never the best
+            # a level with an undefined replicate (no pile) has no mean and is never the best;
+            # nor is a level skipped after the path moved away from the target
             means = self._point_means(values, kept)
+            skipped = sorted({r["spec"]["run"] for r in self._run_values("steepest").values()
+                              if r["status"] == "skipped"})
             nxt = select_next_range(path, means, self.config.target)
             outputs = {"best_index": nxt.best_index, "window": list(nxt.window),
                        "ranges": {k: list(v) for k, v in nxt.ranges.items()},
                        "at_edge": nxt.at_edge, "level_means": means.tolist(),
                        "target": self.config.target, "factors": stage.space.names,
                        **self._dropped_outputs("steepest")}
+            if skipped:
+                outputs.update({"skipped_levels": skipped, "patience": patience})
             self._save_outputs("steepest", outputs, {"response_mean": means, "response": values})
         return outputs
 
@@ -1093,6 +1135,7 @@ def load_summary(path) -> dict:
                 entry["runs_total"] = len(statuses)
                 entry["runs_failed"] = sum(s == "error" for s in statuses)
                 entry["runs_undefined"] = sum(s == "undefined" for s in statuses)
+                entry["runs_skipped"] = sum(s == "skipped" for s in statuses)
                 n_done += entry["runs_done"]
                 n_total += entry["runs_total"]
             summary["stages"][name] = entry

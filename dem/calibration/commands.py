@@ -361,7 +361,7 @@ def cmd_calibrate(args) -> int:
         raise ValueError(f"--max-attempts must be >= 1, got {args.max_attempts}")
     campaign = Campaign(out, config, response, executor, progress, resume=args.resume,
                         max_attempts=args.max_attempts, retry_failed=args.retry_failed,
-                        drop_failed=args.drop_failed)
+                        drop_failed=args.drop_failed, steepest_patience=args.steepest_patience)
     previous = _exit_on_sigterm()
     try:
         final = campaign.run()
@@ -428,7 +428,8 @@ def remaining_estimate(summary: dict) -> dict | None:
     runs = 0
     for name in ("pb", "steepest", "bbd", "verify"):
         built = stages.get(name)
-        runs += (built["runs_total"] - built["runs_done"]) if built and "runs_total" in built else guess[name]
+        runs += (built["runs_total"] - built["runs_done"] - built.get("runs_skipped", 0)
+                 if built and "runs_total" in built else guess[name])
     times = [r["elapsed_s"] for s in stages.values() for r in s.get("runs", [])
              if r["status"] == "done" and r["elapsed_s"] is not None and math.isfinite(r["elapsed_s"])]
     sessions = summary.get("sessions") or []
@@ -454,6 +455,7 @@ def cmd_report(args) -> int:
         "runs_done": summary["runs_done"], "runs_total": summary["runs_total"],
         "stages": {n: {"complete": s["complete"], "runs_done": s.get("runs_done"),
                        "runs_total": s.get("runs_total"), "runs_failed": s.get("runs_failed"),
+                       "runs_skipped": s.get("runs_skipped"),
                        "dropped_runs": (s.get("outputs") or {}).get("dropped_runs", [])}
                    for n, s in stages.items()},
         "final": summary["final"], "plots": [str(p) for p in written],
@@ -468,7 +470,9 @@ def cmd_report(args) -> int:
     steep = stages.get("steepest", {}).get("outputs")
     if steep:
         brief["steepest"] = {"best_index": steep["best_index"], "ranges": steep["ranges"],
-                             "at_edge": steep["at_edge"]}
+                             "at_edge": steep["at_edge"],
+                             "skipped_levels": steep.get("skipped_levels", []),
+                             "patience": steep.get("patience")}
     sur = [n for n in stages if n.startswith("surrogate") and stages[n].get("outputs")]
     if sur:
         brief["surrogate"] = stages[sorted(sur, key=lambda n: (len(n), n))[-1]]["outputs"]
@@ -501,6 +505,8 @@ def cmd_report(args) -> int:
     for name, s in brief["stages"].items():
         runs = f"{s['runs_done']}/{s['runs_total']} runs" if s["runs_total"] is not None else "model"
         failed = f", {s['runs_failed']} failed" if s.get("runs_failed") else ""
+        if s.get("runs_skipped"):
+            failed += f", {s['runs_skipped']} skipped"
         if s["dropped_runs"]:
             failed += f" (left out of its means: {', '.join(s['dropped_runs'])})"
         print(f"  {name:<12} {'complete' if s['complete'] else 'incomplete':<11} {runs}{failed}")
@@ -510,6 +516,9 @@ def cmd_report(args) -> int:
     if steep:
         print(f"steepest ascent: level {steep['best_index'] + 1} nearest the target; next ranges "
               + ", ".join(f"{k} {lo:.4g}-{hi:.4g}" for k, (lo, hi) in steep["ranges"].items()))
+        if steep.get("skipped_levels"):
+            print(f"  levels {', '.join(str(k + 1) for k in steep['skipped_levels'])} not run: "
+                  f"{steep['patience']} level(s) in a row after the nearest moved away from the target")
         if steep["at_edge"]:
             print("  warning: the nearest level is at the end of the path; the target may lie "
                   "beyond the Box-Behnken box")
@@ -643,6 +652,11 @@ def register(subparsers) -> None:
                      help="go on without the runs that gave up: each point's mean over its "
                           "other replicates (a Box-Behnken point may go altogether); the "
                           "dropped runs are recorded in the stage's outputs and the report")
+    cal.add_argument("--steepest-patience", type=int, default=0, metavar="K",
+                     help="end the steepest-ascent path once K levels in a row after the one "
+                          "nearest the target moved farther from it (Montgomery's stopping rule; "
+                          "the levels beyond are skipped and named in the stage's outputs); "
+                          "default 0: every level, as in the reference")
     cal.add_argument("--quiet", action="store_true", help="no progress bar")
     cal.add_argument("--json", action="store_true")
     cal.set_defaults(func=cmd_calibrate)

@@ -362,6 +362,32 @@ def select_next_range(path: SteepestPath, responses: Sequence[float], target: fl
     return NextRange(best, window, ranges, best in (0, n - 1), deviations)
 
 
+def path_moved_away(responses: Sequence[float], target: float, patience: int) -> bool:
+    """True when the path has gone ``patience`` levels past its best without coming back.
+
+    Montgomery's rule for a path of steepest ascent (steps are taken until the response no
+    longer improves), read for a target: of the levels known so far in path order (the first
+    NaN, a level not finished or without a response, ends them), the one nearest ``target``
+    is followed by ``patience`` levels each farther from the target than the level before.
+    Then the levels beyond cannot be nearer unless the response turns back, and
+    :func:`select_next_range` picks the same window without them. ``patience`` 0 never stops.
+    """
+    patience = int(patience)
+    if patience < 0:
+        raise ValueError(f"patience must be >= 0, got {patience}")
+    if patience == 0:
+        return False
+    y = np.asarray(responses, dtype=float)
+    known = y.size if np.all(np.isfinite(y)) else int(np.argmin(np.isfinite(y)))
+    deviations = np.abs(y[:known] - float(target))
+    if known == 0:
+        return False
+    best = int(np.argmin(deviations))
+    if known - 1 - best < patience:
+        return False
+    return bool(np.all(np.diff(deviations[best:best + patience + 1]) > 0.0))
+
+
 # --------------------------------------------------------------------------- BBD
 
 #: Box & Behnken (1960), designs 6 and 7: the blocks of three factors (1-based) run as a

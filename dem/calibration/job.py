@@ -27,7 +27,8 @@ runs (or resumes) one calibration campaign:
 Spec fields (:class:`service.specs.CalibrationSpec`): ``target``, ``fidelity``, ``seed``;
 optional, for server-side callers and tests: ``response`` (a name in
 :data:`dem.calibration.commands.RESPONSES`; default ``aor`` when the DEM is installed),
-``max_runs``, ``max_refinements``, ``max_attempts`` (default 2), ``drop_failed``.
+``max_runs``, ``max_refinements``, ``max_attempts`` (default 2), ``drop_failed``,
+``steepest_patience`` (default 0: every level).
 """
 from __future__ import annotations
 
@@ -233,7 +234,8 @@ def run_calibration_job(spec: dict, job_dir, progress, should_stop, *, checkpoin
     progress(0.0, "resuming" if resume else "starting")  # the tracker's first report follows
     # A resumed job keeps the stored configuration (the spec of a job never changes).
     max_attempts = int(spec.get("max_attempts") or 2)
-    options = dict(max_attempts=max_attempts, drop_failed=bool(spec.get("drop_failed", False)))
+    options = dict(max_attempts=max_attempts, drop_failed=bool(spec.get("drop_failed", False)),
+                   steepest_patience=int(spec.get("steepest_patience") or 0))
     campaign = Campaign(path, None if resume else config, response, executor, tracker,
                         resume=resume, **options)
     # A failed run is retried at once, as a resume would, until it finishes or gives up

@@ -50,8 +50,10 @@ def pareto_chart(t_values: Mapping[str, float], t_critical: float, path,
 
 def steepest_path_plot(level_means: Sequence[float], target: float, path,
                        best_index: int | None = None, window: Sequence[int] | None = None,
-                       replicates: np.ndarray | None = None, response_label: str = "response") -> Path:
-    """Response along the steepest-ascent levels against the target."""
+                       replicates: np.ndarray | None = None, response_label: str = "response",
+                       skipped: Sequence[int] | None = None) -> Path:
+    """Response along the steepest-ascent levels against the target (``skipped``: levels
+    not run because the path had moved away from the target)."""
     level_means = np.array([np.nan if m is None else m for m in level_means], dtype=float)
     levels = np.arange(1, len(level_means) + 1)
     fig = _figure()
@@ -64,10 +66,16 @@ def steepest_path_plot(level_means: Sequence[float], target: float, path,
         for j in range(reps.shape[1]):
             ax.plot(levels, reps[:, j], "o", color="tab:blue", alpha=0.3, ms=4)
     ax.plot(levels, level_means, "o-", color="tab:blue", label="mean response")
-    missing = ~np.isfinite(level_means)
+    not_run = np.zeros(level_means.size, dtype=bool)
+    not_run[[int(k) for k in (skipped or [])]] = True
+    missing = ~np.isfinite(level_means) & ~not_run
+    floor = np.nanmin(np.r_[level_means[np.isfinite(level_means)], target])
     if missing.any():
-        ax.plot(levels[missing], np.full(missing.sum(), np.nanmin(np.r_[level_means[~missing], target])),
+        ax.plot(levels[missing], np.full(missing.sum(), floor),
                 "x", color="0.3", ms=9, mew=2, label="no response (e.g. no pile)")
+    if not_run.any():
+        ax.plot(levels[not_run], np.full(not_run.sum(), floor), "|", color="0.5", ms=14, mew=2,
+                label="not run (path moved away)")
     ax.axhline(target, color="tab:red", linestyle="--", label=f"target {target:g}")
     if best_index is not None:
         ax.plot([best_index + 1], [level_means[best_index]], "s", ms=10, mfc="none",
@@ -157,7 +165,8 @@ def write_campaign_plots(summary: Mapping, out_dir) -> list[Path]:
         o = steep["outputs"]
         written.append(steepest_path_plot(o["level_means"], o["target"],
                                           out_dir / "steepest_path.png", o["best_index"],
-                                          o["window"], steep["arrays"].get("response")))
+                                          o["window"], steep["arrays"].get("response"),
+                                          skipped=o.get("skipped_levels")))
     rounds = sorted((name for name in stages if name.startswith("surrogate")),
                     key=lambda n: (len(n), n))
     if rounds:
