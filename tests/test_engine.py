@@ -341,19 +341,43 @@ def test_spatial_sorting_keeps_contact_history():
     # velocities make pairs swap order while in contact (their springs must
     # be negated; without that the runs differ by ~2e-5 m after 0.02 s, with
     # it by ~1e-10 m: rounding, amplified by the chaos of the flow).
-    def make(sort_every):
+    def make(sort_every, order="rows"):
         sim = drop_sim(surface_energy=0.4, n=200, seed=2)
         sim.a["vel"][:] = np.random.default_rng(5).normal(0, 0.15, (sim.n, 3))
         sim.sort_every = sort_every
+        sim.sort_order = order
         return sim
-    a, b = make(1), make(0)
-    a.run(duration=0.02)
+    b = make(0)
     b.run(duration=0.02)
-    pa = a.a["pos"][np.argsort(a.a["id"])]
     pb = b.a["pos"][np.argsort(b.a["id"])]
-    assert a.rebuilds > 20
-    np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-8)
-    assert not np.array_equal(a.a["id"], np.arange(a.n))      # it did reorder
+    for order in ("rows", "morton"):
+        a = make(1, order)
+        a.run(duration=0.02)
+        pa = a.a["pos"][np.argsort(a.a["id"])]
+        assert a.rebuilds > 20
+        np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-8)
+        assert not np.array_equal(a.a["id"], np.arange(a.n))      # it did reorder
+
+
+def test_spatial_orders_put_cell_neighbours_close_in_memory():
+    from dem.engine.neighbours import spatial_order
+    # a flat bed of 60 x 40 x 3 cells, one particle per cell, shuffled
+    cells = np.stack(np.meshgrid(np.arange(60), np.arange(40), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
+    rng = np.random.default_rng(0)
+    pos = cells[rng.permutation(len(cells))] + 0.5    # cells of edge 1 (exact in binary)
+    rows = spatial_order(pos, 1.0, "rows")
+    c = np.floor(pos[rows]).astype(int)
+    # the fewest cells (z) fastest, then y, the most cells (x) slowest
+    key = (c[:, 0] * 40 + c[:, 1]) * 3 + c[:, 2]
+    assert np.array_equal(key, np.arange(len(cells)))
+    morton = spatial_order(pos, 1.0, "morton")
+    assert sorted(morton) == list(range(len(cells)))
+    assert np.array_equal(spatial_order(pos[:0], 1.0), np.zeros(0, dtype=np.int64))
+    with pytest.raises(ValueError, match="rows, morton"):
+        spatial_order(pos, 1.0, "hilbert")
+    # particles very far away do not overflow the keys
+    far = np.vstack([pos, [[1e12, 1e12, 1e12]]])
+    assert sorted(spatial_order(far, 1.0, "rows")) == list(range(len(far)))
 
 
 def test_removing_a_far_particle_keeps_the_rest_and_its_contact_history():

@@ -326,11 +326,34 @@ def build_mesh_candidates(pos, radius, skin, tri, tri_off):
     return counts, out
 
 
-def spatial_order(pos: np.ndarray, cell_size: float) -> np.ndarray:
-    """Permutation that sorts particles along a Morton (Z-order) curve of cells,
-    so that neighbours in every direction lie close in memory."""
+#: the orders :func:`spatial_order` knows
+SPATIAL_ORDERS = ("rows", "morton")
+
+
+def spatial_order(pos: np.ndarray, cell_size: float, order: str = "rows") -> np.ndarray:
+    """Permutation that sorts particles by their cell, so that neighbours lie close in memory.
+
+    ``rows``: cells in row-major order, the axis with the fewest cells fastest and the one
+    with the most slowest; a particle's neighbours are then at most about one plane of cells
+    away in memory (about 6,000 particles in the 1M-particle bed: they stay in the L2/L3 cache
+    between their visits).  ``morton``: a Morton (Z-order) curve of cells; nearer on average
+    (median 15 against 27 positions in the 1M bed) but with long jumps at the curve's block
+    boundaries (1.6 % of the list entries more than 20,000 positions away), which cost more
+    at large N: force pass 183 → 153 ns per particle-step for the 40k bed and 204 → 187 ns for
+    the 1M bed with ``rows``, 128 → 125 ns for the 10k bed (one thread, frozen states,
+    interleaved)."""
+    if order not in SPATIAL_ORDERS:
+        raise ValueError(f"order = {order!r}: must be one of {', '.join(SPATIAL_ORDERS)}")
     if pos.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
+    if order == "rows":
+        # clamped as the Morton keys are, so that the key stays below 2^63 (a particle far
+        # away only shares a cell index with others)
+        c = np.minimum(np.floor((pos - pos.min(axis=0)) / cell_size), (1 << 21) - 1).astype(np.int64)
+        dims = c.max(axis=0) + 1
+        fast, middle, slow = np.argsort(dims, kind="stable")
+        key = (c[:, slow] * dims[middle] + c[:, middle]) * dims[fast] + c[:, fast]
+        return np.argsort(key, kind="stable")
     c = np.floor((pos - pos.min(axis=0)) / cell_size).astype(np.uint64)
     c = np.minimum(c, np.uint64((1 << 21) - 1))
     key = _spread_bits(c[:, 0]) | (_spread_bits(c[:, 1]) << np.uint64(1)) | (_spread_bits(c[:, 2]) << np.uint64(2))

@@ -230,6 +230,7 @@ class Simulation:
         self._drifted = False      # True between a drift and the rebuild it asked for
         self._next_id = 0
         self.sort_every = 1        # reorder particles in space every k-th list build (0 = never)
+        self.sort_order = "rows"   # how: see dem.engine.neighbours.spatial_order
         self.pair_pass = "auto"    # "general": never the batched (Hertz–Mindlin or JKR) pair pass
 
     # ------------------------------------------------------------------ set-up
@@ -551,7 +552,7 @@ class Simulation:
             self._old_index = None
         old_index[old_index >= n_old] = -1
         if self.sort_every and self.rebuilds % self.sort_every == 0 and self.n > 1:
-            order = spatial_order(self.a["pos"], 2.0 * float(self.a["radius"].max()) + skin)
+            order = spatial_order(self.a["pos"], 2.0 * float(self.a["radius"].max()) + skin, self.sort_order)
             self._permute(order)
             old_index = old_index[order]
         self._nl = build_pair_list(self.a["pos"], self.a["radius"], self.a["clump"], skin, *old, old_index,
