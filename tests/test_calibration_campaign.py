@@ -748,3 +748,15 @@ def test_closing_the_pool_executor_ends_its_running_runs():
     results.close()
     assert first["run_id"] == "s:0" and first["value"] == 1.0
     assert time.perf_counter() - started < 30.0  # not the minute a running run would take
+
+
+def test_report_plots_the_steepest_ascent_levels_finished_so_far(tmp_path):
+    from dem.calibration.plots import write_campaign_plots
+    path = tmp_path / "c.h5"
+    with pytest.raises(CampaignRunError):  # level 5 crashed: the stage has no outputs yet
+        Campaign(path, small_config(), FailingRuns(["steepest:004-r0"]), InProcessExecutor()).run()
+    summary = load_summary(path)
+    assert summary["stages"]["steepest"]["outputs"] is None
+    written = write_campaign_plots(summary, tmp_path / "plots")
+    assert tmp_path / "plots" / "steepest_path.png" in written
+    assert (tmp_path / "plots" / "steepest_path.png").stat().st_size > 10_000

@@ -51,9 +51,11 @@ def pareto_chart(t_values: Mapping[str, float], t_critical: float, path,
 def steepest_path_plot(level_means: Sequence[float], target: float, path,
                        best_index: int | None = None, window: Sequence[int] | None = None,
                        replicates: np.ndarray | None = None, response_label: str = "response",
-                       skipped: Sequence[int] | None = None) -> Path:
+                       skipped: Sequence[int] | None = None, pending: Sequence[int] | None = None,
+                       title: str = "Steepest ascent") -> Path:
     """Response along the steepest-ascent levels against the target (``skipped``: levels
-    not run because the path had moved away from the target)."""
+    not run because the path had moved away from the target; ``pending``: levels whose runs
+    are not all finished yet, in a campaign still running)."""
     level_means = np.array([np.nan if m is None else m for m in level_means], dtype=float)
     levels = np.arange(1, len(level_means) + 1)
     fig = _figure()
@@ -68,7 +70,9 @@ def steepest_path_plot(level_means: Sequence[float], target: float, path,
     ax.plot(levels, level_means, "o-", color="tab:blue", label="mean response")
     not_run = np.zeros(level_means.size, dtype=bool)
     not_run[[int(k) for k in (skipped or [])]] = True
-    missing = ~np.isfinite(level_means) & ~not_run
+    waiting = np.zeros(level_means.size, dtype=bool)
+    waiting[[int(k) for k in (pending or [])]] = True
+    missing = ~np.isfinite(level_means) & ~not_run & ~waiting
     floor = np.nanmin(np.r_[level_means[np.isfinite(level_means)], target])
     if missing.any():
         ax.plot(levels[missing], np.full(missing.sum(), floor),
@@ -76,6 +80,9 @@ def steepest_path_plot(level_means: Sequence[float], target: float, path,
     if not_run.any():
         ax.plot(levels[not_run], np.full(not_run.sum(), floor), "|", color="0.5", ms=14, mew=2,
                 label="not run (path moved away)")
+    if waiting.any():
+        ax.plot(levels[waiting], np.full(waiting.sum(), floor), "o", mfc="none", color="0.6", ms=7,
+                label="not finished yet")
     ax.axhline(target, color="tab:red", linestyle="--", label=f"target {target:g}")
     if best_index is not None:
         ax.plot([best_index + 1], [level_means[best_index]], "s", ms=10, mfc="none",
@@ -83,7 +90,7 @@ def steepest_path_plot(level_means: Sequence[float], target: float, path,
     ax.set_xticks(levels)
     ax.set_xlabel("steepest-ascent level")
     ax.set_ylabel(response_label)
-    ax.set_title("Steepest ascent")
+    ax.set_title(title)
     ax.legend()
     return _save(fig, path)
 
@@ -150,6 +157,26 @@ def parameter_table(rows: Sequence[Sequence[str]], path, title: str = "Calibrate
     return _save(fig, path)
 
 
+def _steepest_in_progress(runs: Sequence[Mapping], config: Mapping, path) -> Path:
+    """The steepest-ascent plot of a stage still running: every finished replicate, the mean
+    of each level whose replicates have all finished, the others marked not finished."""
+    level = [int(r["run_id"].split(":", 1)[1].split("-r")[0]) for r in runs]
+    n_levels = max(level) + 1
+    n_reps = max(int(r["replicate"]) for r in runs) + 1
+    values = np.full((n_levels, n_reps), np.nan)
+    finished = np.zeros((n_levels, n_reps), dtype=bool)
+    for k, r in zip(level, runs):
+        if r["status"] == "done":
+            values[k, int(r["replicate"])] = r["value"]
+        finished[k, int(r["replicate"])] = r["status"] in ("done", "undefined", "skipped")
+    complete = finished.all(axis=1)
+    # a level's mean as the campaign takes it: all replicates finished, none undefined
+    means = np.array([values[k].mean() if complete[k] else np.nan for k in range(n_levels)])
+    return steepest_path_plot(means, float(config["target"]), path, replicates=values,
+                              pending=[k for k in range(n_levels) if not complete[k]],
+                              title=f"Steepest ascent (running: {int(complete.sum())} of {n_levels} levels finished)")
+
+
 def write_campaign_plots(summary: Mapping, out_dir) -> list[Path]:
     """All plots of a campaign summary (:func:`dem.calibration.campaign.load_summary`)."""
     out_dir = Path(out_dir)
@@ -167,6 +194,8 @@ def write_campaign_plots(summary: Mapping, out_dir) -> list[Path]:
                                           out_dir / "steepest_path.png", o["best_index"],
                                           o["window"], steep["arrays"].get("response"),
                                           skipped=o.get("skipped_levels")))
+    elif steep.get("runs"):  # still running: the levels finished so far
+        written.append(_steepest_in_progress(steep["runs"], config, out_dir / "steepest_path.png"))
     rounds = sorted((name for name in stages if name.startswith("surrogate")),
                     key=lambda n: (len(n), n))
     if rounds:
