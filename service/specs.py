@@ -53,6 +53,7 @@ ALLOWED: dict[str, str] = {
     "measured": '"reference" or 1 to 1000 rows {"depth_mm", "speed_mm_s", "ZE_mm"}',
     "effects": "up to 20 effect names (letters, digits, _ . -)",
     "holdout_depth_mm": "null or a number in (0, 40] mm",
+    "simulator": "dem or surrogate",
     "response": "one of aor (the DEM funnel angle of repose), synthetic (an analytic test response)",
     "max_runs": "null or an integer in [1, 10000]",
     "max_refinements": "null or an integer in [0, 20]",
@@ -300,6 +301,10 @@ class DiagnosisSpec(_Spec):
     params: Params = "xia2025"
     fidelity: Fidelity = "standard"
     seed: Seed = 0
+    simulator: Literal["dem", "surrogate"] = Field(
+        "dem", description="hole model: the DEM, or the reduced-order surrogate that tests the "
+        "diagnosis in seconds, " + ALLOWED["simulator"]
+    )
 
     @field_validator("measured")
     @classmethod

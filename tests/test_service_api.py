@@ -300,3 +300,15 @@ def test_random_bodies_never_cause_a_server_error(idle):
         assert r.status_code in (202, 422, 429), (body, r.text)
         if r.status_code == 422:
             assert all(d["field"] and d["msg"] for d in r.json()["detail"])
+
+
+def test_a_diagnosis_job_on_the_surrogate_runs_end_to_end(client):
+    job_id = submit(client, kind="diagnosis", simulator="surrogate", fidelity="quick",
+                    effects=["material_stiffness", "wall_friction"], holdout_depth_mm=15)
+    job = wait_state(client, job_id, timeout=120)
+    assert job["state"] == "done", job
+    result = client.get(f"/jobs/{job_id}/result").json()
+    assert result["simulator"] == "surrogate"
+    assert {r["effect"] for r in result["ranking"]} >= {"material_stiffness", "wall_friction"}
+    names = {f["name"] for f in client.get(f"/jobs/{job_id}/files").json()["files"]}
+    assert {"diagnosis.h5", "diagnosis.json"} <= names

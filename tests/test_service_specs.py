@@ -56,6 +56,8 @@ def test_every_kind_has_usable_defaults(kind):
     ({"kind": "calibration", "max_refinements": 21}, "max_refinements", "[0, 20]"),
     ({"kind": "calibration", "max_attempts": 0}, "max_attempts", "[1, 10]"),
     ({"kind": "calibration", "response": "magic"}, "response", "aor"),
+    ({"kind": "calibration", "steepest_patience": -1}, "steepest_patience", "[0, 20]"),
+    ({"kind": "diagnosis", "simulator": "fem"}, "simulator", "dem or surrogate"),
     ({"kind": "warp"}, "kind", "press-grid"),
     ({"depth_mm": 5}, "kind", "aor"),
     ({"kind": "aor", "colour": "red"}, "colour", None),
