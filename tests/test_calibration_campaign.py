@@ -233,12 +233,13 @@ def test_sigkill_mid_campaign_loses_no_finished_run(tmp_path):
     assert sum(k.startswith("pb:") for k in done) == 12
     with h5py.File(path, "r") as h5:                  # its wall time up to the last finished run
         assert h5.attrs["wall_time_s"] > 0.0
-    # A killed campaign can be reported on: finished stages only, no final answer yet.
+    # A killed campaign can be reported on: the screening, the steepest-ascent levels finished
+    # so far, no final answer yet.
     summary = load_summary(path)
     assert summary["status"] == "running" and summary["final"] is None
     assert summary["stages"]["pb"]["complete"] and not summary["stages"]["steepest"]["complete"]
     assert dibble(["report", str(path), "--plots", str(tmp_path / "partial")]) == 0
-    assert [p.name for p in (tmp_path / "partial").glob("*.png")] == ["pb_pareto.png"]
+    assert sorted(p.name for p in (tmp_path / "partial").glob("*.png")) == ["pb_pareto.png", "steepest_path.png"]
     # what is left: 3 of the 6 steepest-ascent levels, the Box-Behnken design on the factors
     # screening carried on (+ 3 centre points at quick), 1 verification run
     from dem.calibration.commands import remaining_estimate
