@@ -761,3 +761,18 @@ def test_report_plots_the_steepest_ascent_levels_finished_so_far(tmp_path):
     written = write_campaign_plots(summary, tmp_path / "plots")
     assert tmp_path / "plots" / "steepest_path.png" in written
     assert (tmp_path / "plots" / "steepest_path.png").stat().st_size > 10_000
+
+
+def test_replicate_scatter_pools_the_within_point_variance():
+    from dem.calibration.commands import replicate_scatter
+    runs = [{"run_id": f"steepest:000-r{k}", "status": "done", "value": v} for k, v in enumerate([1.0, 3.0])]
+    runs += [{"run_id": f"steepest:001-r{k}", "status": "done", "value": v} for k, v in enumerate([10.0, 16.0, 13.0])]
+    runs += [{"run_id": "steepest:002-r0", "status": "done", "value": 50.0},         # one replicate: no scatter
+             {"run_id": "steepest:002-r1", "status": "pending", "value": None},
+             {"run_id": "steepest:003-r0", "status": "error", "value": None}]
+    sc = replicate_scatter(runs)
+    # (1-2)^2 + (3-2)^2 = 2 on 1 dof; (10-13)^2 + 0 + (16-13)^2 = 18 on 2 dof: sqrt(20 / 3)
+    assert sc["pooled_sd"] == pytest.approx((20.0 / 3.0) ** 0.5)
+    assert sc["points"] == 2 and sc["dof"] == 3
+    assert sc["widest_point"] == "steepest:001" and sc["widest_range"] == 6.0
+    assert replicate_scatter(runs[5:]) is None

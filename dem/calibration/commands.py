@@ -440,6 +440,25 @@ def remaining_estimate(summary: dict) -> dict | None:
             "wall_s": run_s * runs / workers if run_s is not None else None}
 
 
+def replicate_scatter(runs) -> dict | None:
+    """Scatter between the replicates of one point (same factors, other seeds) in a stage:
+    the pooled standard deviation sqrt(sum (n_i - 1) s_i^2 / sum (n_i - 1)) over the points
+    with two or more finished replicates, and the point with the widest range; None when no
+    point has two."""
+    groups: dict[str, list[float]] = {}
+    for r in runs:
+        if r["status"] == "done" and r["value"] is not None:
+            groups.setdefault(r["run_id"].rsplit("-r", 1)[0], []).append(float(r["value"]))
+    multi = {k: np.asarray(v) for k, v in groups.items() if len(v) >= 2}
+    if not multi:
+        return None
+    dof = sum(v.size - 1 for v in multi.values())
+    pooled = math.sqrt(sum(((v - v.mean()) ** 2).sum() for v in multi.values()) / dof)
+    widest = max(multi, key=lambda k: np.ptp(multi[k]))
+    return {"pooled_sd": pooled, "points": len(multi), "dof": dof,
+            "widest_point": widest, "widest_range": float(np.ptp(multi[widest]))}
+
+
 def cmd_report(args) -> int:
     from .campaign import load_summary
     from .plots import write_campaign_plots
@@ -456,6 +475,7 @@ def cmd_report(args) -> int:
         "stages": {n: {"complete": s["complete"], "runs_done": s.get("runs_done"),
                        "runs_total": s.get("runs_total"), "runs_failed": s.get("runs_failed"),
                        "runs_skipped": s.get("runs_skipped"),
+                       "replicate_scatter": replicate_scatter(s.get("runs") or []),
                        "dropped_runs": (s.get("outputs") or {}).get("dropped_runs", [])}
                    for n, s in stages.items()},
         "final": summary["final"], "plots": [str(p) for p in written],
@@ -510,6 +530,10 @@ def cmd_report(args) -> int:
         if s["dropped_runs"]:
             failed += f" (left out of its means: {', '.join(s['dropped_runs'])})"
         print(f"  {name:<12} {'complete' if s['complete'] else 'incomplete':<11} {runs}{failed}")
+        sc = s["replicate_scatter"]
+        if sc:
+            print(f"               replicate scatter: pooled sd {sc['pooled_sd']:.3g} over {sc['points']} "
+                  f"point(s) ({sc['dof']} dof), widest {sc['widest_range']:.3g} at {sc['widest_point']}")
     if pb:
         print(f"PB ranking: {', '.join(pb['ranking'])}; significant: "
               f"{', '.join(pb['significant']) or 'none'}; carried on: {', '.join(pb['selected'])}")
