@@ -345,3 +345,12 @@ def test_calibration_job_can_go_on_without_a_run_that_gave_up(tmp_path, failing_
     assert failing_response.calls.count("bbd:010-r0") == 2
     assert result["dropped_runs"] == ["bbd:010-r0"] and result["runs_failed"] == 1
     assert abs(result["verified_angle_deg"] - 32.86) < 2.0
+
+
+def test_a_calibration_job_passes_steepest_patience_to_the_campaign(tmp_path):
+    from dem.calibration.campaign import load_summary
+    job_dir = tmp_path / "job"
+    call_runner(run_calibration_job, dict(SPEC, response="synthetic", steepest_patience=1), job_dir,
+                lambda f, s: None, lambda: False, checkpoint_dir=job_dir / "checkpoint", executor=None)
+    steep = load_summary(job_dir / "campaign.h5")["stages"]["steepest"]
+    assert steep["outputs"]["patience"] == 1 and steep["runs_skipped"] == len(steep["outputs"]["skipped_levels"]) > 0
