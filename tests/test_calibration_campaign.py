@@ -776,3 +776,14 @@ def test_replicate_scatter_pools_the_within_point_variance():
     assert sc["points"] == 2 and sc["dof"] == 3
     assert sc["widest_point"] == "steepest:001" and sc["widest_range"] == 6.0
     assert replicate_scatter(runs[5:]) is None
+
+
+def test_verification_noise_uses_the_latest_stage_with_scatter():
+    from dem.calibration.commands import verification_noise
+    stages = {"pb": {"replicate_scatter": {"pooled_sd": 10.0}},
+              "steepest": {"replicate_scatter": {"pooled_sd": 2.0}},
+              "bbd": {"replicate_scatter": None}, "surrogate": {}}
+    noise = verification_noise(stages, {"verify_replicates": 4, "verify_tolerance": 0.5})
+    assert noise["from_stage"] == "steepest" and noise["standard_error"] == pytest.approx(1.0)
+    assert noise["replicates_for_tolerance"] == 16
+    assert verification_noise({"pb": {}}, {}) is None

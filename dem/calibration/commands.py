@@ -459,6 +459,25 @@ def replicate_scatter(runs) -> dict | None:
             "widest_point": widest, "widest_range": float(np.ptp(multi[widest]))}
 
 
+def verification_noise(stages: dict, config: dict) -> dict | None:
+    """How precisely the verification's mean can hit the target, from the replicate scatter of
+    the latest stage that has some (the nearest to the optimum): the standard error of the mean
+    of ``verify_replicates`` runs against ``verify_tolerance``, and the replicates that would
+    bring it down to the tolerance."""
+    from .campaign import stage_order
+
+    known = [(n, s["replicate_scatter"]) for n, s in stages.items() if s.get("replicate_scatter")]
+    if not known:
+        return None
+    name, sc = max(known, key=lambda item: stage_order(item[0]))
+    n = int(config.get("verify_replicates", 3))
+    tol = float(config.get("verify_tolerance", 0.5))
+    se = sc["pooled_sd"] / math.sqrt(n)
+    return {"from_stage": name, "pooled_sd": sc["pooled_sd"], "verify_replicates": n,
+            "standard_error": se, "verify_tolerance": tol,
+            "replicates_for_tolerance": math.ceil((sc["pooled_sd"] / tol) ** 2) if tol > 0 else None}
+
+
 def cmd_report(args) -> int:
     from .campaign import load_summary
     from .plots import write_campaign_plots
@@ -483,6 +502,7 @@ def cmd_report(args) -> int:
         "response_setup": summary.get("response_setup"),
         "remaining": remaining_estimate(summary),
     }
+    brief["verification_noise"] = verification_noise(brief["stages"], summary["config"])
     pb = stages.get("pb", {}).get("outputs")
     if pb:
         brief["pb"] = {"ranking": pb["ranking"], "significant": pb["significant"],
@@ -534,6 +554,12 @@ def cmd_report(args) -> int:
         if sc:
             print(f"               replicate scatter: pooled sd {sc['pooled_sd']:.3g} over {sc['points']} "
                   f"point(s) ({sc['dof']} dof), widest {sc['widest_range']:.3g} at {sc['widest_point']}")
+    noise = brief["verification_noise"]
+    if noise and noise["standard_error"] > noise["verify_tolerance"]:
+        print(f"  note: at the replicate scatter of {noise['from_stage']} (sd {noise['pooled_sd']:.3g}) the mean of "
+              f"{noise['verify_replicates']} verification runs has a standard error of {noise['standard_error']:.3g}, "
+              f"above the tolerance {noise['verify_tolerance']:g}; about {noise['replicates_for_tolerance']} "
+              "replicates would bring it there")
     if pb:
         print(f"PB ranking: {', '.join(pb['ranking'])}; significant: "
               f"{', '.join(pb['significant']) or 'none'}; carried on: {', '.join(pb['selected'])}")
