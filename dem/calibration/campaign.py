@@ -866,12 +866,9 @@ class Campaign:
         patience = self.steepest_patience
 
         def moved_away(records: dict) -> bool:
-            means = np.full(stage.coded.shape[0], np.nan)
-            for level in range(means.size):
-                runs = [r for r in records.values() if r["spec"]["run"] == level]
-                if runs and all(r["status"] == "done" for r in runs):
-                    means[level] = float(np.mean([r["value"] for r in runs]))
-            return path_moved_away(means, self.config.target, patience)
+            # a level is known once every replicate is done (NaN in the mean otherwise)
+            values, _ = self._values(stage, records)
+            return path_moved_away(values.mean(axis=1), self.config.target, patience)
 
         values, kept = self._execute(stage, allow_undefined=True, whole_points=True,
                                      stop_when=moved_away if patience else None)
