@@ -346,16 +346,15 @@ def spatial_order(pos: np.ndarray, cell_size: float, order: str = "rows") -> np.
         raise ValueError(f"order = {order!r}: must be one of {', '.join(SPATIAL_ORDERS)}")
     if pos.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
+    # cell indices clamped to 21 bits per axis, so that either key stays below 2^63 (a
+    # particle far away only shares a cell index with others)
+    c = np.minimum(np.floor((pos - pos.min(axis=0)) / cell_size), (1 << 21) - 1).astype(np.int64)
     if order == "rows":
-        # clamped as the Morton keys are, so that the key stays below 2^63 (a particle far
-        # away only shares a cell index with others)
-        c = np.minimum(np.floor((pos - pos.min(axis=0)) / cell_size), (1 << 21) - 1).astype(np.int64)
         dims = c.max(axis=0) + 1
         fast, middle, slow = np.argsort(dims, kind="stable")
         key = (c[:, slow] * dims[middle] + c[:, middle]) * dims[fast] + c[:, fast]
         return np.argsort(key, kind="stable")
-    c = np.floor((pos - pos.min(axis=0)) / cell_size).astype(np.uint64)
-    c = np.minimum(c, np.uint64((1 << 21) - 1))
+    c = c.astype(np.uint64)
     key = _spread_bits(c[:, 0]) | (_spread_bits(c[:, 1]) << np.uint64(1)) | (_spread_bits(c[:, 2]) << np.uint64(2))
     return np.argsort(key, kind="stable")
 
