@@ -778,6 +778,21 @@ def test_replicate_scatter_pools_the_within_point_variance():
     assert replicate_scatter(runs[5:]) is None
 
 
+def test_replicate_scatter_pools_design_points_at_the_same_factors():
+    """Box-Behnken centre points are separate design points with one replicate each, at one
+    set of factors: they form one group; an edge point at other factors stays alone."""
+    from dem.calibration.commands import replicate_scatter
+    centre = {"A": 0.5, "G": 2.0}
+    runs = [{"run_id": f"bbd:{12 + k:03d}-r0", "status": "done", "value": v, "factors": dict(centre)}
+            for k, v in enumerate([30.0, 40.0, 50.0])]
+    runs.append({"run_id": "bbd:000-r0", "status": "done", "value": 90.0, "factors": {"A": 0.2, "G": 2.0}})
+    sc = replicate_scatter(runs)
+    assert sc["points"] == 1 and sc["dof"] == 2
+    assert sc["pooled_sd"] == pytest.approx(10.0)          # sd of 30, 40, 50
+    assert sc["widest_point"] == "bbd:012" and sc["widest_range"] == 20.0
+    assert replicate_scatter(runs[2:]) is None             # one centre point and one edge point
+
+
 def test_verification_noise_uses_the_latest_stage_with_scatter():
     from dem.calibration.commands import verification_noise
     stages = {"pb": {"replicate_scatter": {"pooled_sd": 10.0}},

@@ -444,11 +444,17 @@ def replicate_scatter(runs) -> dict | None:
     """Scatter between the replicates of one point (same factors, other seeds) in a stage:
     the pooled standard deviation sqrt(sum (n_i - 1) s_i^2 / sum (n_i - 1)) over the points
     with two or more finished replicates, and the point with the widest range; None when no
-    point has two."""
-    groups: dict[str, list[float]] = {}
+    point has two.  Runs that record their ``factors`` are grouped by those values, so design
+    points at the same factors (a Box-Behnken design's centre points) count as one point, named
+    by the first of them."""
+    groups: dict[object, list[float]] = {}
+    names: dict[object, str] = {}
     for r in runs:
         if r["status"] == "done" and r["value"] is not None:
-            groups.setdefault(r["run_id"].rsplit("-r", 1)[0], []).append(float(r["value"]))
+            point = r["run_id"].rsplit("-r", 1)[0]
+            key = tuple(sorted(r["factors"].items())) if r.get("factors") else point
+            groups.setdefault(key, []).append(float(r["value"]))
+            names.setdefault(key, point)
     multi = {k: np.asarray(v) for k, v in groups.items() if len(v) >= 2}
     if not multi:
         return None
@@ -456,7 +462,7 @@ def replicate_scatter(runs) -> dict | None:
     pooled = math.sqrt(sum(((v - v.mean()) ** 2).sum() for v in multi.values()) / dof)
     widest = max(multi, key=lambda k: np.ptp(multi[k]))
     return {"pooled_sd": pooled, "points": len(multi), "dof": dof,
-            "widest_point": widest, "widest_range": float(np.ptp(multi[widest]))}
+            "widest_point": names[widest], "widest_range": float(np.ptp(multi[widest]))}
 
 
 def verification_noise(stages: dict, config: dict) -> dict | None:
