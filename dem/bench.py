@@ -81,6 +81,36 @@ def settle_simulation(state: dict, threads: int | None = None, surface_energy: f
     return sim
 
 
+def frozen_force_pass(sim):
+    """The force kernel on ``sim``'s present state as a callable, to time the pass alone
+    (scripts/profile_force_pass.py, scripts/cache_residency.py): returns ``(once, arrays)``;
+    ``once()`` computes the forces once (contact history advanced by dt = 1e-9 s) on the lists
+    as built, and ``arrays`` names every array the pass reads or writes."""
+    from .engine.kernel import compute_forces, list_owners
+    (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
+     wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
+     motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
+    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, batched, uniform = rest[-11:]
+    fb, tb, wb = sim._buffers()
+    err = np.zeros(4, dtype=np.int64)
+    ck = np.empty(nl_nbr.size, np.int32)
+    ci = np.empty(nl_nbr.size, np.int32)
+    owner, wall_list = list_owners(nl_start, wall_mask)
+
+    def once():
+        compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
+                       wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
+                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
+                       RDAMP, 1e-9, sim._chunks, fb, tb, wb, sim._dirty, ck, ci, owner, wall_list, err, 0,
+                       batched, uniform)
+
+    arrays = {"pos": pos, "vel": vel, "omega": omega, "radius": radius, "mass": mass, "inertia": inertia,
+              "material": material, "nl_start": nl_start, "nl_nbr": nl_nbr, "hist": hist, "touch": touch,
+              "wall_hist": wall_hist, "wall_mask": wall_mask, "force_buffers": fb, "torque_buffers": tb,
+              "cand_k": ck, "cand_i": ci, "owner": owner, "wall_list": wall_list}
+    return once, arrays
+
+
 def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 1000,
               pair_pass: str = "auto", tile: int = 1, surface_energy: float = 0.0) -> dict:
     """Warm-up steps (includes Numba compilation) then ``steps`` timed steps; ``pair_pass``

@@ -24,7 +24,6 @@ import numba
 import numpy as np
 
 import dem.bench as B
-from dem.engine.kernel import compute_forces, list_owners
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -71,25 +70,9 @@ def main(state_path="../shared/anchors/bed100ms_10000.txt", tile=1, repeats=20):
         state = B.tile_state(state, tile)
     sim = B.settle_simulation(state, threads=1)
     sim.run(steps=200)
-    (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
-     wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
-     motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
-    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, batched, uniform = rest[-11:]
-    fb, tb, wb = sim._buffers()
-    err = np.zeros(4, dtype=np.int64)
-    ck = np.empty(nl_nbr.size, np.int32)
-    ci = np.empty(nl_nbr.size, np.int32)
-    owners = list_owners(nl_start, wall_mask)
-    touched = (pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch, wall_hist,
-               wall_mask, fb, tb, ck, ci, *owners)
-    bytes_per_particle = sum(x.nbytes for x in touched) / sim.n
-
-    def once():
-        compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
-                       wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
-                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
-                       RDAMP, 1e-9, sim._chunks, fb, tb, wb, sim._dirty, ck, ci, *owners, err, 0, batched,
-                       uniform)
+    once, arrays = B.frozen_force_pass(sim)
+    nl_nbr, hist = arrays["nl_nbr"], arrays["hist"]
+    bytes_per_particle = sum(x.nbytes for x in arrays.values()) / sim.n
 
     buf = np.zeros(256 * 2 ** 20 // 8)
     once()

@@ -15,26 +15,14 @@ import numpy as np
 
 import dem.bench as B
 from dem.engine.batched_pairs import PAIR_PASS_NAMES
-from dem.engine.kernel import compute_forces, list_owners
 
 
 def main(gamma=0.0, repeats=60, state_path="../shared/anchors/bed100ms_10000.txt"):
     sim = B.settle_simulation(B.read_state(state_path), threads=1, surface_energy=gamma)
     sim.run(steps=2000)
-    (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
-     wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
-     motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
-    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, batched, uniform = rest[-11:]
-    fb, tb, wb = sim._buffers()
-    err = np.zeros(4, dtype=np.int64)
-    ck = np.empty(nl_nbr.size, np.int32)
-    ci = np.empty(nl_nbr.size, np.int32)
-
-    def once():
-        compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
-                       wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
-                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
-                       RDAMP, 1e-9, sim._chunks, fb, tb, wb, sim._dirty, ck, ci, *list_owners(nl_start, wall_mask), err, 0, batched, uniform)
+    once, arrays = B.frozen_force_pass(sim)
+    nl_nbr, touch, hist = arrays["nl_nbr"], arrays["touch"], arrays["hist"]
+    batched = sim._pair_pass_args()[0]
     once()
     rounds = []
     for _ in range(5):
