@@ -54,6 +54,9 @@ ALLOWED: dict[str, str] = {
     "effects": "up to 20 effect names (letters, digits, _ . -)",
     "holdout_depth_mm": "null or a number in (0, 40] mm",
     "simulator": "dem or surrogate",
+    "beds": "an integer 1 to 16",
+    "pool_speeds_mm_s": "null or a number in (0, 100] mm/s",
+    "heldout_from": "runs or grid",
     "response": "one of aor (the DEM funnel angle of repose), synthetic (an analytic test response)",
     "max_runs": "null or an integer in [1, 10000]",
     "max_refinements": "null or an integer in [0, 20]",
@@ -304,6 +307,18 @@ class DiagnosisSpec(_Spec):
     simulator: Literal["dem", "surrogate"] = Field(
         "dem", description="hole model: the DEM, or the reduced-order surrogate that tests the "
         "diagnosis in seconds, " + ALLOWED["simulator"]
+    )
+    beds: int = Field(
+        1, ge=1, le=16, description="beds every simulated profile is averaged over (seeds seed..seed+beds-1; "
+        "bed-to-bed scatter divided by about sqrt(beds) at beds times the runs), " + ALLOWED["beds"]
+    )
+    pool_speeds_mm_s: float | None = Field(
+        None, gt=0, le=100, description="simulate every condition at this press speed and use the profile for "
+        "all speeds of its depth (a third of the runs), " + ALLOWED["pool_speeds_mm_s"]
+    )
+    heldout_from: Literal["runs", "grid"] = Field(
+        "runs", description="predict held-out conditions by new runs at the fitted values or from the "
+        "candidate's interpolated grid runs, " + ALLOWED["heldout_from"]
     )
 
     @field_validator("measured")

@@ -264,6 +264,60 @@ def test_pooled_speeds_run_each_depth_once_and_label_the_profile():
         SpeedPooledSimulator(counting, 0.0)
 
 
+def test_bed_averaging_means_k_beds_reuses_them_and_keeps_twins_to_one_bed(tmp_path):
+    from dem.diagnosis.simulators import BedAveragedSimulator
+    counting = _CountingSimulator()
+    cached = CachedSimulator(counting, store=tmp_path / "results")
+    three = BedAveragedSimulator(cached, 3)
+    p = three((10.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.5}, seed=4)
+    singles = [cached((10.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.5}, seed=s)
+               for s in (4, 5, 6)]
+    assert counting.calls == 3                      # the single beds were the averaged profile's own runs
+    assert p["beds"] == 3 and p["bed_seeds"] == [4, 5, 6]
+    z = np.array([s["sample_depth_mm"] for s in singles])
+    assert np.allclose(p["sample_depth_mm"], z.mean(0))
+    assert p["mean_depth_mm"] == pytest.approx(np.mean([s["mean_depth_mm"] for s in singles]))
+    assert p["bed_sd_mean_depth_mm"] == pytest.approx(np.std([s["mean_depth_mm"] for s in singles], ddof=1))
+    assert p["bed_sd_mean_depth_mm"] > 0            # the surrogate's beds differ by their realisation
+    # a larger average reuses the stored beds and runs only the new ones
+    again = CachedSimulator(_CountingSimulator(), store=tmp_path / "results")
+    BedAveragedSimulator(again, 4)((10.0, 6.0), "xia2025", "wall_friction", {"tray_wall_sliding_friction": 0.5},
+                                   seed=4)
+    assert again.inner.calls == 1 and again.reused == 3
+    # averaging shrinks the bed scatter seen by the diagnosis: 9 conditions, 8 beds vs 1
+    one = [BedAveragedSimulator(CachedSimulator(SurrogateSimulator()), 1)((d, 6.0), "xia2025", "none", None, seed=s)
+           for d in (5.0, 10.0) for s in range(0, 80, 8)]
+    eight = [BedAveragedSimulator(CachedSimulator(SurrogateSimulator()), 8)((d, 6.0), "xia2025", "none", None,
+                                                                            seed=s)
+             for d in (5.0, 10.0) for s in range(0, 80, 8)]
+    sd1 = np.std([q["mean_depth_mm"] for q in one[:10]]), np.std([q["mean_depth_mm"] for q in one[10:]])
+    sd8 = np.std([q["mean_depth_mm"] for q in eight[:10]]), np.std([q["mean_depth_mm"] for q in eight[10:]])
+    assert sd8[0] < 0.6 * sd1[0] and sd8[1] < 0.6 * sd1[1]
+    for bad in (0, 17, 2.0, True):
+        with pytest.raises(ValueError, match="beds"):
+            BedAveragedSimulator(cached, bad)
+    # the validation diagnoses with the average but makes its twins on one bed each
+    twins = _CountingSimulator()
+    diag = BedAveragedSimulator(CachedSimulator(_CountingSimulator()), 2)
+    v = validate(diag, effects=["wall_friction"], strengths=(1.0,), noise_levels_mm=(0.1,), seeds=(1,),
+                 heldout_from="grid", twin_simulate=CachedSimulator(twins))
+    assert v["beds"] == 2 and twins.calls == 2 * 9          # wall_friction and none twins, 9 conditions each
+    r = diagnose(make_twin("wall_friction", 1.0, 0.1, 3, CachedSimulator(SurrogateSimulator())), diag,
+                 effects=["wall_friction"], heldout_from="grid")
+    assert r["beds"] == 2
+
+
+def test_cli_diagnose_beds_is_checked_and_reported(tmp_path, capsys):
+    from service.cli import main
+    out = tmp_path / "d.h5"
+    assert main(["diagnose", "--simulator", "surrogate", "--effects", "wall_friction", "--beds", "2",
+                 "--heldout-from", "grid", "--out", str(out), "--json"]) == 0
+    assert json.loads(out.with_suffix(".json").read_text())["beds"] == 2
+    capsys.readouterr()
+    assert main(["diagnose", "--simulator", "surrogate", "--beds", "0", "--out", str(out)]) != 0
+    assert "beds = 0 is outside the allowed range" in capsys.readouterr().err
+
+
 class _FaultingSimulator(_CountingSimulator):
     """The surrogate, except that peat softer than 3 MPa stops with a fault (as the DEM's
     exploding overlap does for a very soft peat under the quick press)."""

@@ -304,11 +304,13 @@ def test_random_bodies_never_cause_a_server_error(idle):
 
 def test_a_diagnosis_job_on_the_surrogate_runs_end_to_end(client):
     job_id = submit(client, kind="diagnosis", simulator="surrogate", fidelity="quick",
-                    effects=["material_stiffness", "wall_friction"], holdout_depth_mm=15)
+                    effects=["material_stiffness", "wall_friction"], holdout_depth_mm=15, beds=2,
+                    pool_speeds_mm_s=6, heldout_from="grid")
     job = wait_state(client, job_id, timeout=120)
     assert job["state"] == "done", job
     result = client.get(f"/jobs/{job_id}/result").json()
     assert result["simulator"] == "surrogate"
+    assert result["beds"] == 2 and result["pooled_speed_mm_s"] == 6 and result["heldout_from"] == "grid"
     assert {r["effect"] for r in result["ranking"]} >= {"material_stiffness", "wall_friction"}
     names = {f["name"] for f in client.get(f"/jobs/{job_id}/files").json()["files"]}
     assert {"diagnosis.h5", "diagnosis.json"} <= names

@@ -43,8 +43,10 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
 
     spec: ``measured`` ("reference" or rows {depth_mm, speed_mm_s, ZE_mm, ...}), ``params``,
     ``fidelity``, ``seed``, ``effects`` (None = all), ``holdout_depth_mm`` (None = each depth in
-    turn), optional ``simulator`` ("dem", default, or "surrogate").  Writes ``diagnosis.h5``, its
-    PNGs and ``diagnosis.json`` in ``job_dir``; returns the JSON summary.  Each finished DEM
+    turn), optional ``simulator`` ("dem", default, or "surrogate"), ``beds`` (profiles averaged
+    over that many beds), ``pool_speeds_mm_s`` and ``heldout_from`` (as ``dibble diagnose``).
+    Writes ``diagnosis.h5``, its PNGs and ``diagnosis.json`` in ``job_dir``; returns the JSON
+    summary.  Each finished DEM
     run is kept in ``checkpoint_dir``/results, so a re-queued job reuses it instead of
     recomputing.
     """
@@ -52,7 +54,8 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
     from .diagnose import diagnose as _diagnose
     from .job import Stopped
     from .report import write_outputs
-    from .simulators import CachedSimulator, SimulatorUnavailable, make_simulator
+    from .simulators import (BedAveragedSimulator, CachedSimulator, SimulatorUnavailable, SpeedPooledSimulator,
+                             make_simulator)
     job_dir = Path(job_dir)
     measured = spec.get("measured", "reference")
     data = reference_measured() if measured in (None, "reference") else from_rows(measured)
@@ -61,13 +64,18 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
                                         "should_stop": should_stop}
     store = Path(checkpoint_dir) / "results" if (checkpoint_dir and name != "surrogate") else None
     sim = CachedSimulator(make_simulator(name, spec.get("fidelity", "standard"), **kw), store=store)
+    if spec.get("pool_speeds_mm_s") is not None:
+        sim = SpeedPooledSimulator(sim, float(spec["pool_speeds_mm_s"]))
+    if int(spec.get("beds", 1)) != 1:
+        sim = BedAveragedSimulator(sim, int(spec["beds"]))
     hd = spec.get("holdout_depth_mm")
     holdout = None if hd is None else [("depth", float(hd))]
     try:
         from .commands import _check_dem
         effects, skipped = _check_dem(sim, spec.get("effects"), spec.get("params", "xia2025"))
         result = _diagnose(data, sim, spec.get("params", "xia2025"), effects, holdout,
-                           int(spec.get("seed", 0)), progress=progress, should_stop=should_stop)
+                           int(spec.get("seed", 0)), progress=progress, should_stop=should_stop,
+                           heldout_from=spec.get("heldout_from", "runs"))
         result["skipped_effects"] = skipped
     except Stopped:
         from worker.tasks import Cancelled

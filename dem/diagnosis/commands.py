@@ -32,6 +32,12 @@ def _add_common(p, out_help, required=True):
                         "of its depth (a third of the runs; only where speed does not move the hole)")
 
 
+def _add_beds(p, extra=""):
+    p.add_argument("--beds", type=int, default=1, metavar="K",
+                   help=f"average every simulated profile over K beds (seeds seed..seed+K-1; 1 to 16){extra}: "
+                        f"bed-to-bed scatter divided by about sqrt(K) at K times the runs")
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser("diagnose", help="sim-to-real gap diagnosis of the pressing test",
                               description="Sim-to-real gap diagnosis of the pressing test: where the gap "
@@ -48,6 +54,7 @@ def register(subparsers) -> None:
                    help="predict held-out conditions by new runs at the fitted values (default) or from "
                         "the candidate's interpolated grid runs (no further runs)")
     p.add_argument("--json", action="store_true", help="print the JSON summary")
+    _add_beds(p)
     _add_common(p, "diagnosis HDF5 file (PNGs and a .json are written beside it)", required=False)
     p.set_defaults(func=cmd_diagnose)
     sp = p.add_subparsers(dest="diagnose_command", metavar="{twin,validate,list-effects}")
@@ -74,6 +81,7 @@ def register(subparsers) -> None:
                    help="twin pressing depths [mm] (default: the paper's grid; fidelity quick allows <= 5 mm)")
     v.add_argument("--speeds", default="4,6,8", help="twin pressing speeds [mm/s]")
     v.add_argument("--json", action="store_true")
+    _add_beds(v, " (the twins stay one bed each)")
     _add_common(v, "validation JSON file")
     v.set_defaults(func=cmd_validate)
     ls = sp.add_parser("list-effects", help="the candidate effects with their parameters and priors")
@@ -96,6 +104,13 @@ def _simulator(args, work):
         sim = CachedSimulator(make_simulator(args.simulator, args.fidelity, work_dir=work, threads=args.threads),
                               store=Path(work) / "results")
     return sim if args.pool_speeds is None else SpeedPooledSimulator(sim, args.pool_speeds)
+
+
+def _bed_averaged(sim, args):
+    """``sim`` averaged over ``--beds`` beds (itself for 1)."""
+    from .simulators import BedAveragedSimulator
+    beds = getattr(args, "beds", 1)
+    return sim if beds == 1 else BedAveragedSimulator(sim, beds)
 
 
 def _effects(text):
@@ -146,7 +161,7 @@ def cmd_diagnose(args) -> int:
     else:
         data = read_measured(args.measured, args.ranges)
     effects = _effects(args.effects)
-    sim = _simulator(args, out.parent / (out.stem + "_runs"))
+    sim = _bed_averaged(_simulator(args, out.parent / (out.stem + "_runs")), args)
     try:
         effects, skipped = _check_dem(sim, effects, args.params, data.keys())
         result = diagnose(data, sim, args.params, effects, parse_holdout(args.holdout), args.seed,
@@ -205,7 +220,8 @@ def cmd_validate(args) -> int:
     from .twin import confusion_table, validate
     from .diagnose import parse_holdout
     out = Path(args.out)
-    sim = _simulator(args, out.parent / (out.stem + "_runs"))
+    twin_sim = _simulator(args, out.parent / (out.stem + "_runs"))
+    sim = _bed_averaged(twin_sim, args)
     effects = _effects(args.effects)
     from .simulators import SimulatorUnavailable
     try:
@@ -216,7 +232,7 @@ def cmd_validate(args) -> int:
         v = validate(sim, args.params, effects, _floats(args.strengths, "strengths"),
                      _floats(args.noise_mm, "noise-mm"), [int(s) for s in _floats(args.seeds, "seeds")],
                      parse_holdout(args.holdout), progress=_progress, depths_mm=depths, speeds_mm_s=speeds,
-                     heldout_from=args.heldout_from)
+                     heldout_from=args.heldout_from, twin_simulate=twin_sim)
         v["skipped_effects"] = skipped
     except SimulatorUnavailable as exc:
         raise ValueError(str(exc)) from None

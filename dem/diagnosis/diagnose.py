@@ -463,7 +463,7 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
             "n_observations": n, "folds": [f[0] for f in folds], "localisation": loc, "ranking": ranking,
             "best_effect": best, "how_far": how_far, "simulator_runs": getattr(simulate, "runs", None),
             "heldout_from": heldout_from, "pooled_speed_mm_s": getattr(simulate, "pooled_speed_mm_s", None),
-            "wall_time_s": time.perf_counter() - t0,
+            "beds": getattr(simulate, "beds", 1), "wall_time_s": time.perf_counter() - t0,
             "_arrays": {"observations": ctx.obs, "measured": y, "baseline": base, "details": details,
                         "baseline_profiles": ctx.baseline_profiles, "heldout_index": held_all}}
 

@@ -25,6 +25,13 @@ effect_params, seed) -> profile dict``.
   instead of 20x press speed-up moved Z_S by +0.15 +- 0.25 mm (docs/convergence.md).  Results
   say so (``pooled_speed_mm_s``).
 
+* :class:`BedAveragedSimulator` — every profile the mean of ``beds`` presses on beds rained with
+  seeds ``seed, seed + 1, ...``: each grid value of a candidate otherwise rains one bed of its
+  own, and at ``standard`` six beds of the same model scatter by sd 0.26 mm in mean depth at 5 mm
+  (docs/diagnosis.md), as much as a weak effect.  Averaging K beds divides that by about sqrt(K)
+  at K times the runs.  The profile says how many beds it averages and how far they scatter
+  (``beds``, ``bed_seeds``, ``bed_sd_mean_depth_mm``, ``bed_sd_centre_depth_mm``).
+
 A profile dict has ``sample_x_mm``, ``sample_depth_mm``, ``mean_depth_mm``, ``centre_depth_mm``,
 ``end_depth_mm`` and optionally ``loaded_sample_depth_mm``.
 """
@@ -37,6 +44,8 @@ import os
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from ..parameter_sets import load_parameters
 from . import surrogate
 from .data import Condition
@@ -44,7 +53,7 @@ from .effects import get_effect
 from .options import unsupported_by_engine
 
 __all__ = ["SimulatorUnavailable", "RunFault", "SurrogateSimulator", "DemSimulator", "CachedSimulator",
-           "SpeedPooledSimulator", "make_simulator", "SIMULATORS"]
+           "SpeedPooledSimulator", "BedAveragedSimulator", "make_simulator", "SIMULATORS", "MAX_BEDS"]
 
 SIMULATORS = ("dem", "surrogate")
 
@@ -289,6 +298,60 @@ class SpeedPooledSimulator:
 
     def __getattr__(self, item):
         if item in ("repose_angle_deg", "check", "runs", "reused", "store"):
+            return getattr(self.inner, item)
+        raise AttributeError(item)
+
+
+MAX_BEDS = 16
+
+
+class BedAveragedSimulator:
+    """Each profile averaged over ``beds`` bed seeds (module docstring); wrap a
+    :class:`CachedSimulator` (or a :class:`SpeedPooledSimulator` around one) so that every bed's
+    run is kept on its own and a larger ``beds`` reuses the smaller one's runs."""
+
+    AVERAGED = ("sample_depth_mm", "loaded_sample_depth_mm")
+
+    def __init__(self, inner, beds: int):
+        if isinstance(beds, bool) or not isinstance(beds, int) or not 1 <= beds <= MAX_BEDS:
+            raise ValueError(f"beds = {beds!r} is outside the allowed range: an integer 1 to {MAX_BEDS}")
+        self.inner = inner
+        self.beds = beds
+        self.name = getattr(inner, "name", "custom")
+        self.fidelity = getattr(inner, "fidelity", None)
+
+    def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
+        seeds = [int(seed) + j for j in range(self.beds)]
+        profs = [self.inner(condition, params, effect, effect_params, s) for s in seeds]
+        if self.beds == 1:
+            return profs[0]
+        x0 = np.asarray(profs[0]["sample_x_mm"], float)
+        for p, s in zip(profs[1:], seeds[1:]):
+            if np.asarray(p["sample_x_mm"], float).shape != x0.shape or \
+                    not np.allclose(p["sample_x_mm"], x0, atol=1e-9):
+                raise ValueError(f"bed seed {s} samples the hole at other positions than bed seed {seeds[0]}; "
+                                 f"profiles of different sampling cannot be averaged")
+        out = dict(profs[0])
+        for key in self.AVERAGED:
+            if all(key in p for p in profs):
+                out[key] = [float(v) for v in np.mean([np.asarray(p[key], float) for p in profs], axis=0)]
+            else:
+                out.pop(key, None)
+        z = np.asarray(out["sample_depth_mm"], float)
+        mean_d = np.array([p["mean_depth_mm"] for p in profs], float)
+        centre = np.array([p["centre_depth_mm"] for p in profs], float)
+        out.update(mean_depth_mm=float(mean_d.mean()), centre_depth_mm=float(centre.mean()),
+                   end_depth_mm=float(0.5 * (z[0] + z[-1])), seed=seeds[0], beds=self.beds, bed_seeds=seeds,
+                   bed_sd_mean_depth_mm=float(mean_d.std(ddof=1)), bed_sd_centre_depth_mm=float(centre.std(ddof=1)))
+        out.pop("h5", None)
+        out["h5_files"] = [p["h5"] for p in profs if "h5" in p]
+        return out
+
+    def check_conditions(self, conditions) -> None:
+        self.inner.check_conditions(conditions)
+
+    def __getattr__(self, item):
+        if item in ("repose_angle_deg", "check", "runs", "reused", "store", "pooled_speed_mm_s", "model_version"):
             return getattr(self.inner, item)
         raise AttributeError(item)
 

@@ -73,10 +73,14 @@ def make_twin(effect: str, strength=None, noise_mm: float = 0.1, seed: int = 0, 
 
 def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noise_levels_mm=(0.1, 0.3),
              seeds=(1,), holdout=None, progress=None, should_stop=None, depths_mm=GRID_DEPTHS_MM,
-             speeds_mm_s=GRID_SPEEDS_MM_S, heldout_from: str = "runs") -> dict:
+             speeds_mm_s=GRID_SPEEDS_MM_S, heldout_from: str = "runs", twin_simulate=None) -> dict:
     """Blind diagnosis of twins of every effect (module docstring); the twins are made on
     ``depths_mm`` x ``speeds_mm_s``, the diagnoses predict held-out conditions from
-    ``heldout_from`` (see :func:`dem.diagnosis.diagnose.diagnose`)."""
+    ``heldout_from`` (see :func:`dem.diagnosis.diagnose.diagnose`).  ``twin_simulate`` makes the
+    twins (default: ``simulate``): a diagnosis that averages several beds
+    (:class:`~dem.diagnosis.simulators.BedAveragedSimulator`) still faces twins of one bed each,
+    as a measurement is of one tray."""
+    twin_simulate = simulate if twin_simulate is None else twin_simulate
     t0 = time.perf_counter()
     names = list(effects) if effects else [e.name for e in list_effects()]
     if "none" not in names:
@@ -94,7 +98,7 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
         if progress:
             progress(i / len(cases), f"twin {truth} strength {s:g} noise {noise:g} mm")
         try:
-            data, clean = make_twin(truth, s, noise, seed, simulate, params, return_clean=True,
+            data, clean = make_twin(truth, s, noise, seed, twin_simulate, params, return_clean=True,
                                     depths_mm=depths_mm, speeds_mm_s=speeds_mm_s)
         except RunFault as fault:
             twin_faults.append({"truth": truth, "strength": s, "noise_mm": noise, "seed": seed, "fault": str(fault)})
@@ -144,6 +148,7 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
             "cases": results, "twin_faults": twin_faults, "strengths": list(strengths), "noise_levels_mm": list(noise_levels_mm),
             "seeds": list(seeds), "depths_mm": list(depths_mm), "speeds_mm_s": list(speeds_mm_s),
             "heldout_from": heldout_from, "pooled_speed_mm_s": getattr(simulate, "pooled_speed_mm_s", None),
+            "beds": getattr(simulate, "beds", 1),
             "simulator_runs": getattr(simulate, "runs", None), "wall_time_s": time.perf_counter() - t0}
 
 
