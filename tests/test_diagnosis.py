@@ -209,10 +209,10 @@ def test_a_stored_result_of_another_model_version_is_not_reused(tmp_path):
     assert new.calls == 1 and upgraded.reused == 0
 
 
-def test_the_dem_simulator_is_versioned_by_its_bed_recipe():
+def test_the_dem_simulator_is_versioned_by_its_bed_recipe_and_measurement():
     from dem.diagnosis.simulators import DemSimulator
-    from dem.experiments.pressing import BED_VERSION
-    assert DemSimulator("quick").model_version == BED_VERSION
+    from dem.experiments.pressing import BED_VERSION, MEASUREMENT_VERSION
+    assert DemSimulator("quick").model_version == f"{BED_VERSION}/{MEASUREMENT_VERSION}"
 
 
 def test_dem_run_files_are_named_by_their_inputs(tmp_path, monkeypatch):

@@ -188,6 +188,39 @@ def test_quick_dem_press_with_soft_peat_runs_through_the_simulator(tmp_path):
     assert set(np.unique(final["material"]).tolist()) == {0, 1, 2}
 
 
+def test_a_stored_press_of_the_older_measurement_is_remeasured_not_rerun(tmp_path, capsys):
+    """One quick DEM press stored, its record set back to the bed recipe alone (the key before
+    the probed measurement), then carried over by ``dibble diagnose remeasure``."""
+    from dem.diagnosis.simulators import CachedSimulator, _digest
+    from service.cli import main
+    store = tmp_path / "results"
+    dem = CachedSimulator(DemSimulator("quick", work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache"),
+                          store=store)
+    prof = dem((2.0, 6.0), "xia2025", "none", {}, seed=0)
+    assert prof["probe_radius_mm"] > 0
+    (path,) = store.glob("*.json")
+    record = json.loads(path.read_text())
+    key = json.loads(record["key"])
+    assert key["model_version"] == f"{pressing.BED_VERSION}/{pressing.MEASUREMENT_VERSION}"
+    key["model_version"] = pressing.BED_VERSION
+    text = json.dumps(key, sort_keys=True)
+    path.unlink()
+    (store / f"{_digest(text)[:24]}.json").write_text(json.dumps({"key": text, "result": {"h5": prof["h5"]}}))
+    fresh = CachedSimulator(DemSimulator("quick", work_dir=tmp_path / "runs2", cache_dir=tmp_path / "cache"),
+                            store=store)
+    from dem.diagnosis.data import Condition
+    assert fresh._load(fresh._key(Condition(2.0, 6.0), "xia2025", "none", {}, 0)) is None   # not reused as is
+    capsys.readouterr()
+    assert main(["diagnose", "remeasure", "--store", str(store)]) == 0
+    counts = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert counts["remeasured"] == 1 and counts["missing_h5"] == 0
+    again = fresh((2.0, 6.0), "xia2025", "none", {}, seed=0)
+    assert fresh.runs == 0 and fresh.reused == 1
+    assert again["sample_depth_mm"] == pytest.approx(prof["sample_depth_mm"], abs=1e-12)
+    assert main(["diagnose", "remeasure", "--store", str(store)]) == 0       # a second pass finds it current
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["current"] == 1
+
+
 def test_dem_twin_refuses_conditions_the_preset_cannot_press(tmp_path, capsys):
     from service.cli import main
     out = tmp_path / "twin.csv"

@@ -16,6 +16,7 @@ from dem.experiments.hole_measure import (
     measured_ranges_mm,
     plot_force_displacement,
     plot_hole_profiles,
+    probe_contour,
     sampling_points_mm,
     slab_surface_height,
     slice_profile,
@@ -157,6 +158,52 @@ def test_unpressed_coarse_bed_reads_zero_depth_from_its_own_contour(monkeypatch)
         slab_surface_height(p, r, radius=hole_radius) * 1e3)
     with pytest.raises(ValueError, match="radius"):
         slab_surface_height(p, r, radius=0.0)
+
+
+def test_probe_bridges_gaps_narrower_than_it_and_keeps_the_cone():
+    dx, rho = 0.1e-3, 0.9e-3
+    x = np.arange(-150, 151) * dx
+    flat = np.full(x.size, 0.02)
+    assert np.allclose(probe_contour(x, flat, rho), flat)
+    # a 0.6 mm wide, 5 mm deep slot at the axis (the gap a coarse-grained contour falls into)
+    slot = flat.copy()
+    slot[np.abs(x) <= 0.3e-3 + 1e-12] = 0.015
+    probed = probe_contour(x, slot, rho)
+    assert probed[150] > 0.02 - 0.1e-3 and np.all(probed >= slot - 1e-15)
+    # a slot wider than the disc is kept: the disc reaches its floor
+    wide = flat.copy()
+    wide[np.abs(x) <= 2.5e-3 + 1e-12] = 0.015
+    assert probe_contour(x, wide, rho)[150] == pytest.approx(0.015)
+    # an uncovered (NaN) gap narrower than the disc is bridged, the grid's ends stay
+    gap = flat.copy()
+    gap[148:153] = np.nan
+    assert np.all(np.isfinite(probe_contour(x, gap, rho)))
+    # the 100 deg cone: unchanged on its flanks, the tip rho (1/sin 50 - 1) shallower
+    cone = 0.02 - np.maximum(0.0, 0.010 - np.abs(x) / math.tan(HALF))
+    pc = probe_contour(x, cone, rho)
+    flank = (np.abs(x) > 2e-3) & (np.abs(x) < 10e-3)
+    assert np.allclose(pc[flank], cone[flank], atol=1e-12)
+    assert pc[150] - cone[150] == pytest.approx(rho * (1 / math.sin(HALF) - 1), abs=dx)
+    with pytest.raises(ValueError, match="probe_radius"):
+        probe_contour(x, cone, 0.0)
+
+
+def test_probed_hole_keeps_the_raw_contour_and_reads_an_unpressed_bed_as_zero(monkeypatch):
+    monkeypatch.setattr(sys.modules[__name__], "R_MIN", 1.0e-3)
+    monkeypatch.setattr(sys.modules[__name__], "R_MAX", 2.0e-3)
+    probed = []
+    for seed in range(6):
+        p, r = bed(seed=seed, fill=1.5)
+        m = measure_hole(p, r, 10, positions_before=p, radii_before=r, probe_radius=float(np.median(r)))
+        probed.append(m.mean_depth_mm)
+        raw = measure_hole(p, r, 10, positions_before=p, radii_before=r)
+        assert m.probe_radius_mm == pytest.approx(np.median(r) * 1e3)
+        assert m.contour_sample_depth_mm == pytest.approx(
+            [d + (m.surface_z_mm - raw.surface_z_mm) for d in raw.sample_depth_mm])
+        assert m.surface_z_mm >= raw.surface_z_mm      # the disc bridges the dips of the surface too
+    assert abs(np.mean(probed)) < 0.25
+    with pytest.raises(ValueError, match="probe_radius"):
+        measure_hole(p, r, 10, positions_before=p, radii_before=r, probe_radius=-1e-3)
 
 
 def test_hole_off_axis_and_unmeasured_condition():

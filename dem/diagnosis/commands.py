@@ -7,6 +7,7 @@
                     --out measured.csv
     dibble diagnose validate [--effects ...] [--strengths 0.5,1] [--noise-mm 0.1,0.3] [--seeds 1,2]
                     [--simulator surrogate] --out validation.json
+    dibble diagnose remeasure --store DIR
 
 The DEM simulator is the default; ``--simulator surrogate`` uses the reduced-order model of
 :mod:`dem.diagnosis.surrogate` (results labelled as such).
@@ -57,7 +58,7 @@ def register(subparsers) -> None:
     _add_beds(p)
     _add_common(p, "diagnosis HDF5 file (PNGs and a .json are written beside it)", required=False)
     p.set_defaults(func=cmd_diagnose)
-    sp = p.add_subparsers(dest="diagnose_command", metavar="{twin,validate,list-effects}")
+    sp = p.add_subparsers(dest="diagnose_command", metavar="{twin,validate,remeasure,list-effects}")
     t = sp.add_parser("twin", help="make a synthetic measured data set with a withheld effect")
     t.add_argument("--effect", required=True)
     t.add_argument("--strength", type=float, default=None, help="in [0, 1] along the effect's prior")
@@ -84,6 +85,10 @@ def register(subparsers) -> None:
     _add_beds(v, " (the twins stay one bed each)")
     _add_common(v, "validation JSON file")
     v.set_defaults(func=cmd_validate)
+    rm = sp.add_parser("remeasure", help="carry stored DEM presses over to the current hole measurement "
+                                         "(measured again from their HDF5 files, no simulation)")
+    rm.add_argument("--store", required=True, help="folder of stored runs (<out stem>_runs/results)")
+    rm.set_defaults(func=cmd_remeasure)
     ls = sp.add_parser("list-effects", help="the candidate effects with their parameters and priors")
     ls.set_defaults(func=cmd_list)
 
@@ -248,6 +253,13 @@ def cmd_validate(args) -> int:
             print(f"noise {n} mm: accuracy {b['accuracy']:.0%}, false attributions for none "
                   f"{b['false_attributions_for_none']}/{b['none_cases']}, median held-out gap closed "
                   f"{b['median_gap_closed_fraction']}, systematic {b['median_systematic_gap_closed_fraction']}")
+    return 0
+
+
+def cmd_remeasure(args) -> int:
+    from .simulators import remeasure_store
+    counts = remeasure_store(args.store, progress=_progress)
+    print(json.dumps(counts))
     return 0
 
 

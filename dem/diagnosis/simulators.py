@@ -53,7 +53,7 @@ from .effects import get_effect
 from .options import unsupported_by_engine
 
 __all__ = ["SimulatorUnavailable", "RunFault", "SurrogateSimulator", "DemSimulator", "CachedSimulator",
-           "SpeedPooledSimulator", "BedAveragedSimulator", "make_simulator", "SIMULATORS", "MAX_BEDS"]
+           "SpeedPooledSimulator", "BedAveragedSimulator", "make_simulator", "remeasure_store", "dem_profile", "SIMULATORS", "MAX_BEDS"]
 
 SIMULATORS = ("dem", "surrogate")
 
@@ -112,8 +112,10 @@ class DemSimulator:
 
     @property
     def model_version(self) -> str:
-        """The pressing bed's recipe version: stored results of another recipe are not reused."""
-        return self._pressing().BED_VERSION
+        """The pressing bed's recipe and the hole measurement's version: stored results of another
+        recipe or measurement are not reused (:func:`remeasure_store` carries them over)."""
+        pressing = self._pressing()
+        return f"{pressing.BED_VERSION}/{pressing.MEASUREMENT_VERSION}"
 
     @staticmethod
     def _pressing():
@@ -179,12 +181,77 @@ class DemSimulator:
         except SimulationError as exc:
             raise RunFault(f"DEM press {effect} {sorted((effect_params or {}).items())} at "
                            f"{c.depth_mm:g} mm, {c.speed_mm_s:g} mm/s, seed {int(seed)}: {exc}") from None
-        z = [float(v) for v in r["sample_depth_mm"]]
-        return {"simulator": "dem", "fidelity": self.fidelity, "depth_mm": c.depth_mm,
-                "speed_mm_s": c.speed_mm_s, "sample_x_mm": [float(v) for v in r["sample_x_mm"]],
-                "sample_depth_mm": z, "mean_depth_mm": float(r["mean_depth_mm"]),
-                "centre_depth_mm": float(r.get("centre_depth_mm", z[len(z) // 2])),
-                "end_depth_mm": 0.5 * (z[0] + z[-1]), "h5": str(out), "seed": int(seed)}
+        return dem_profile(r, self.fidelity, c, out, seed)
+
+
+def dem_profile(r: dict, fidelity, condition, h5, seed) -> dict:
+    """The profile dict of a DEM press from its summary (``run_press`` or ``measure_press_file``)."""
+    c = _cond(condition)
+    z = [float(v) for v in r["sample_depth_mm"]]
+    prof = {"simulator": "dem", "fidelity": fidelity, "depth_mm": c.depth_mm,
+            "speed_mm_s": c.speed_mm_s, "sample_x_mm": [float(v) for v in r["sample_x_mm"]],
+            "sample_depth_mm": z, "mean_depth_mm": float(r["mean_depth_mm"]),
+            "centre_depth_mm": float(r.get("centre_depth_mm", z[len(z) // 2])),
+            "end_depth_mm": 0.5 * (z[0] + z[-1]), "h5": str(h5), "seed": int(seed)}
+    if r.get("probe_radius_mm") is not None:
+        prof["probe_radius_mm"] = float(r["probe_radius_mm"])
+    return prof
+
+
+def remeasure_store(store, progress=None) -> dict:
+    """Carry the stored DEM presses of ``store`` over to the current hole measurement.
+
+    A record of the current bed recipe but another measurement is measured again from its HDF5
+    file (:func:`dem.experiments.pressing.measure_press_file`, no simulation) and stored under the
+    current key beside the old record; a stored fault is carried over as it is (it happened
+    before any measurement).  Records of another bed recipe, and those whose HDF5 file is gone,
+    are left alone and counted.  Returns the counts."""
+    from ..experiments import pressing
+    store = Path(store)
+    if not store.is_dir():
+        raise ValueError(f"store = {str(store)!r} is not a folder of stored runs")
+    current = f"{pressing.BED_VERSION}/{pressing.MEASUREMENT_VERSION}"
+    counts = {"remeasured": 0, "faults_carried": 0, "current": 0, "other_recipe": 0, "missing_h5": 0}
+    files = sorted(store.glob("*.json"))
+    for i, path in enumerate(files):
+        try:
+            record = json.loads(path.read_text())
+            key = json.loads(record["key"])
+        except (OSError, ValueError, KeyError):
+            continue
+        version = str(key.get("model_version", ""))
+        if key.get("simulator") != "dem":
+            continue
+        if version == current:
+            counts["current"] += 1
+            continue
+        if version.split("/")[0] != pressing.BED_VERSION:
+            counts["other_recipe"] += 1
+            continue
+        key["model_version"] = current
+        text = json.dumps(key, sort_keys=True)
+        target = store / f"{_digest(text)[:24]}.json"
+        if target.exists():
+            continue
+        if "fault" in record:
+            new = {"key": text, "fault": record["fault"]}
+            counts["faults_carried"] += 1
+        else:
+            h5 = record["result"].get("h5")
+            if not h5 or not Path(h5).exists():
+                counts["missing_h5"] += 1
+                continue
+            r = pressing.measure_press_file(h5, png=Path(h5).with_suffix(".remeasured.png"))
+            c = Condition(float(key["depth_mm"]), float(key["speed_mm_s"]))
+            new = {"key": text, "result": dem_profile(r, key.get("fidelity"), c, h5, key["seed"])}
+            counts["remeasured"] += 1
+        fd, tmp = tempfile.mkstemp(dir=store, prefix=".", suffix=".partial")
+        with os.fdopen(fd, "w") as f:
+            json.dump(new, f)
+        os.replace(tmp, target)
+        if progress:
+            progress((i + 1) / len(files), f"remeasured {counts['remeasured']}")
+    return counts
 
 
 def _digest(obj) -> str:

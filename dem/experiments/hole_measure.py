@@ -28,6 +28,17 @@ ideal conical hole reads shallower than its axis-plane profile: depth(x) = D - s
 tan(theta/2) (``ideal_cone_slab_depth_mm``), i.e. w / tan(theta/2) = 0.84 mm shallower at the
 centre for w = 1 mm and theta = 100 deg, and nearly unchanged far from the axis.
 
+Probe (``probe_contour``): the measured hole is a 3D scan with a fitted edge (REFERENCE.md), which
+cannot enter gaps between grains.  The slab contour of a coarse-grained bed can: at ``standard``
+(grains 2.5x) a 0.6 mm wide gap between two grains at the axis read 15.3 mm at x = 0 after a
+10 mm press, 7 mm below its neighbours at +-2 mm.  With ``probe_radius`` the contour is the one a
+disc of that radius traces rolled over it (a morphological closing of the material): gaps
+narrower than the disc are bridged, any surface whose curvature radius exceeds it is unchanged,
+and the tip of an ideal 100 deg cone reads rho (1/sin 50 deg - 1) = 0.305 rho shallower.  The
+undisturbed surface (``slab_surface_height``) is probed the same way, so an unpressed bed still
+reads zero.  The pressing experiment probes with the median grain radius of its bed, so the
+probe scales with the coarse-graining (``dem.experiments.pressing``).
+
 Sampling rule (``sampling_points_mm``): x_i = i s, i = -k..k, s = 2 mm, m = 2k + 1 with
 k = floor(D tan(theta/2) / s), D the pressing depth and theta the head's included angle (100 deg):
 the points that lie inside the nominal hole radius D tan(theta/2). For D = 5, 10, 15 mm this gives
@@ -51,6 +62,7 @@ __all__ = [
     "surface_height",
     "slab_surface_height",
     "slice_profile",
+    "probe_contour",
     "measure_hole",
     "measured_mean_depth_mm",
     "measured_ranges_mm",
@@ -126,13 +138,15 @@ def surface_height(positions, radii, axis_xy=(0.0, 0.0), r_min: float = 0.0,
 
 
 def slab_surface_height(positions, radii, axis_xy=(0.0, 0.0), radius: float = 10e-3,
-                        slice_half_width: float = 1e-3, n_views: int = 8, dx: float = 0.1e-3) -> float:
+                        slice_half_width: float = 1e-3, n_views: int = 8, dx: float = 0.1e-3,
+                        probe_radius: float | None = None) -> float:
     """Undisturbed surface height [m] seen the way the hole is read: the mean height of the slab
     contour (:func:`slice_profile`) within ``radius`` of the axis, over ``n_views`` orientations of
     the slab about the axis (0 to 180 deg).  The hole measurement reads its sampling points from
     the same contour, so an unpressed bed reads a mean depth of zero in expectation, whatever the
     roughness of the surface and the size of its particles (a column statistic such as
-    :func:`surface_height` reads coarse beds up to ~1 mm high or low)."""
+    :func:`surface_height` reads coarse beds up to ~1 mm high or low).  With ``probe_radius``
+    the contour is probed first (:func:`probe_contour`), as the hole's is."""
     pos, rad = _check(positions, radii)
     if not (radius > 0 and n_views >= 1):
         raise ValueError(f"radius = {radius!r} must be > 0 and n_views = {n_views!r} >= 1")
@@ -143,7 +157,12 @@ def slab_surface_height(positions, radii, axis_xy=(0.0, 0.0), radius: float = 10
         q = pos.copy()
         q[:, 0] = x0 + c * (pos[:, 0] - x0) + s * (pos[:, 1] - y0)
         q[:, 1] = y0 - s * (pos[:, 0] - x0) + c * (pos[:, 1] - y0)
-        x, z = slice_profile(q, rad, axis_xy, slice_half_width, dx, x_range=(-radius, radius))
+        if probe_radius:
+            pr = float(probe_radius)
+            x, z = slice_profile(q, rad, axis_xy, slice_half_width, dx, x_range=(-radius - pr, radius + pr))
+            z = probe_contour(x, z, pr)
+        else:
+            x, z = slice_profile(q, rad, axis_xy, slice_half_width, dx, x_range=(-radius, radius))
         heights.append(z[np.isfinite(z) & (np.abs(x) <= radius + 1e-12)])
     h = np.concatenate(heights)
     if h.size < 2:
@@ -186,6 +205,43 @@ def slice_profile(positions, radii, axis_xy=(0.0, 0.0), slice_half_width: float 
                               zck[inside] + np.sqrt(rek[inside] ** 2 - dxj[inside] ** 2))
     z[~np.isfinite(z)] = np.nan
     return x, z
+
+
+def probe_contour(x, z, probe_radius: float):
+    """The contour a disc of ``probe_radius`` [m] rolled over (x, z) traces (module docstring).
+
+    ``x`` is a uniform grid [m], ``z`` the contour [m] (NaN where no disc covers x).  Dilation
+    h(c) = max_x' z(x') + sqrt(rho^2 - (x' - c)^2) gives the lowest centre height of a disc at c;
+    the traced surface is s(x) = min_c h(c) - sqrt(rho^2 - (x - c)^2) over |x - c| <= rho, with
+    s >= z everywhere and s = z where the disc touches.  NaN where the disc cannot rest.
+    """
+    x = np.asarray(x, float)
+    z = np.asarray(z, float)
+    if not probe_radius > 0:
+        raise ValueError(f"probe_radius = {probe_radius!r} must be > 0")
+    if x.size < 2:
+        return z.copy()
+    dx = float(x[1] - x[0])
+    k = int(math.floor(probe_radius / dx + 1e-9))
+    if k == 0:
+        return z.copy()
+    offs = np.arange(-k, k + 1)
+    cap = np.sqrt(np.maximum(probe_radius ** 2 - (offs * dx) ** 2, 0.0))
+    n = z.size
+    zz = np.where(np.isfinite(z), z, -np.inf)
+    pad = np.full(n + 2 * k, -np.inf)
+    pad[k:k + n] = zz
+    h = np.full(n, -np.inf)
+    for o, c in zip(offs, cap):
+        np.maximum(h, pad[k + o:k + o + n] + c, out=h)
+    pad = np.full(n + 2 * k, np.inf)
+    pad[k:k + n] = h
+    s = np.full(n, np.inf)
+    for o, c in zip(offs, cap):
+        np.minimum(s, pad[k + o:k + o + n] - c, out=s)
+    s = np.maximum(s, zz)            # rounding: never below the material
+    s[~np.isfinite(s)] = np.nan
+    return s
 
 
 def _measured_table():
@@ -242,11 +298,14 @@ class HoleResult:
     head_angle_deg: float
     profile_x_mm: list = field(repr=False, default_factory=list)
     profile_depth_mm: list = field(repr=False, default_factory=list)
+    probe_radius_mm: float | None = None
+    contour_sample_depth_mm: list = field(repr=False, default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["profile_depth_mm"] = [_none_if_nan(v) for v in d["profile_depth_mm"]]
         d["sample_depth_mm"] = [_none_if_nan(v) for v in d["sample_depth_mm"]]
+        d["contour_sample_depth_mm"] = [_none_if_nan(v) for v in d["contour_sample_depth_mm"]]
         return d
 
 
@@ -256,15 +315,20 @@ def measure_hole(positions, radii, pressing_depth_mm: float, axis_xy=(0.0, 0.0),
                  surface_r_max: float = math.inf, slice_half_width: float = 1e-3,
                  spacing_mm: float = DEFAULT_SPACING_MM,
                  head_angle_deg: float = DEFAULT_HEAD_ANGLE_DEG, dx: float = 0.1e-3,
-                 label: str | None = None) -> HoleResult:
+                 label: str | None = None, probe_radius: float | None = None) -> HoleResult:
     """Measure the pressed hole (module docstring) and compare with the measured Z_E.
 
     Undisturbed surface, first that applies: ``surface_z`` [m] as given; the bed before pressing
     (``positions_before``, ``radii_before``, whole bed); the pressed bed itself in the annulus
     ``surface_r_min <= rho < surface_r_max`` (default r_min: nominal hole radius + 4 mm, clear of
     the rim). A sampling point not covered by any disc takes the linearly interpolated contour.
-    ``deviation_mm`` = Z_S - Z_E, None where the condition was not measured.
+    ``deviation_mm`` = Z_S - Z_E, None where the condition was not measured.  ``probe_radius``
+    [m]: read the contour a rolling disc of that radius traces (:func:`probe_contour`; the
+    undisturbed surface from the bed before pressing is probed alike); the raw contour's samples
+    are kept in ``contour_sample_depth_mm``.
     """
+    if probe_radius is not None and not probe_radius > 0:
+        raise ValueError(f"probe_radius = {probe_radius!r} must be > 0 (or None for the raw contour)")
     pos, rad = _check(positions, radii)
     xs_mm = sampling_points_mm(pressing_depth_mm, spacing_mm, head_angle_deg)
     hole_r = pressing_depth_mm * 1e-3 * math.tan(math.radians(head_angle_deg) / 2)
@@ -273,26 +337,34 @@ def measure_hole(positions, radii, pressing_depth_mm: float, axis_xy=(0.0, 0.0),
     elif positions_before is not None:
         if radii_before is None:
             raise ValueError("positions_before needs radii_before")
-        surf = slab_surface_height(positions_before, radii_before, axis_xy, hole_r, slice_half_width)
+        surf = slab_surface_height(positions_before, radii_before, axis_xy, hole_r, slice_half_width,
+                                   probe_radius=probe_radius)
         source = "bed before pressing: mean slice-contour height within the hole radius, 8 views"
     else:
         rmin = hole_r + 4e-3 if surface_r_min is None else surface_r_min
         surf = surface_height(pos, rad, axis_xy, r_min=rmin, r_max=surface_r_max)
         source = f"pressed bed, {rmin * 1e3:.1f}–{surface_r_max * 1e3:g} mm from the axis"
-    x, z = slice_profile(pos, rad, axis_xy, slice_half_width, dx)
-    depth = surf - z
-    good = np.isfinite(depth)
-    if good.sum() < 2:
-        raise ValueError("measuring slice holds too few particles for a contour")
+    x, z_raw = slice_profile(pos, rad, axis_xy, slice_half_width, dx)
+    z = probe_contour(x, z_raw, probe_radius) if probe_radius else z_raw
     xs = xs_mm * 1e-3
-    if xs.min() < x[good].min() or xs.max() > x[good].max():
-        raise ValueError(f"sampling points +-{xs_mm.max():g} mm reach beyond the bed in the slice")
-    samples = np.interp(xs, x[good], depth[good])
-    # exact grid values where covered (the grid contains the sampling points when s/dx is whole)
-    idx = np.round(xs / dx).astype(np.int64) - int(round(x[0] / dx))
-    on_grid = (idx >= 0) & (idx < x.size) & np.isclose(x[np.clip(idx, 0, x.size - 1)], xs)
-    cover = on_grid & good[np.clip(idx, 0, x.size - 1)]
-    samples[cover] = depth[idx[cover]]
+
+    def sample(depth):
+        good = np.isfinite(depth)
+        if good.sum() < 2:
+            raise ValueError("measuring slice holds too few particles for a contour")
+        if xs.min() < x[good].min() or xs.max() > x[good].max():
+            raise ValueError(f"sampling points +-{xs_mm.max():g} mm reach beyond the bed in the slice")
+        out = np.interp(xs, x[good], depth[good])
+        # exact grid values where covered (the grid contains the sampling points when s/dx is whole)
+        idx = np.round(xs / dx).astype(np.int64) - int(round(x[0] / dx))
+        on_grid = (idx >= 0) & (idx < x.size) & np.isclose(x[np.clip(idx, 0, x.size - 1)], xs)
+        cover = on_grid & good[np.clip(idx, 0, x.size - 1)]
+        out[cover] = depth[idx[cover]]
+        return out
+
+    depth = surf - z
+    samples = sample(depth)
+    raw_samples = sample(surf - z_raw) if probe_radius else samples
     mean_depth = float(samples.mean())
     ze = measured_mean_depth_mm(pressing_depth_mm, speed_mm_s)
     ranges = measured_ranges_mm(pressing_depth_mm) or {}
@@ -311,7 +383,9 @@ def measure_hole(positions, radii, pressing_depth_mm: float, axis_xy=(0.0, 0.0),
         measured_centre_range_mm=ranges.get("centre"), measured_end_range_mm=ranges.get("end"),
         slice_half_width_mm=slice_half_width * 1e3, spacing_mm=float(spacing_mm),
         head_angle_deg=float(head_angle_deg),
-        profile_x_mm=[float(v) * 1e3 for v in x], profile_depth_mm=[float(v) * 1e3 for v in depth])
+        profile_x_mm=[float(v) * 1e3 for v in x], profile_depth_mm=[float(v) * 1e3 for v in depth],
+        probe_radius_mm=None if not probe_radius else float(probe_radius) * 1e3,
+        contour_sample_depth_mm=[float(v) * 1e3 for v in raw_samples])
 
 
 def _as_dict(r) -> Mapping[str, Any]:

@@ -33,7 +33,14 @@ Measurement: :func:`dem.experiments.hole_measure.measure_hole` on the final bed,
 surface taken from the bed before pressing (its own slice contour within the hole radius,
 :func:`dem.experiments.hole_measure.slab_surface_height`; the head's depth counts from the same
 level): 2 mm slice on the XOZ plane, sampling points every 2 mm, Z_S, and Z_E / dZ from the
-paper's Table 2 where measured.
+paper's Table 2 where measured.  The contour is probed with a rolling disc of the bed's median
+grain radius (``MEASUREMENT_VERSION``; :func:`dem.experiments.hole_measure.probe_contour`): the
+measured holes are 3D scans with a fitted edge, which cannot enter the gaps between grains, and
+the coarse-grained bed's gaps are as coarse as its grains (at ``standard`` the raw contour read a
+0.6 mm wide gap at the axis 7 mm below its neighbours).  The raw contour's samples are kept
+(``contour_sample_depth_mm``).  The head's start and depth still count from the raw contour's
+level; the probed level is higher by the few tenths of a millimetre the disc bridges on the
+flat surface, and both hole and surface are read with the same probe.
 
 Simulation options (``simulation_options=``, a :class:`dem.diagnosis.effects.SimulationOptions`
 or a dict of its fields, e.g. from a candidate effect of the gap diagnosis): the run is built
@@ -76,7 +83,8 @@ __all__ = ["PyramidRegion", "cell_walls", "settled_bed", "run_press", "run_press
            "run_press_grid_job", "measure_press_file", "PRESS_FIELDS", "validate_press_input"]
 
 PRESS_FIELDS = ("sample_x_mm", "sample_depth_mm", "mean_depth_mm", "centre_depth_mm",
-                "measured_mean_depth_mm", "deviation_mm", "max_force_N", "particles", "wall_time_s", "png")
+                "measured_mean_depth_mm", "deviation_mm", "probe_radius_mm", "contour_sample_depth_mm",
+                "measurement_version", "max_force_N", "particles", "wall_time_s", "png")
 GRID_DEPTHS_MM = (5.0, 10.0, 15.0)
 GRID_SPEEDS_MM_S = (4.0, 6.0, 8.0)
 SOLID_FRACTION_GUESS = 0.45     # bulk solid fraction assumed to size the fill (result measured)
@@ -181,6 +189,14 @@ def validate_press_input(depth_mm, speed_mm_s, fid):
                          f"{fid.name} (its cell is {p.cell_top_m * 1e3:g} mm wide, {cell_mm:g} mm deep)")
     if not (isinstance(speed_mm_s, (int, float)) and math.isfinite(speed_mm_s) and 0 < speed_mm_s <= 100):
         raise ValueError(f"speed_mm_s = {speed_mm_s!r} is outside the allowed range (0, 100] mm/s")
+
+
+MEASUREMENT_VERSION = "probe-median-grain"   # the hole contour probed with the bed's median grain radius
+
+
+def probe_radius_m(bed_radii) -> float:
+    """The measuring probe's radius [m]: the median grain radius of the bed before pressing."""
+    return float(np.median(np.asarray(bed_radii, float)))
 
 
 BED_VERSION = "bed-v4"   # v2: rained from a prism, struck off level; v3: dt from the critical material;
@@ -428,6 +444,7 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
         progress(0.97, "measure")
     hole = measure_hole(sim.a["pos"], sim.a["radius"], depth_mm, (0.0, 0.0), speed_mm_s=speed_mm_s,
                         positions_before=bed_pos, radii_before=bed_rad, head_angle_deg=head_angle_deg,
+                        probe_radius=probe_radius_m(bed_rad),
                         label=f"{speed_mm_s:g} mm/s (simulated {speed_mm_s * p.press_speedup:g} mm/s)")
     fz = col.column("head", "force_N")[:, 2]
     tipd = col.column("head", "tip_depth_mm")
@@ -440,6 +457,8 @@ def run_press(depth_mm: float, speed_mm_s: float, params="xia2025", fidelity="st
     summary = {"sample_x_mm": hole.sample_x_mm, "sample_depth_mm": hole.sample_depth_mm,
                "mean_depth_mm": hole.mean_depth_mm, "centre_depth_mm": hole.centre_depth_mm,
                "measured_mean_depth_mm": hole.measured_mean_depth_mm, "deviation_mm": hole.deviation_mm,
+               "probe_radius_mm": hole.probe_radius_mm, "contour_sample_depth_mm": hole.contour_sample_depth_mm,
+               "measurement_version": MEASUREMENT_VERSION,
                "max_force_N": float(np.max(fz)) if fz.size else None, "particles": particle_count(sim),
                "wall_time_s": time.perf_counter() - t_wall, "png": str(png)}
     details = {"at_rest": bool(rest["at_rest"]), "rms_speed_m_s": rest["rms_speed_m_s"], "bed": bed,
@@ -488,14 +507,16 @@ def measure_press_file(path, png=None) -> dict:
     final = _labelled(path, "final")
     hole = measure_hole(final["position"], final["radius"], spec["depth_mm"], (0.0, 0.0),
                         speed_mm_s=spec["speed_mm_s"], positions_before=before["position"],
-                        radii_before=before["radius"], head_angle_deg=details["head"]["angle_deg"])
+                        radii_before=before["radius"], head_angle_deg=details["head"]["angle_deg"],
+                        probe_radius=probe_radius_m(before["radius"]))
     png = Path(png) if png else Path(path).with_suffix(".remeasured.png")
     plot_hole_profiles([hole], png, title="re-measured from " + Path(path).name)
     out = json.loads(read_group(path, "summary")["json"])
     out.update(sample_x_mm=hole.sample_x_mm, sample_depth_mm=hole.sample_depth_mm,
                mean_depth_mm=hole.mean_depth_mm, centre_depth_mm=hole.centre_depth_mm,
                measured_mean_depth_mm=hole.measured_mean_depth_mm, deviation_mm=hole.deviation_mm,
-               png=str(png))
+               probe_radius_mm=hole.probe_radius_mm, contour_sample_depth_mm=hole.contour_sample_depth_mm,
+               measurement_version=MEASUREMENT_VERSION, png=str(png))
     return to_jsonable(out)
 
 
