@@ -4,6 +4,7 @@
 #     scripts/diagnosis_standard.sh [WORK_DIR] [FIDELITY]   (defaults: runs/diag_real_std standard;
 #                                                            dibble on the PATH, e.g. .venv/bin)
 #
+# FIDELITY: standard or paper (the real data press 5-15 mm; quick presses at most 5 mm).
 # Every press is kept in WORK_DIR/real_runs/results (one JSON per press, written atomically);
 # start it again after a stop and it simulates only what is missing.  Stored presses of an
 # earlier hole measurement are carried over first (dibble diagnose remeasure).  Steps:
