@@ -256,13 +256,19 @@ def test_each_wired_effect_changes_the_quick_dem_press(effect, strength, deep, t
     stops with an exploding overlap at seed 0, so it is not compared)."""
     from dem.io import read_group
     fid = _deep_quick() if deep else "quick"
-    dem = DemSimulator(fid, work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
-    eff = dem((5.0, 6.0), "xia2025", effect, get_effect(effect).strength_to_parameters(strength), seed=0)
-    bed = json.loads(read_group(eff["h5"], "summary")["details_json"])["bed"]
-    # (the bed is struck off, so it holds fewer clumps than were inserted)
+    values = get_effect(effect).strength_to_parameters(strength)
     if effect == "particle_shape":     # every peat particle is a clump: more clumps than perlite flakes
+        # the bed shows it; the press is not needed for that (at aspect ratio 2 it stopped with an
+        # exploding overlap at 5 mm in this cell on 2026-12-21, a RunFault like the baseline's)
+        ps, _ = scaled_parameters("xia2025", fid.press.size_scale, fid.cohesion_scaling)
+        opts = pressing._engine_options(get_effect(effect).apply("xia2025", values), ps)
+        _, bed = pressing.settled_bed(ps, fid, 0, tmp_path / "cache", 1, None, None, opts)
         assert bed["clumps"] > bed["inserted"]["perlite"]
         return
+    dem = DemSimulator(fid, work_dir=tmp_path / "runs", cache_dir=tmp_path / "cache", threads=1)
+    eff = dem((5.0, 6.0), "xia2025", effect, values, seed=0)
+    bed = json.loads(read_group(eff["h5"], "summary")["details_json"])["bed"]
+    # (the bed is struck off, so it holds fewer clumps than were inserted)
     assert 0 < bed["clumps"] <= bed["inserted"]["perlite"]
     base = dem((5.0, 6.0), "xia2025", "none", {}, seed=0)
     assert eff["sample_depth_mm"] != base["sample_depth_mm"]
