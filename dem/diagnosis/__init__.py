@@ -54,8 +54,7 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
     from .diagnose import diagnose as _diagnose
     from .job import Stopped
     from .report import write_outputs
-    from .simulators import (BedAveragedSimulator, CachedSimulator, SimulatorUnavailable, SpeedPooledSimulator,
-                             make_simulator)
+    from .simulators import CachedSimulator, SimulatorUnavailable, make_simulator, wrap_simulator
     job_dir = Path(job_dir)
     measured = spec.get("measured", "reference")
     data = reference_measured() if measured in (None, "reference") else from_rows(measured)
@@ -63,11 +62,9 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
     kw = {} if name == "surrogate" else {"work_dir": job_dir / "runs", "threads": int(spec.get("threads", 1)),
                                         "should_stop": should_stop}
     store = Path(checkpoint_dir) / "results" if (checkpoint_dir and name != "surrogate") else None
-    sim = CachedSimulator(make_simulator(name, spec.get("fidelity", "standard"), **kw), store=store)
-    if spec.get("pool_speeds_mm_s") is not None:
-        sim = SpeedPooledSimulator(sim, float(spec["pool_speeds_mm_s"]))
-    if int(spec.get("beds", 1)) != 1:
-        sim = BedAveragedSimulator(sim, int(spec["beds"]))
+    pool = spec.get("pool_speeds_mm_s")
+    sim = wrap_simulator(CachedSimulator(make_simulator(name, spec.get("fidelity", "standard"), **kw), store=store),
+                         None if pool is None else float(pool), int(spec.get("beds", 1)))
     hd = spec.get("holdout_depth_mm")
     holdout = None if hd is None else [("depth", float(hd))]
     try:

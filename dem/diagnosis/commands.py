@@ -101,21 +101,19 @@ def _floats(text, what):
 
 
 def _simulator(args, work):
-    from .simulators import CachedSimulator, make_simulator
-    from .simulators import SpeedPooledSimulator
+    from .simulators import CachedSimulator, make_simulator, wrap_simulator
     if args.simulator == "surrogate":
         sim = CachedSimulator(make_simulator(args.simulator, args.fidelity))
     else:    # DEM runs are kept in <out stem>_runs/results: the same command started again resumes
         sim = CachedSimulator(make_simulator(args.simulator, args.fidelity, work_dir=work, threads=args.threads),
                               store=Path(work) / "results")
-    return sim if args.pool_speeds is None else SpeedPooledSimulator(sim, args.pool_speeds)
+    return wrap_simulator(sim, args.pool_speeds)
 
 
 def _bed_averaged(sim, args):
     """``sim`` averaged over ``--beds`` beds (itself for 1)."""
-    from .simulators import BedAveragedSimulator
-    beds = getattr(args, "beds", 1)
-    return sim if beds == 1 else BedAveragedSimulator(sim, beds)
+    from .simulators import wrap_simulator
+    return wrap_simulator(sim, beds=getattr(args, "beds", 1))
 
 
 def _effects(text):

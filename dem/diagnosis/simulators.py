@@ -53,7 +53,7 @@ from .effects import get_effect
 from .options import unsupported_by_engine
 
 __all__ = ["SimulatorUnavailable", "RunFault", "SurrogateSimulator", "DemSimulator", "CachedSimulator",
-           "SpeedPooledSimulator", "BedAveragedSimulator", "make_simulator", "remeasure_store", "dem_profile", "SIMULATORS", "MAX_BEDS"]
+           "SpeedPooledSimulator", "BedAveragedSimulator", "wrap_simulator", "make_simulator", "remeasure_store", "dem_profile", "SIMULATORS", "MAX_BEDS"]
 
 SIMULATORS = ("dem", "surrogate")
 
@@ -114,8 +114,7 @@ class DemSimulator:
     def model_version(self) -> str:
         """The pressing bed's recipe and the hole measurement's version: stored results of another
         recipe or measurement are not reused (:func:`remeasure_store` carries them over)."""
-        pressing = self._pressing()
-        return f"{pressing.BED_VERSION}/{pressing.MEASUREMENT_VERSION}"
+        return self._pressing().RESULT_VERSION
 
     @staticmethod
     def _pressing():
@@ -210,7 +209,7 @@ def remeasure_store(store, progress=None) -> dict:
     store = Path(store)
     if not store.is_dir():
         raise ValueError(f"store = {str(store)!r} is not a folder of stored runs")
-    current = f"{pressing.BED_VERSION}/{pressing.MEASUREMENT_VERSION}"
+    current = pressing.RESULT_VERSION
     counts = {"remeasured": 0, "faults_carried": 0, "current": 0, "other_recipe": 0, "missing_h5": 0}
     files = sorted(store.glob("*.json"))
     for i, path in enumerate(files):
@@ -245,13 +244,18 @@ def remeasure_store(store, progress=None) -> dict:
             c = Condition(float(key["depth_mm"]), float(key["speed_mm_s"]))
             new = {"key": text, "result": dem_profile(r, key.get("fidelity"), c, h5, key["seed"])}
             counts["remeasured"] += 1
-        fd, tmp = tempfile.mkstemp(dir=store, prefix=".", suffix=".partial")
-        with os.fdopen(fd, "w") as f:
-            json.dump(new, f)
-        os.replace(tmp, target)
+        _write_record(target, new)
         if progress:
             progress((i + 1) / len(files), f"remeasured {counts['remeasured']}")
     return counts
+
+
+def _write_record(path: Path, record: dict) -> None:
+    """Write a stored run's JSON atomically: a killed run never leaves a half-written record."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".", suffix=".partial")
+    with os.fdopen(fd, "w") as f:
+        json.dump(record, f)
+    os.replace(tmp, path)
 
 
 def _digest(obj) -> str:
@@ -310,11 +314,8 @@ class CachedSimulator:
         self.store.mkdir(parents=True, exist_ok=True)
         text = self._stored_key(key)
         path = self.store / f"{_digest(text)[:24]}.json"
-        fd, tmp = tempfile.mkstemp(dir=self.store, prefix=".", suffix=".partial")
         record = {"key": text, "fault": str(result)} if isinstance(result, RunFault) else {"key": text, "result": result}
-        with os.fdopen(fd, "w") as f:
-            json.dump(record, f)
-        os.replace(tmp, path)       # a killed run never leaves a half-written result behind
+        _write_record(path, record)
 
     def __call__(self, condition, params, effect="none", effect_params=None, seed=0) -> dict:
         c = _cond(condition)
@@ -421,6 +422,14 @@ class BedAveragedSimulator:
         if item in ("repose_angle_deg", "check", "runs", "reused", "store", "pooled_speed_mm_s", "model_version"):
             return getattr(self.inner, item)
         raise AttributeError(item)
+
+
+def wrap_simulator(sim, pool_speeds_mm_s=None, beds: int = 1):
+    """``sim`` (a :class:`CachedSimulator`) pooled over speeds and averaged over beds as asked:
+    the one composition the command line and the service job both use."""
+    if pool_speeds_mm_s is not None:
+        sim = SpeedPooledSimulator(sim, pool_speeds_mm_s)
+    return sim if beds == 1 else BedAveragedSimulator(sim, beds)
 
 
 def make_simulator(name: str, fidelity: str = "standard", **kw):

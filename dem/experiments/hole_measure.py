@@ -157,12 +157,10 @@ def slab_surface_height(positions, radii, axis_xy=(0.0, 0.0), radius: float = 10
         q = pos.copy()
         q[:, 0] = x0 + c * (pos[:, 0] - x0) + s * (pos[:, 1] - y0)
         q[:, 1] = y0 - s * (pos[:, 0] - x0) + c * (pos[:, 1] - y0)
-        if probe_radius:
-            pr = float(probe_radius)
-            x, z = slice_profile(q, rad, axis_xy, slice_half_width, dx, x_range=(-radius - pr, radius + pr))
+        pr = float(probe_radius or 0.0)       # the probe reaches pr beyond the window's edge
+        x, z = slice_profile(q, rad, axis_xy, slice_half_width, dx, x_range=(-radius - pr, radius + pr))
+        if pr:
             z = probe_contour(x, z, pr)
-        else:
-            x, z = slice_profile(q, rad, axis_xy, slice_half_width, dx, x_range=(-radius, radius))
         heights.append(z[np.isfinite(z) & (np.abs(x) <= radius + 1e-12)])
     h = np.concatenate(heights)
     if h.size < 2:

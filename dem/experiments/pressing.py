@@ -201,6 +201,7 @@ def probe_radius_m(bed_radii) -> float:
 
 BED_VERSION = "bed-v4"   # v2: rained from a prism, struck off level; v3: dt from the critical material;
 #                          v4: templates paced by the largest, clumps struck by their centre
+RESULT_VERSION = f"{BED_VERSION}/{MEASUREMENT_VERSION}"   # what a stored press result depends on
 BED_FIELDS = ("size_scale", "cell_top_m", "cell_bottom_m", "cell_depth_m", "fill_fraction", "rest_speed_m_s",
               "settle_max_s")
 
