@@ -55,6 +55,7 @@ ALLOWED: dict[str, str] = {
     "holdout_depth_mm": "null or a number in (0, 40] mm",
     "simulator": "dem or surrogate",
     "beds": "an integer 1 to 16",
+    "null_beds": "an integer 0 to 32",
     "pool_speeds_mm_s": "null or a number in (0, 100] mm/s",
     "heldout_from": "runs or grid",
     "response": "one of aor (the DEM funnel angle of repose), synthetic (an analytic test response)",
@@ -311,6 +312,10 @@ class DiagnosisSpec(_Spec):
     beds: int = Field(
         1, ge=1, le=16, description="beds every simulated profile is averaged over (seeds seed..seed+beds-1; "
         "bed-to-bed scatter divided by about sqrt(beds) at beds times the runs), " + ALLOWED["beds"]
+    )
+    null_beds: int = Field(
+        4, ge=0, le=32, description="beds of the baseline for the bed-replicate null test (a candidate must "
+        "fit the data better than it fits the baseline on those beds; 0 = no test), " + ALLOWED["null_beds"]
     )
     pool_speeds_mm_s: float | None = Field(
         None, gt=0, le=100, description="simulate every condition at this press speed and use the profile for "

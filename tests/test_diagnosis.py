@@ -240,8 +240,8 @@ def test_heldout_from_the_grid_needs_no_further_runs_and_finds_the_same_effect()
     r_grid = diagnose(data, by_grid, effects=["material_stiffness", "wall_friction"], heldout_from="grid")
     assert r_grid["best_effect"] == r_runs["best_effect"] == "material_stiffness"
     assert r_grid["heldout_from"] == "grid" and by_grid.runs < by_runs.runs
-    # 9 conditions x (baseline + 16 + 5 grid points), nothing more
-    assert by_grid.runs == 9 * (1 + 16 + 5)
+    # 9 conditions x (baseline + 4 null beds + 16 + 5 grid points), nothing more
+    assert by_grid.runs == 9 * (1 + 4 + 16 + 5)
     top = r_grid["ranking"][0]
     assert top["heldout_rmse_after_mm"] < top["heldout_rmse_before_mm"]
     with pytest.raises(ValueError, match="heldout_from"):

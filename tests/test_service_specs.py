@@ -59,6 +59,7 @@ def test_every_kind_has_usable_defaults(kind):
     ({"kind": "calibration", "steepest_patience": -1}, "steepest_patience", "[0, 20]"),
     ({"kind": "diagnosis", "simulator": "fem"}, "simulator", "dem or surrogate"),
     ({"kind": "diagnosis", "beds": 0}, "beds", "1 to 16"),
+    ({"kind": "diagnosis", "null_beds": 33}, "null_beds", "0 to 32"),
     ({"kind": "diagnosis", "pool_speeds_mm_s": 0}, "pool_speeds_mm_s", "(0, 100] mm/s"),
     ({"kind": "diagnosis", "heldout_from": "fit"}, "heldout_from", "runs or grid"),
     ({"kind": "warp"}, "kind", "press-grid"),

@@ -44,7 +44,8 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
     spec: ``measured`` ("reference" or rows {depth_mm, speed_mm_s, ZE_mm, ...}), ``params``,
     ``fidelity``, ``seed``, ``effects`` (None = all), ``holdout_depth_mm`` (None = each depth in
     turn), optional ``simulator`` ("dem", default, or "surrogate"), ``beds`` (profiles averaged
-    over that many beds), ``pool_speeds_mm_s`` and ``heldout_from`` (as ``dibble diagnose``).
+    over that many beds), ``null_beds`` (beds of the bed-replicate null test), ``pool_speeds_mm_s``
+    and ``heldout_from`` (as ``dibble diagnose``).
     Writes ``diagnosis.h5``, its PNGs and ``diagnosis.json`` in ``job_dir``; returns the JSON
     summary.  Each finished DEM
     run is kept in ``checkpoint_dir``/results, so a re-queued job reuses it instead of
@@ -53,6 +54,7 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
     from .data import from_rows, reference_measured
     from .diagnose import diagnose as _diagnose
     from .job import Stopped
+    from .null_test import NULL_BEDS_DEFAULT
     from .report import write_outputs
     from .simulators import CachedSimulator, SimulatorUnavailable, make_simulator, wrap_simulator
     job_dir = Path(job_dir)
@@ -72,7 +74,8 @@ def run_diagnosis_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_
         effects, skipped = _check_dem(sim, spec.get("effects"), spec.get("params", "xia2025"))
         result = _diagnose(data, sim, spec.get("params", "xia2025"), effects, holdout,
                            int(spec.get("seed", 0)), progress=progress, should_stop=should_stop,
-                           heldout_from=spec.get("heldout_from", "runs"))
+                           heldout_from=spec.get("heldout_from", "runs"),
+                           null_beds=int(spec.get("null_beds", NULL_BEDS_DEFAULT)))
         result["skipped_effects"] = skipped
     except Stopped:
         from worker.tasks import Cancelled

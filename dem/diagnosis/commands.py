@@ -34,9 +34,14 @@ def _add_common(p, out_help, required=True):
 
 
 def _add_beds(p, extra=""):
+    from .null_test import NULL_BEDS_DEFAULT, NULL_BEDS_MAX
     p.add_argument("--beds", type=int, default=1, metavar="K",
                    help=f"average every simulated profile over K beds (seeds seed..seed+K-1; 1 to 16){extra}: "
                         f"bed-to-bed scatter divided by about sqrt(K) at K times the runs")
+    p.add_argument("--null-beds", type=int, default=NULL_BEDS_DEFAULT, metavar="B",
+                   help=f"beds of the baseline for the bed-replicate null test (0 to {NULL_BEDS_MAX}, default "
+                        f"{NULL_BEDS_DEFAULT}, 0 = none): a candidate must fit the data better than it fits "
+                        f"the baseline on those beds")
 
 
 def register(subparsers) -> None:
@@ -168,7 +173,7 @@ def cmd_diagnose(args) -> int:
     try:
         effects, skipped = _check_dem(sim, effects, args.params, data.keys())
         result = diagnose(data, sim, args.params, effects, parse_holdout(args.holdout), args.seed,
-                          progress=_progress, heldout_from=args.heldout_from)
+                          progress=_progress, heldout_from=args.heldout_from, null_beds=args.null_beds)
         result["skipped_effects"] = skipped
     except SimulatorUnavailable as exc:
         raise ValueError(str(exc)) from None
@@ -179,6 +184,8 @@ def cmd_diagnose(args) -> int:
         print(json.dumps(pub, indent=2))
     else:
         print(f"{pub['localisation']['summary']}")
+        if pub.get("bed_relief") and pub["bed_relief"].get("summary"):
+            print(f"bed relief: {pub['bed_relief']['summary']}")
         print(f"best effect: {pub['best_effect']} ({pub['simulator']}); results in {out} and {json_path}")
     if sim.store is not None:
         print(f"{sim.runs} simulator runs, {sim.reused} reused from {sim.store}", file=sys.stderr)
@@ -235,7 +242,7 @@ def cmd_validate(args) -> int:
         v = validate(sim, args.params, effects, _floats(args.strengths, "strengths"),
                      _floats(args.noise_mm, "noise-mm"), [int(s) for s in _floats(args.seeds, "seeds")],
                      parse_holdout(args.holdout), progress=_progress, depths_mm=depths, speeds_mm_s=speeds,
-                     heldout_from=args.heldout_from, twin_simulate=twin_sim)
+                     heldout_from=args.heldout_from, twin_simulate=twin_sim, null_beds=args.null_beds)
         v["skipped_effects"] = skipped
     except SimulatorUnavailable as exc:
         raise ValueError(str(exc)) from None

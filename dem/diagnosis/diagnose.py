@@ -21,9 +21,11 @@ The pressing simulator is injected (``simulate(condition, params, effect, effect
    to all data against the baseline's (Burnham & Anderson 2002: a candidate with delta AICc > -10
    has no strong support), and the cosine between its sensitivity pattern dZ/du at u = 0 and the
    residual pattern (measured - baseline).
-   A candidate *explains* the gap when delta AICc <= -10 and its held-out error is below the
-   baseline's; the best effect is the explaining candidate with the lowest held-out RMSE, else
-   ``none``.
+   A candidate *explains* the gap when delta AICc <= -10, its held-out error is below the
+   baseline's and (with ``null_beds`` > 0, the default) it fits the data better than it fits the
+   baseline simulated on other beds (the bed-replicate null test of
+   :mod:`dem.diagnosis.null_test`); the best effect is the explaining candidate with the lowest
+   held-out RMSE, else ``none``.
 4. **Repose constraint**: where the simulator can estimate the angle of repose
    (``simulate.repose_angle_deg``), a candidate value that moves the angle outside the measured
    32.86 +- 0.85 deg re-calibrates the rolling friction B to restore the baseline's angle, and the
@@ -45,6 +47,7 @@ from ..parameter_sets import load_parameters
 from .data import Condition, MeasuredData
 from .effects import get_effect, list_effects
 from .localise import localise
+from .null_test import NULL_BEDS_DEFAULT, null_evidence, null_seeds, relief_summary
 from .simulators import RunFault
 
 __all__ = ["Observation", "build_observations", "predict", "diagnose", "parse_holdout",
@@ -298,12 +301,13 @@ class _Context:
         self.baseline_profiles = self.profiles("none", {})
         self.baseline_pred = predict(self.obs, self.baseline_profiles)
 
-    def profiles(self, effect, values, keys=None):
+    def profiles(self, effect, values, keys=None, seed=None):
         ps, _ = self.constrained.params_for(effect, values)
         if self.should_stop and self.should_stop():
             from .job import Stopped
             raise Stopped()
-        return {k: self.simulate(k, ps, effect, values, self.seed) for k in (keys or self.keys)}
+        seed = self.seed if seed is None else seed
+        return {k: self.simulate(k, ps, effect, values, seed) for k in (keys or self.keys)}
 
     def values(self, effect, u):
         return get_effect(effect).from_unit(u)
@@ -339,12 +343,15 @@ HELDOUT_FROM = ("runs", "grid")
 
 
 def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, holdout=None, seed: int = 0,
-             progress=None, should_stop=None, heldout_from: str = "runs") -> dict:
+             progress=None, should_stop=None, heldout_from: str = "runs",
+             null_beds: int = NULL_BEDS_DEFAULT) -> dict:
     """Run the diagnosis (module docstring).  ``effects``: names (default: every candidate);
     ``holdout``: None (leave each depth out) or [(factor, level)] from :func:`parse_holdout`;
-    ``heldout_from``: "runs" or "grid" (module docstring, step 3)."""
+    ``heldout_from``: "runs" or "grid" (module docstring, step 3); ``null_beds``: beds of the
+    baseline for the bed-replicate null test (:mod:`dem.diagnosis.null_test`; 0 = no test)."""
     if heldout_from not in HELDOUT_FROM:
         raise ValueError(f"heldout_from = {heldout_from!r} is not allowed; allowed: {', '.join(HELDOUT_FROM)}")
+    seeds_null = null_seeds(seed, null_beds)
     t0 = time.perf_counter()
     names = [e.name for e in list_effects()] if not effects else list(effects)
     cands = [get_effect(n) for n in names if n != "none"]
@@ -362,6 +369,20 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
     aicc_none = _aicc(sse_base, n, 0)
     target = y - base
     loc = localise(ctx.obs, y, base, measured)
+    null_y, null_faults = [], []
+    for s_null in seeds_null:
+        try:
+            null_y.append(predict(ctx.obs, ctx.profiles("none", {}, seed=s_null)))
+        except RunFault as fault:
+            null_faults.append({"seed": s_null, "fault": str(fault)})
+    null_used = len(null_y) >= 2
+    relief = None
+    if seeds_null:
+        ok = [s_ for s_ in seeds_null if s_ not in {f["seed"] for f in null_faults}]
+        relief = {**(relief_summary(base, null_y, base - y, ok) if null_y else {"beds": 0, "seeds": []}),
+                  "requested_beds": len(seeds_null), "faults": null_faults, "test_used": null_used}
+        if not null_used:
+            relief["note"] = "fewer than two null beds ran: the gate is delta AICc alone"
     ranking, details = [], {}
     for ci, eff in enumerate(cands):
         if progress:
@@ -419,6 +440,12 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
         rb, ra = _rmse(before), _rmse(after)
         cv_before, cv_after = float(before @ before), float(after @ after)
         explains = bool(aicc - aicc_none <= AICC_THRESHOLD and cv_after < cv_before)
+        null = None
+        if null_used:
+            t_data = sse_base - cand.fit(all_idx, y)[1]
+            t_null = [float(((base - yj) ** 2).sum()) - cand.fit(all_idx, yj)[1] for yj in null_y]
+            null = null_evidence(t_data, t_null, len(cands), grid_values=len(cand.mesh))
+            explains = explains and null["passes"]
         _, repose = ctx.constrained.params_for(eff.name, vals_all)
         ranking.append({
             "effect": eff.name, "fitted_parameters": fitted,
@@ -432,7 +459,7 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
                 "heldout_abs_dZ_after_mm": _mean_abs_dz(ctx, _scatter(n, held_all, fold_preds, base), held_all),
                 "squared_gap_closed_fraction": 1.0 - cv_after / cv_before if cv_before > 0 else 0.0,
                 "pattern_cosine": cosines, "pattern_match": multi,
-                "signature": eff.signature, "repose": repose, "folds": fold_fits,
+                "signature": eff.signature, "repose": repose, "folds": fold_fits, "null_test": null,
                 "grid_runs": int(len(cand.mesh)), "run_faults": cand.faults,
                 "strongest_run_unit": [float(h) for h in cand.hi]}})
         details[eff.name] = {"full_pred": full_pred, "fold_pred": _scatter(n, held_all, fold_preds, base),
@@ -463,9 +490,10 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
             "n_observations": n, "folds": [f[0] for f in folds], "localisation": loc, "ranking": ranking,
             "best_effect": best, "how_far": how_far, "simulator_runs": getattr(simulate, "runs", None),
             "heldout_from": heldout_from, "pooled_speed_mm_s": getattr(simulate, "pooled_speed_mm_s", None),
-            "beds": getattr(simulate, "beds", 1), "wall_time_s": time.perf_counter() - t0,
+            "beds": getattr(simulate, "beds", 1), "bed_relief": relief, "wall_time_s": time.perf_counter() - t0,
             "_arrays": {"observations": ctx.obs, "measured": y, "baseline": base, "details": details,
-                        "baseline_profiles": ctx.baseline_profiles, "heldout_index": held_all}}
+                        "baseline_profiles": ctx.baseline_profiles, "heldout_index": held_all,
+                        "null_predictions": np.array(null_y).reshape(len(null_y), n)}}
 
 
 def _scatter(n, idx, values, fill):

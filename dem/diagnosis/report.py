@@ -146,6 +146,9 @@ def write_outputs(result: dict, out_h5, png_dir=None) -> dict:
             "x_mm": np.array([np.nan if o.x_mm is None else o.x_mm for o in obs]),
             "measured_mm": arr["measured"], "baseline_mm": arr["baseline"],
             "heldout_index": np.asarray(arr["heldout_index"], int)})
+        if len(arr.get("null_predictions", ())):
+            w.set_group("null_beds", {"seeds": np.asarray(result["bed_relief"]["seeds"], int),
+                                      "prediction_mm": arr["null_predictions"]})
         for name, d in arr["details"].items():
             w.set_group(f"candidates/{name}", {"full_prediction_mm": d["full_pred"],
                                                "heldout_prediction_mm": d["fold_pred"],

@@ -29,6 +29,7 @@ from .data import Condition, MeasuredCondition, MeasuredData
 from .diagnose import diagnose, predict
 from .effects import get_effect, list_effects
 from .simulators import RunFault
+from .null_test import NULL_BEDS_DEFAULT
 
 GRID_DEPTHS_MM = (5.0, 10.0, 15.0)
 GRID_SPEEDS_MM_S = (4.0, 6.0, 8.0)
@@ -73,13 +74,15 @@ def make_twin(effect: str, strength=None, noise_mm: float = 0.1, seed: int = 0, 
 
 def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noise_levels_mm=(0.1, 0.3),
              seeds=(1,), holdout=None, progress=None, should_stop=None, depths_mm=GRID_DEPTHS_MM,
-             speeds_mm_s=GRID_SPEEDS_MM_S, heldout_from: str = "runs", twin_simulate=None) -> dict:
+             speeds_mm_s=GRID_SPEEDS_MM_S, heldout_from: str = "runs", twin_simulate=None,
+             null_beds: int = NULL_BEDS_DEFAULT) -> dict:
     """Blind diagnosis of twins of every effect (module docstring); the twins are made on
     ``depths_mm`` x ``speeds_mm_s``, the diagnoses predict held-out conditions from
     ``heldout_from`` (see :func:`dem.diagnosis.diagnose.diagnose`).  ``twin_simulate`` makes the
     twins (default: ``simulate``): a diagnosis that averages several beds
     (:class:`~dem.diagnosis.simulators.BedAveragedSimulator`) still faces twins of one bed each,
-    as a measurement is of one tray."""
+    as a measurement is of one tray.  ``null_beds``: as :func:`~dem.diagnosis.diagnose.diagnose`
+    (the null beds are the same for every twin, so they are simulated once)."""
     twin_simulate = simulate if twin_simulate is None else twin_simulate
     t0 = time.perf_counter()
     names = list(effects) if effects else [e.name for e in list_effects()]
@@ -103,7 +106,8 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
         except RunFault as fault:
             twin_faults.append({"truth": truth, "strength": s, "noise_mm": noise, "seed": seed, "fault": str(fault)})
             continue
-        r = diagnose(data, simulate, params, effects=names, holdout=holdout, heldout_from=heldout_from)
+        r = diagnose(data, simulate, params, effects=names, holdout=holdout, heldout_from=heldout_from,
+                     null_beds=null_beds)
         arr = r["_arrays"]
         obs, held = arr["observations"], arr["heldout_index"]
         y_clean = predict(obs, clean)
@@ -148,7 +152,7 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
             "cases": results, "twin_faults": twin_faults, "strengths": list(strengths), "noise_levels_mm": list(noise_levels_mm),
             "seeds": list(seeds), "depths_mm": list(depths_mm), "speeds_mm_s": list(speeds_mm_s),
             "heldout_from": heldout_from, "pooled_speed_mm_s": getattr(simulate, "pooled_speed_mm_s", None),
-            "beds": getattr(simulate, "beds", 1),
+            "beds": getattr(simulate, "beds", 1), "null_beds": int(null_beds),
             "simulator_runs": getattr(simulate, "runs", None), "wall_time_s": time.perf_counter() - t0}
 
 
