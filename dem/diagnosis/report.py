@@ -73,7 +73,18 @@ def plot_gap_closure(result: dict, png) -> str:
     vals = [r["gap_closed_fraction"] for r in rows]
     colours = ["tab:green" if r["evidence"]["explains"] else "0.6" for r in rows]
     ax.barh(names[::-1], vals[::-1], color=colours[::-1])
+    for yi, r in enumerate(rows[::-1]):          # the gates each candidate met or missed
+        ev = r["evidence"]
+        if "delta_aicc_vs_none" not in ev:
+            text = "not run"
+        else:
+            text = f"dAICc {ev['delta_aicc_vs_none']:+.1f}"
+            if ev.get("null_test"):
+                text += ", beats bed relief" if ev["null_test"]["passes"] else ", within bed relief"
+        ax.text(max(r["gap_closed_fraction"], 0.0) + 0.01, yi, text, va="center", fontsize=7)
     ax.axvline(0, color="k", lw=0.6)
+    if vals:
+        ax.set_xlim(min(0.0, min(vals)) - 0.05, max(0.0, max(vals)) + 0.45)
     ax.set_xlabel("fraction of the held-out gap closed (1 - RMSE_after / RMSE_before)")
     ax.set_title(f"candidates (green: explains the gap); {_label(result)}", fontsize=9)
     fig.tight_layout()
