@@ -44,6 +44,8 @@ def test_bonds_explain_the_real_gap_beyond_bed_relief(result):
     ev = bonds["evidence"]
     assert ev["delta_aicc_vs_none"] <= -10 and ev["null_test"]["passes"]
     assert ev["heldout_abs_dZ_after_mm"] < 0.5 * ev["heldout_abs_dZ_before_mm"]
+    # the bond strength acts only with bond stiffness: its pattern is taken where the bonds exist
+    assert all(abs(c) > 0.1 for c in ev["pattern_cosine"]) and ev["pattern_match"] > 0.8
     for other in ("material_stiffness", "wall_friction", "rolling_model"):
         assert not rows[other]["evidence"]["explains"]
         assert rows[other]["gap_closed_fraction"] < 0.1

@@ -279,14 +279,26 @@ class _Candidate:
         return np.stack(cols, axis=1)
 
     def sensitivity(self):
-        """dZ/du at the baseline end of the grid, one column per parameter (all observations)."""
+        """dZ/du at the baseline end of the grid, one column per parameter (all observations).
+
+        A parameter that acts only together with another (a bond strength without bond
+        stiffness) has no slope there; its column is then the slope from its first grid step
+        with the other parameters at their strongest run values.
+        """
         k = self.effect.n_parameters
         base = self.ctx.baseline_pred
         cols = []
         for j in range(k):
-            u = np.full(k, self.lo)
-            u[j] = self.axes[j][1]
-            cols.append((self.response(u) - base) / max(u[j], 1e-12))
+            col = None
+            for others in (self.lo, None):
+                u = np.full(k, self.lo) if others is not None else self.hi.copy()
+                u[j] = self.lo
+                ref = self.response(u) if others is None else base
+                u[j] = self.axes[j][1]
+                col = (self.response(u) - ref) / max(u[j] - self.lo, 1e-12)
+                if np.abs(col).max() > 1e-9:
+                    break
+            cols.append(col)
         return np.stack(cols, axis=1)
 
 
