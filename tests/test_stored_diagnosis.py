@@ -51,3 +51,21 @@ def test_bonds_explain_the_real_gap_beyond_bed_relief(result):
         assert rows[other]["gap_closed_fraction"] < 0.1
     assert result["bed_relief"]["beds"] == 4
     assert result["bed_relief"]["rms_vs_baseline_mm"] < result["bed_relief"]["gap_rms_mm"] / 2
+
+
+TWIN = STORE.parents[1] / "validate_standard_dem" / "twin_bonds_fitted.csv"
+
+
+def test_a_twin_with_bonds_at_the_fitted_values_is_diagnosed_blind_as_bonds():
+    """The twin (bed seed 1001, kn 5.9e7 N/m3, 15 kPa, 0.1 mm noise) gives the file only."""
+    from dem.diagnosis.data import read_measured
+    sim = wrap_simulator(CachedSimulator(_StoreOnly("standard"), store=STORE), 6.0)
+    res = diagnose(read_measured(TWIN), sim, "xia2025",
+                   ["material_stiffness", "wall_friction", "rolling_model", "bonded_particles"],
+                   heldout_from="grid")
+    assert res["best_effect"] == "bonded_particles"
+    kn = res["how_far"]["fitted_parameters"]["bond_normal_stiffness_N_m3"]
+    sc = res["how_far"]["fitted_parameters"]["bond_critical_normal_stress_Pa"]
+    assert abs(kn["value"] - 5.9e7) < 2 * kn["sd"] and abs(sc["value"] - 1.5e4) < 2 * sc["sd"]
+    rows = {r["effect"]: r for r in res["ranking"]}
+    assert rows["bonded_particles"]["gap_closed_fraction"] > rows["material_stiffness"]["gap_closed_fraction"] + 0.2
