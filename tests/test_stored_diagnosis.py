@@ -26,8 +26,8 @@ class _StoreOnly(DemSimulator):
 def result():
     sim = wrap_simulator(CachedSimulator(_StoreOnly("standard"), store=STORE), 6.0)
     return diagnose(reference_measured(), sim, "xia2025",
-                    ["material_stiffness", "wall_friction", "rolling_model", "bonded_particles"],
-                    heldout_from="grid")
+                    ["material_stiffness", "wall_friction", "rolling_model", "bonded_particles",
+                     "particle_shape"], heldout_from="grid")
 
 
 def test_the_gap_is_at_the_centre_and_grows_with_depth(result):
@@ -46,7 +46,7 @@ def test_bonds_explain_the_real_gap_beyond_bed_relief(result):
     assert ev["heldout_abs_dZ_after_mm"] < 0.5 * ev["heldout_abs_dZ_before_mm"]
     # the bond strength acts only with bond stiffness: its pattern is taken where the bonds exist
     assert all(abs(c) > 0.1 for c in ev["pattern_cosine"]) and ev["pattern_match"] > 0.8
-    for other in ("material_stiffness", "wall_friction", "rolling_model"):
+    for other in ("material_stiffness", "wall_friction", "rolling_model", "particle_shape"):
         assert not rows[other]["evidence"]["explains"]
         assert rows[other]["gap_closed_fraction"] < 0.1
     assert result["bed_relief"]["beds"] == 4
