@@ -27,7 +27,7 @@ def result():
     sim = wrap_simulator(CachedSimulator(_StoreOnly("standard"), store=STORE), 6.0)
     return diagnose(reference_measured(), sim, "xia2025",
                     ["material_stiffness", "wall_friction", "rolling_model", "bonded_particles",
-                     "particle_shape"], heldout_from="grid")
+                     "particle_shape", "elastoplastic_adhesion"], heldout_from="grid")
 
 
 def test_the_gap_is_at_the_centre_and_grows_with_depth(result):
@@ -49,6 +49,9 @@ def test_bonds_explain_the_real_gap_beyond_bed_relief(result):
     for other in ("material_stiffness", "wall_friction", "rolling_model", "particle_shape"):
         assert not rows[other]["evidence"]["explains"]
         assert rows[other]["gap_closed_fraction"] < 0.1
+    # EEPA cannot press 15 mm without adhesion at plasticity 0.09: ranked not run, with the fault
+    eepa = rows["elastoplastic_adhesion"]["evidence"]
+    assert not eepa["explains"] and "exploding overlap" in eepa["not_run"]
     assert result["bed_relief"]["beds"] == 4
     assert result["bed_relief"]["rms_vs_baseline_mm"] < result["bed_relief"]["gap_rms_mm"] / 2
 
