@@ -289,15 +289,14 @@ class _Candidate:
         base = self.ctx.baseline_pred
         cols = []
         for j in range(k):
-            col = None
-            for others in (self.lo, None):
-                u = np.full(k, self.lo) if others is not None else self.hi.copy()
-                u[j] = self.lo
-                ref = self.response(u) if others is None else base
-                u[j] = self.axes[j][1]
-                col = (self.response(u) - ref) / max(u[j] - self.lo, 1e-12)
-                if np.abs(col).max() > 1e-9:
-                    break
+            step = max(self.axes[j][1] - self.lo, 1e-12)
+            u = np.full(k, self.lo)
+            u[j] = self.axes[j][1]
+            col = (self.response(u) - base) / step
+            if np.abs(col).max() <= 1e-9:          # acts only with the others: where they act
+                a, b = self.hi.copy(), self.hi.copy()
+                a[j], b[j] = self.lo, self.axes[j][1]
+                col = (self.response(b) - self.response(a)) / step
             cols.append(col)
         return np.stack(cols, axis=1)
 
@@ -381,17 +380,17 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
     aicc_none = _aicc(sse_base, n, 0)
     target = y - base
     loc = localise(ctx.obs, y, base, measured)
-    null_y, null_faults = [], []
+    null_y, null_ran, null_faults = [], [], []
     for s_null in seeds_null:
         try:
             null_y.append(predict(ctx.obs, ctx.profiles("none", {}, seed=s_null)))
+            null_ran.append(s_null)
         except RunFault as fault:
             null_faults.append({"seed": s_null, "fault": str(fault)})
     null_used = len(null_y) >= 2
     relief = None
     if seeds_null:
-        ok = [s_ for s_ in seeds_null if s_ not in {f["seed"] for f in null_faults}]
-        relief = {**(relief_summary(base, null_y, base - y, ok) if null_y else {"beds": 0, "seeds": []}),
+        relief = {**(relief_summary(base, null_y, base - y, null_ran) if null_y else {"beds": 0, "seeds": []}),
                   "requested_beds": len(seeds_null), "faults": null_faults, "test_used": null_used}
         if not null_used:
             relief["note"] = "fewer than two null beds ran: the gate is delta AICc alone"
@@ -421,7 +420,7 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
                               "heldout_rmse_before_mm": _rmse(base[te] - y[te]),
                               "heldout_rmse_after_mm": _rmse(pred_te - y[te])})
         after = fold_preds - y[held_all]
-        u_all, _ = cand.fit(all_idx, y)
+        u_all, sse_fit_all = cand.fit(all_idx, y)
         vals_all = eff.from_unit(u_all)
         full_pred = (cand.response(u_all) if heldout_from == "grid"
                      else predict(ctx.obs, ctx.profiles(eff.name, vals_all)))
@@ -454,7 +453,7 @@ def diagnose(measured: MeasuredData, simulate, params="xia2025", effects=None, h
         explains = bool(aicc - aicc_none <= AICC_THRESHOLD and cv_after < cv_before)
         null = None
         if null_used:
-            t_data = sse_base - cand.fit(all_idx, y)[1]
+            t_data = sse_base - sse_fit_all
             t_null = [float(((base - yj) ** 2).sum()) - cand.fit(all_idx, yj)[1] for yj in null_y]
             null = null_evidence(t_data, t_null, len(cands), grid_values=len(cand.mesh))
             explains = explains and null["passes"]
