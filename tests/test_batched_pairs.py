@@ -230,3 +230,45 @@ def test_every_force_buffer_row_written_lies_in_a_flagged_block(pass_name):
     assert np.any(fb[0][own] != 0) and np.any(wb[0] != 0)  # own rows and walls were written
     fb[:] = 0.0
     tb[:] = 0.0
+
+
+@pytest.mark.parametrize("surface_energy", [0.0, 0.05])
+def test_the_prefetching_pass_of_a_large_bed_agrees_with_the_general_path(surface_energy):
+    """From PREFETCH_MIN_PARTICLES on the batched pass hints the next batch's rows; the hints
+    change no value: forces, torques and shear springs of the anchor bed tiled 2 x 2 (40,000
+    particles, one thread) agree with the contact-by-contact path as on a small bed."""
+    from dem import bench
+    from dem.engine.kernel import PREFETCH_MIN_PARTICLES, compute_forces, list_owners
+    state = bench.tile_state(bench.read_state("../shared/anchors/bed100ms_10000.txt"), 2)
+    sim = bench.settle_simulation(state, threads=1, surface_energy=surface_energy)
+    assert sim.n >= PREFETCH_MIN_PARTICLES
+    sim.run(steps=20)
+    (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
+     wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
+     motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
+    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, mode, uniform = rest[-11:]
+    assert mode == (BATCHED_JKR if surface_energy > 0 else BATCHED_HERTZ)
+    out = {}
+    for m in (GENERAL, mode):
+        fb, tb, wb = sim._buffers()
+        fb[:] = 0.0
+        tb[:] = 0.0
+        h, tc, whist = hist.copy(), touch.copy(), wall_hist.copy()
+        err = np.zeros(4, dtype=np.int64)
+        compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, h, tc,
+                       wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, whist,
+                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
+                       RDAMP, sim.dt, sim._chunks, fb, tb, wb, sim._dirty, np.empty(nl_nbr.size, np.int32),
+                       np.empty(nl_nbr.size, np.int32), *list_owners(nl_start, wall_mask), err, sim.step, m,
+                       uniform)
+        assert err[0] == 0
+        out[m] = (fb[0].copy(), tb[0].copy(), h, tc)
+        fb[:] = 0.0
+        tb[:] = 0.0
+    (f0, t0, h0, c0), (f1, t1, h1, c1) = out[GENERAL], out[mode]
+    assert np.count_nonzero(c0) > sim.n                    # a dense bed: more contacts than particles
+    np.testing.assert_array_equal(c0, c1)
+    scale = np.abs(f0).max()
+    np.testing.assert_allclose(f1, f0, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(t1, t0, rtol=0, atol=1e-12 * np.abs(t0).max())
+    np.testing.assert_allclose(h1, h0, rtol=0, atol=1e-12 * np.abs(h0).max())

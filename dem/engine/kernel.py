@@ -35,6 +35,7 @@ from .batched_pairs import (BATCH, BATCHED_JKR, GENERAL, STRIDE, G_AW, G_RI, G_R
                             R_TJZ, compute, compute_jkr, gather, jkr_constants, jkr_tables, pair_constants)
 from ..geometry.stl import closest_point_on_triangle_xyz
 from ..geometry.walls import MESH, PLANE, REVOLUTION
+from .prefetch import prefetch_row
 
 # layout of one contact-history row (pairs keep their "touching" flag in a
 # separate uint8 array so that pairs in the list but apart cost one byte);
@@ -60,6 +61,11 @@ BLOCK_SHIFT = 6
 ERR_NONE, ERR_NAN, ERR_OVERLAP, ERR_LIST_FULL = 0, 1, 2, 3
 #: an overlap beyond this fraction of the smaller radius stops the run
 MAX_OVERLAP_FRACTION = 0.5
+
+#: from this many particles on, the batched pair pass prefetches the next batch's neighbour rows
+#: (:func:`prefetch_batch`): frozen force pass, one thread, paired in one process (2026-12-21):
+#: 10k bed (its 5 MB stay in the L3) 5 % slower with it, 40k bed 12 % and 1M bed 10 % faster
+PREFETCH_MIN_PARTICLES = 20_000
 
 
 def pair_history_width(gamma, eepa, roll_model) -> int:
@@ -236,17 +242,36 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, rx, ry, rz, nx, ny, nz, cri, crj, F, TQ)
 
 
+@njit(cache=True, inline="always")
+def prefetch_batch(c_lo, c_hi, cand_k, nl_nbr, pos, vel, omega, radius, mass, inertia, F, TQ):
+    """Prefetch hints for candidates c_lo..c_hi-1: the rows of their neighbours j that the
+    gather reads and the scatter writes.  Issued one batch ahead, the lines arrive while the
+    present batch is computed; the owners i are read in order, which the processor's own
+    prefetcher follows, so only the j rows are hinted."""
+    for c in range(c_lo, c_hi):
+        j = nl_nbr[cand_k[c]]
+        prefetch_row(pos, j)
+        prefetch_row(vel, j)
+        prefetch_row(omega, j)
+        prefetch_row(radius, j)
+        prefetch_row(mass, j)
+        prefetch_row(inertia, j)
+        prefetch_row(F, j)
+        prefetch_row(TQ, j)
+
+
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
                   material, hist, touch, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, JC, JK, mode,
-                  uniform_material, dt, F, TQ, dirty, err, step):
+                  uniform_material, dt, F, TQ, dirty, err, step, prefetch):
     """Candidates c_lo..c_hi-1 of chunk t (rows below ``hi`` its own) through the batched
     pair pass of :mod:`dem.engine.batched_pairs`: gather, compute (:func:`compute`, or
     :func:`compute_jkr` when ``mode`` is BATCHED_JKR), then the scatter below, which does what
     :func:`pair_contact` and :func:`apply_pair` do and hands a column the vector loop left
     (R_SCALAR) to :func:`pair_contact` itself.  ``uniform_material`` is the material of every
     particle, or -1 if they differ; JC, JK the JKR constants of
-    :func:`dem.engine.batched_pairs.jkr_tables`."""
+    :func:`dem.engine.batched_pairs.jkr_tables`; ``prefetch``: hint the next batch's neighbour
+    rows (:func:`prefetch_batch`) before gathering this one."""
     G = np.empty(G_ROWS * STRIDE)
     R = np.empty(R_ROWS * STRIDE)
     ncol = hist.shape[1]
@@ -259,6 +284,9 @@ def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, ra
                 jkr_constants(G, q, uniform_material, uniform_material, GAM, JC, JK)
     for c0 in range(c_lo, c_hi, BATCH):
         m = min(BATCH, c_hi - c0)
+        if prefetch:
+            prefetch_batch(c0 + BATCH, min(c0 + 2 * BATCH, c_hi), cand_k, nl_nbr, pos, vel, omega, radius, mass,
+                           inertia, F, TQ)
         # a short batch repeats its first column; two loops, so that neither tests ``uniform``
         # per contact (a test there made the whole pass 1.45x slower)
         if uniform:
@@ -439,6 +467,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
     nthreads = chunks.shape[0] - 1
     nwall = wall_kind.shape[0]
     JC, JK = jkr_tables(E, GAM)
+    prefetch = pos.shape[0] >= PREFETCH_MIN_PARTICLES
     for t in prange(nthreads):
         F = fbuf[t]
         TQ = tbuf[t]
@@ -470,7 +499,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         if pair_mode != GENERAL:
             pairs_batched(base, nc, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
                           material, hist, touch, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, JC, JK, pair_mode,
-                          uniform_material, dt, F, TQ, dirty, err, step)
+                          uniform_material, dt, F, TQ, dirty, err, step, prefetch)
         else:
             for c in range(base, nc):
                 k = cand_k[c]
