@@ -218,6 +218,53 @@ def compare(states, steps_for=default_compare_steps, threads_list=(1, 2), repeat
     return rows
 
 
+def scaling(sizes, threads: int = 1, repeats: int = 5, particle_steps: float = 5e7, warmup: int = 200,
+            progress=None) -> dict:
+    """Cost per particle-step against size, all sizes in one process, their timed runs alternated.
+
+    ``sizes`` is a list of (state file, tile); each simulation is built and warmed (``warmup``
+    steps) first, then every round runs each one for about ``particle_steps`` particle-steps
+    (at least 20 steps), in turn.  On a host whose speed drifts, the runs of one round see
+    the same host, so each round's ratio of a size's cost to the first size's
+    (``paired_ratios``) is the measurement that counts; their medians are ``cost_ratio``."""
+    if repeats < 1:
+        raise ValueError(f"repeats = {repeats} must be >= 1")
+    if not (1e5 <= particle_steps <= 1e10):
+        raise ValueError(f"particle_steps = {particle_steps!r} is outside the allowed range [1e5, 1e10]")
+    if not sizes:
+        raise ValueError("sizes: give at least one (state, tile)")
+    started = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    sims = []
+    for state_path, tile in sizes:
+        state = read_state(state_path)
+        if tile != 1:
+            state = tile_state(state, tile)
+        sim = settle_simulation(state, threads)
+        sim.run(steps=warmup)
+        sims.append(sim)
+    steps = [max(20, int(round(particle_steps / sim.n))) for sim in sims]
+    ns = [[] for _ in sims]
+    for r in range(repeats):
+        for v, (sim, k) in enumerate(zip(sims, steps)):
+            t = time.perf_counter()
+            sim.run(steps=k)
+            ns[v].append((time.perf_counter() - t) / (k * sim.n) * 1e9)
+        if progress is not None:
+            progress(f"round {r + 1}/{repeats}: " + ", ".join(
+                f"{sim.n} particles {x[-1]:.1f} ns" for sim, x in zip(sims, ns)) + " per particle-step")
+    rows = []
+    for v, ((state_path, tile), sim) in enumerate(zip(sizes, sims)):
+        pairs = [a / b for a, b in zip(ns[v], ns[0])]
+        rows.append({"state": Path(state_path).name, "tile": tile, "particles": sim.n, "steps_per_run": steps[v],
+                     "ns_per_particle_step": ns[v], "median_ns": float(np.median(ns[v])),
+                     "min_ns": float(min(ns[v])), "paired_ratios": pairs, "cost_ratio": float(np.median(pairs)),
+                     "bed_height_m": 2.0 * sim.centre_of_mass_height(), "rebuilds": sim.rebuilds})
+    return {"threads": sims[0].threads, "repeats": repeats, "particle_steps_per_run": particle_steps,
+            "sizes": rows, "max_cost_ratio": max(r["cost_ratio"] for r in rows),
+            "started_utc": started, "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "versions": library_versions()}
+
+
 def markdown_table(rows) -> str:
     lines = ["| state (steps timed) | threads | Dibble M p-steps/s | LIGGGHTS M p-steps/s | Dibble / LIGGGHTS "
              "| pairs: median (each) | bed height Dibble / LIGGGHTS [mm] |",

@@ -39,8 +39,15 @@ def register(sub):
     p.add_argument("--compare-liggghts", action="store_true",
                    help="also run LIGGGHTS on the same states (1 and 2 cores) and print the side-by-side table")
     p.add_argument("--states", nargs="*", help="with --compare-liggghts: state files (default: the 4 anchors)")
-    p.add_argument("--repeats", type=int, default=1,
-                   help="with --compare-liggghts: alternating runs per engine; rows give the medians")
+    p.add_argument("--repeats", type=int, default=None,
+                   help="with --compare-liggghts: alternating runs per engine (default 1); rows give the medians; "
+                        "with --scaling: rounds (default 5)")
+    p.add_argument("--scaling", action="store_true",
+                   help="cost per particle-step against size: the 10k and 40k beds and the 40k bed tiled 5 x 5 "
+                        "(1,000,000 particles), or the --states given (STATE or STATE:TILE), built in one process "
+                        "and run in alternation (--repeats rounds); prints each size's cost relative to the first")
+    p.add_argument("--particle-steps", type=float, default=5e7,
+                   help="with --scaling: particle-steps per timed run (default 5e7)")
     p.set_defaults(func=_bench)
 
 
@@ -80,19 +87,54 @@ def _verify(args):
     return 0 if all(r["pass"] for r in rows) else 1
 
 
+def _anchors() -> Path:
+    anchors = Path("../shared/anchors")                # beside the checkout, as the README says
+    if not anchors.is_dir():                           # else beside the installed package's checkout
+        anchors = Path(__file__).resolve().parents[2] / "shared" / "anchors"
+    return anchors
+
+
+def _size(spec: str):
+    """STATE or STATE:TILE of ``--scaling --states``."""
+    path, _, tile = spec.rpartition(":") if ":" in spec else (spec, "", "1")
+    try:
+        k = int(tile)
+    except ValueError:
+        raise ValueError(f"--states: tile {tile!r} of {spec!r} must be an integer >= 1") from None
+    if k < 1:
+        raise ValueError(f"--states: tile {k} of {spec!r} must be an integer >= 1")
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"--states: no such state file {path}")
+    return path, k
+
+
 def _bench(args):
     from . import bench
+    if args.scaling:
+        a = _anchors()
+        sizes = ([_size(s) for s in args.states] if args.states else
+                 [(str(a / "bed100ms_10000.txt"), 1), (str(a / "bed100ms_40000.txt"), 1),
+                  (str(a / "bed100ms_40000.txt"), 5)])
+        for p, _ in sizes:
+            if not Path(p).is_file():
+                raise FileNotFoundError(f"--states: no such state file {p} (give the anchor states' paths)")
+        out = bench.scaling(sizes, threads=args.threads, repeats=args.repeats or 5,
+                            particle_steps=args.particle_steps, warmup=min(args.warmup, 200),
+                            progress=lambda line: print(line, file=sys.stderr, flush=True))
+        print(bench.dumps(out) if args.json else "\n".join(
+            f"{r['particles']:>9} particles: median {r['median_ns']:.1f} ns per particle-step, "
+            f"{r['cost_ratio']:.2f}x the first (rounds: {', '.join(f'{x:.2f}' for x in r['paired_ratios'])})"
+            for r in out["sizes"]))
+        return 0
     if args.compare_liggghts:
-        anchors = Path("../shared/anchors")            # beside the checkout, as the README says
-        if not anchors.is_dir():                       # else beside the installed package's checkout
-            anchors = Path(__file__).resolve().parents[2] / "shared" / "anchors"
+        anchors = _anchors()
         states = args.states or [str(anchors / f) for f in
                                  ("bed100ms_10000.txt", "bed100ms_40000.txt", "init_10000.txt", "init_40000.txt")]
         missing = [s for s in states if not Path(s).is_file()]
         if missing:
             raise FileNotFoundError(f"--states: no such state file {missing[0]} (give the anchor states' paths)")
         steps_for = (lambda s: args.steps) if args.steps else bench.default_compare_steps
-        rows = bench.compare(states, steps_for, repeats=args.repeats,
+        rows = bench.compare(states, steps_for, repeats=args.repeats or 1,
                              progress=lambda line: print(line, file=sys.stderr, flush=True))
         print(bench.dumps(rows) if args.json else bench.markdown_table(rows))
         return 0

@@ -102,3 +102,33 @@ def test_tiling_repeats_the_bed_side_by_side():
     assert bench.tile_state(st, 1)["pos"].tolist() == st["pos"].tolist()
     with pytest.raises(ValueError, match="tile = 0 must be an integer >= 1"):
         bench.tile_state(st, 0)
+
+
+def test_scaling_alternates_the_sizes_and_reports_paired_ratios(tmp_path, capsys):
+    """``dibble bench --scaling``: the sizes built in one process, one timed run of each per
+    round in turn, each size's cost against the first's round by round (a 400-sphere state
+    and the same tiled 2 x 2)."""
+    rng = np.random.default_rng(1)
+    g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
+    pos = (g + 0.5) * 0.66e-3
+    d = rng.uniform(0.6e-3, 0.66e-3, len(g))
+    rows = [f"{k + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} {dk:.17g} 0 0 0 0 0 0" for k, (p, dk) in enumerate(zip(pos, d))]
+    state = tmp_path / "bed_400.txt"
+    state.write_text(f"# spheres N={len(g)} L=6.6e-3\n" + "\n".join(rows) + "\n")
+    lines = []
+    out = bench.scaling([(state, 1), (state, 2)], repeats=3, particle_steps=1e5, warmup=10, progress=lines.append)
+    small, big = out["sizes"]
+    assert (small["particles"], big["particles"]) == (400, 1600)
+    assert (small["steps_per_run"], big["steps_per_run"]) == (250, 62)     # ~1e5 particle-steps each
+    assert len(lines) == 3 and lines[2].startswith("round 3/3: 400 particles")
+    assert small["paired_ratios"] == [1.0, 1.0, 1.0] and small["cost_ratio"] == 1.0
+    assert big["paired_ratios"] == pytest.approx([b / a for a, b in zip(small["ns_per_particle_step"],
+                                                                       big["ns_per_particle_step"])])
+    assert big["cost_ratio"] == pytest.approx(np.median(big["paired_ratios"]))
+    assert out["max_cost_ratio"] == max(1.0, big["cost_ratio"])
+    assert all(x > 0 for x in big["ns_per_particle_step"]) and out["started_utc"] <= out["finished_utc"]
+    with pytest.raises(ValueError, match=r"particle_steps = 10 is outside the allowed range \[1e5, 1e10\]"):
+        bench.scaling([(state, 1)], particle_steps=10)
+    from service.cli import main
+    assert main(["bench", "--scaling", "--states", f"{state}:0"]) == 2
+    assert "tile 0" in capsys.readouterr().err
