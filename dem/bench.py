@@ -67,6 +67,12 @@ def tile_state(state: dict, k: int) -> dict:
     return out
 
 
+def load_state(path, tile: int = 1) -> dict:
+    """:func:`read_state`, repeated ``tile`` x ``tile`` times (:func:`tile_state`) if tile > 1."""
+    state = read_state(path)
+    return tile_state(state, tile) if tile != 1 else state
+
+
 def settle_simulation(state: dict, threads: int | None = None, surface_energy: float = 0.0):
     """The anchor deck's settle problem; ``surface_energy`` [J/m2] > 0 adds JKR cohesion to
     both pairs (for profiling the cohesive contact path; the anchor deck itself has none)."""
@@ -119,9 +125,7 @@ def run_bench(state_path, steps: int, threads: int | None = None, warmup: int = 
     ``surface_energy`` [J/m2] > 0 adds JKR cohesion to the deck (:func:`settle_simulation`)."""
     if not (math.isfinite(surface_energy) and 0.0 <= surface_energy <= 100.0):
         raise ValueError(f"surface_energy = {surface_energy!r} J/m2 is outside the allowed range [0, 100]")
-    state = read_state(state_path)
-    if tile != 1:
-        state = tile_state(state, tile)
+    state = load_state(state_path, tile)
     t0 = time.perf_counter()
     sim = settle_simulation(state, threads, surface_energy=surface_energy)
     sim.pair_pass = pair_pass
@@ -236,10 +240,7 @@ def scaling(sizes, threads: int = 1, repeats: int = 5, particle_steps: float = 5
     started = datetime.now(timezone.utc).isoformat(timespec="seconds")
     sims = []
     for state_path, tile in sizes:
-        state = read_state(state_path)
-        if tile != 1:
-            state = tile_state(state, tile)
-        sim = settle_simulation(state, threads)
+        sim = settle_simulation(load_state(state_path, tile), threads)
         sim.run(steps=warmup)
         sims.append(sim)
     steps = [max(20, int(round(particle_steps / sim.n))) for sim in sims]

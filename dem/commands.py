@@ -103,9 +103,13 @@ def _size(spec: str):
         raise ValueError(f"--states: tile {tile!r} of {spec!r} must be an integer >= 1") from None
     if k < 1:
         raise ValueError(f"--states: tile {k} of {spec!r} must be an integer >= 1")
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"--states: no such state file {path}")
     return path, k
+
+
+def _require_files(paths):
+    missing = [p for p in paths if not Path(p).is_file()]
+    if missing:
+        raise FileNotFoundError(f"--states: no such state file {missing[0]} (give the anchor states' paths)")
 
 
 def _bench(args):
@@ -115,9 +119,7 @@ def _bench(args):
         sizes = ([_size(s) for s in args.states] if args.states else
                  [(str(a / "bed100ms_10000.txt"), 1), (str(a / "bed100ms_40000.txt"), 1),
                   (str(a / "bed100ms_40000.txt"), 5)])
-        for p, _ in sizes:
-            if not Path(p).is_file():
-                raise FileNotFoundError(f"--states: no such state file {p} (give the anchor states' paths)")
+        _require_files([p for p, _ in sizes])
         out = bench.scaling(sizes, threads=args.threads, repeats=args.repeats or 5,
                             particle_steps=args.particle_steps, warmup=min(args.warmup, 200),
                             progress=lambda line: print(line, file=sys.stderr, flush=True))
@@ -130,9 +132,7 @@ def _bench(args):
         anchors = _anchors()
         states = args.states or [str(anchors / f) for f in
                                  ("bed100ms_10000.txt", "bed100ms_40000.txt", "init_10000.txt", "init_40000.txt")]
-        missing = [s for s in states if not Path(s).is_file()]
-        if missing:
-            raise FileNotFoundError(f"--states: no such state file {missing[0]} (give the anchor states' paths)")
+        _require_files(states)
         steps_for = (lambda s: args.steps) if args.steps else bench.default_compare_steps
         rows = bench.compare(states, steps_for, repeats=args.repeats or 1,
                              progress=lambda line: print(line, file=sys.stderr, flush=True))

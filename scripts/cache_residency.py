@@ -65,10 +65,7 @@ def bandwidth_gb_s(n_bytes=512 * 2 ** 20, rounds=5):
 
 
 def main(state_path="../shared/anchors/bed100ms_10000.txt", tile=1, repeats=20):
-    state = B.read_state(state_path)
-    if tile != 1:
-        state = B.tile_state(state, tile)
-    sim = B.settle_simulation(state, threads=1)
+    sim = B.settle_simulation(B.load_state(state_path, tile), threads=1)
     sim.run(steps=200)
     once, arrays = B.frozen_force_pass(sim)
     nl_nbr, hist = arrays["nl_nbr"], arrays["hist"]

@@ -2,6 +2,8 @@
 import numpy as np
 import pytest
 
+from grid_states import grid_state_file
+
 from dem.engine.batched_pairs import BATCHED_HERTZ, BATCHED_JKR, GENERAL, batched_mode
 from dem.engine.simulation import Simulation
 from dem.geometry.walls import Box
@@ -240,16 +242,8 @@ def test_the_prefetching_pass_of_a_large_bed_agrees_with_the_general_path(surfac
     the contact-by-contact path as on a small bed."""
     from dem import bench
     from dem.engine.kernel import PREFETCH_MIN_PARTICLES, compute_forces, list_owners
-    rng = np.random.default_rng(2)
-    g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
-    pos = (g + 0.5) * 0.63e-3
-    d = rng.uniform(0.6e-3, 0.66e-3, len(g))
-    vel = rng.normal(0, 0.1, (len(g), 3))
-    rows = [f"{k + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} {dk:.17g} {v[0]:.17g} {v[1]:.17g} {v[2]:.17g} 0 0 0"
-            for k, (p, dk, v) in enumerate(zip(pos, d, vel))]
-    path = tmp_path / "squeezed_400.txt"
-    path.write_text(f"# squeezed spheres N={len(g)} L=6.3e-3\n" + "\n".join(rows) + "\n")
-    state = bench.tile_state(bench.read_state(path), 8)
+    path = grid_state_file(tmp_path / "squeezed_400.txt", 0.63e-3, seed=2)
+    state = bench.load_state(path, 8)
     sim = bench.settle_simulation(state, threads=1, surface_energy=surface_energy)
     assert sim.n >= PREFETCH_MIN_PARTICLES
     sim.run(steps=20)

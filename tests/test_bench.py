@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from dem import bench
+from grid_states import grid_state_file
 
 
 def test_compare_reports_medians_of_alternating_runs(monkeypatch):
@@ -62,15 +63,7 @@ def test_bench_names_its_pair_pass_and_the_two_passes_agree(tmp_path):
     """The anchor deck is plain Hertz–Mindlin: the batched pair pass by default, the
     contact-by-contact one on request, and the same bed either way (a 400-sphere state of
     close-packed, jostling spheres, so that contacts open and close)."""
-    rng = np.random.default_rng(0)
-    g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
-    pos = (g + 0.5) * 0.66e-3
-    d = rng.uniform(0.6e-3, 0.66e-3, len(g))
-    vel = rng.normal(0, 0.1, (len(g), 3))
-    rows = [f"{k + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} {dk:.17g} {v[0]:.17g} {v[1]:.17g} {v[2]:.17g} 0 0 0"
-            for k, (p, dk, v) in enumerate(zip(pos, d, vel))]
-    state = tmp_path / "bed_400.txt"
-    state.write_text(f"# jostling spheres N={len(g)} L=6.6e-3\n" + "\n".join(rows) + "\n")
+    state = grid_state_file(tmp_path / "bed_400.txt", 0.66e-3, seed=0)
     auto = bench.run_bench(state, 300, threads=1, warmup=50)
     general = bench.run_bench(state, 300, threads=1, warmup=50, pair_pass="general")
     assert auto["pair_pass"] == "batched" and general["pair_pass"] == "general"
@@ -108,13 +101,7 @@ def test_scaling_alternates_the_sizes_and_reports_paired_ratios(tmp_path, capsys
     """``dibble bench --scaling``: the sizes built in one process, one timed run of each per
     round in turn, each size's cost against the first's round by round (a 400-sphere state
     and the same tiled 2 x 2)."""
-    rng = np.random.default_rng(1)
-    g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(4), indexing="ij"), -1).reshape(-1, 3)
-    pos = (g + 0.5) * 0.66e-3
-    d = rng.uniform(0.6e-3, 0.66e-3, len(g))
-    rows = [f"{k + 1} {p[0]:.17g} {p[1]:.17g} {p[2]:.17g} {dk:.17g} 0 0 0 0 0 0" for k, (p, dk) in enumerate(zip(pos, d))]
-    state = tmp_path / "bed_400.txt"
-    state.write_text(f"# spheres N={len(g)} L=6.6e-3\n" + "\n".join(rows) + "\n")
+    state = grid_state_file(tmp_path / "bed_400.txt", 0.66e-3, seed=1, velocity_sd=0.0)
     lines = []
     out = bench.scaling([(state, 1), (state, 2)], repeats=3, particle_steps=1e5, warmup=10, progress=lines.append)
     small, big = out["sizes"]
