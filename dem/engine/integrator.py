@@ -195,9 +195,50 @@ def _drift_speed2(i, pos, vel, dt, err, step):
     return v2
 
 
+@njit(cache=True, inline="always")
+def _finish_clean_block(i0, i1, pos, vel, gx, gy, gz, h, dt, err, step):
+    """:func:`finish_and_start`'s work on particles i0..i1-1 of a block that no chunk flagged
+    and that holds no clump member, with a next step to start: no force and no torque, so
+    the spin is left as it is and each velocity gets the two half kicks of gravity alone.
+    The same operations in the same order as the general path (``v + 0.0`` is the
+    ``v + h/m * 0.0`` of a zero force, which turns -0.0 into +0.0), so the result is the
+    same bit for bit; a branch-free loop (no buffer, mass or flag is read) that the compiler
+    vectorises.  Returns the largest |v|^2 of the block."""
+    m = 0.0
+    finite = True
+    for i in range(i0, i1):
+        vx = vel[i, 0] + 0.0
+        vy = vel[i, 1] + 0.0
+        vz = vel[i, 2] + 0.0
+        vx += h * gx
+        vy += h * gy
+        vz += h * gz
+        vx += 0.0
+        vy += 0.0
+        vz += 0.0
+        vx += h * gx
+        vy += h * gy
+        vz += h * gz
+        vel[i, 0] = vx
+        vel[i, 1] = vy
+        vel[i, 2] = vz
+        px = pos[i, 0] + dt * vx
+        py = pos[i, 1] + dt * vy
+        pz = pos[i, 2] + dt * vz
+        pos[i, 0] = px
+        pos[i, 1] = py
+        pos[i, 2] = pz
+        finite &= math.isfinite(px) & math.isfinite(py) & math.isfinite(pz)
+        m = max(m, vx * vx + vy * vy + vz * vz)
+    if not finite:
+        for i in range(i0, i1):
+            _flag_non_finite(i, pos, err, step)
+    return m
+
+
 @njit(parallel=True, cache=True)
 def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, h_mass, h_inertia, clump,
-                     gx, gy, gz, h, dt, start_next, err, step):
+                     clump_blocks, gx, gy, gz, h, dt, start_next, err, step):
     """One fused pass per particle (a single parallel region, one task per chunk):
 
     sum the per-thread force buffers (in thread order; a buffer's row counts
@@ -209,54 +250,79 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
     next step.  ``h_mass`` = h / m and ``h_inertia`` = h / I (the same values, bit
     for bit, as dividing here).  Returns the largest speed |v| of a particle drifted (0 when
     no drift was done): the step moved none of them farther than dt times it.  Clump members
-    are only summed here; their clumps are integrated by :func:`integrate_clumps`."""
+    are only summed here; their clumps are integrated by :func:`integrate_clumps`.
+
+    The chunk is walked block by block (the blocks of ``dirty``); ``clump_blocks[b]`` != 0
+    where block b holds a clump member.  A block that no chunk flagged and that holds no
+    clump member takes :func:`_finish_clean_block` (most of a falling gas)."""
     nthreads = fbuf.shape[0]
     nchunks = chunks.shape[0] - 1
     chunk_max = np.zeros(nchunks)
     for t in prange(nchunks):
         m = 0.0
-        for i in range(chunks[t], chunks[t + 1]):
-            b = i >> BLOCK_SHIFT
-            fx = fy = fz = tx = ty = tz = 0.0
+        lo = chunks[t]
+        hi = chunks[t + 1]
+        for b in range(lo >> BLOCK_SHIFT, ((hi - 1) >> BLOCK_SHIFT) + 1 if hi > lo else lo >> BLOCK_SHIFT):
+            i0 = max(lo, b << BLOCK_SHIFT)
+            i1 = min(hi, (b + 1) << BLOCK_SHIFT)
+            flagged = clump_blocks[b]
             for u in range(nthreads):
-                if dirty[u, b] != 0:
-                    f0 = fbuf[u, i, 0]
-                    f1 = fbuf[u, i, 1]
-                    f2 = fbuf[u, i, 2]
-                    t0 = tbuf[u, i, 0]
-                    t1 = tbuf[u, i, 1]
-                    t2 = tbuf[u, i, 2]
-                    fx += f0
-                    fy += f1
-                    fz += f2
-                    tx += t0
-                    ty += t1
-                    tz += t2
-                    # zero only rows that hold something: a row without contacts stays a clean
-                    # cache line (no write-back; the gas state is memory-bound)
-                    if f0 != 0.0 or f1 != 0.0 or f2 != 0.0:
-                        for c in range(3):
-                            fbuf[u, i, c] = 0.0
-                    if t0 != 0.0 or t1 != 0.0 or t2 != 0.0:
-                        for c in range(3):
-                            tbuf[u, i, c] = 0.0
-            if clump[i] >= 0 or not start_next:   # read later: by the clump pass or the next start
-                force[i, 0] = fx
-                force[i, 1] = fy
-                force[i, 2] = fz
-                torque[i, 0] = tx
-                torque[i, 1] = ty
-                torque[i, 2] = tz
-                if clump[i] >= 0:
-                    continue
-            a = h_mass[i]          # h / m and h / I, divided once per call of advance
-            b = h_inertia[i]
-            _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h)
-            if start_next:
-                _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, b, gx, gy, gz, h)
-                m = max(m, _drift_speed2(i, pos, vel, dt, err, step))
+                flagged |= dirty[u, b]
+            if flagged == 0 and start_next:
+                m = max(m, _finish_clean_block(i0, i1, pos, vel, gx, gy, gz, h, dt, err, step))
+                continue
+            for i in range(i0, i1):
+                fx = fy = fz = tx = ty = tz = 0.0
+                for u in range(nthreads):
+                    if dirty[u, b] != 0:
+                        f0 = fbuf[u, i, 0]
+                        f1 = fbuf[u, i, 1]
+                        f2 = fbuf[u, i, 2]
+                        t0 = tbuf[u, i, 0]
+                        t1 = tbuf[u, i, 1]
+                        t2 = tbuf[u, i, 2]
+                        fx += f0
+                        fy += f1
+                        fz += f2
+                        tx += t0
+                        ty += t1
+                        tz += t2
+                        # zero only rows that hold something: a row without contacts stays a clean
+                        # cache line (no write-back; the gas state is memory-bound)
+                        if f0 != 0.0 or f1 != 0.0 or f2 != 0.0:
+                            for c in range(3):
+                                fbuf[u, i, c] = 0.0
+                        if t0 != 0.0 or t1 != 0.0 or t2 != 0.0:
+                            for c in range(3):
+                                tbuf[u, i, c] = 0.0
+                if clump[i] >= 0 or not start_next:   # read later: by the clump pass or the next start
+                    force[i, 0] = fx
+                    force[i, 1] = fy
+                    force[i, 2] = fz
+                    torque[i, 0] = tx
+                    torque[i, 1] = ty
+                    torque[i, 2] = tz
+                    if clump[i] >= 0:
+                        continue
+                a = h_mass[i]          # h / m and h / I, divided once per call of advance
+                bi = h_inertia[i]
+                _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, bi, gx, gy, gz, h)
+                if start_next:
+                    _half_kick_f(i, vel, omega, fx, fy, fz, tx, ty, tz, a, bi, gx, gy, gz, h)
+                    m = max(m, _drift_speed2(i, pos, vel, dt, err, step))
         chunk_max[t] = m
     return math.sqrt(chunk_max.max())
+
+
+@njit(cache=True)
+def clump_block_flags(clump, nblocks):
+    """Per block of 2**BLOCK_SHIFT particles: 1 where the block holds a clump member
+    (``clump`` >= 0), else 0 (for :func:`finish_and_start`)."""
+    flags = np.zeros(nblocks, dtype=np.uint8)
+    for i in range(clump.shape[0]):
+        if clump[i] >= 0:
+            flags[i >> BLOCK_SHIFT] = 1
+    return flags
 
 
 @njit(parallel=True, cache=True)

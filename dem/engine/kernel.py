@@ -431,6 +431,56 @@ def revolution_distance(px, py, pz, g, off):
     return 0.0, ux, uy, 0.0
 
 
+#: list entries per segment of the candidate pass (:func:`pass1_candidates`)
+PASS1_SEGMENT = 256
+
+
+@njit(cache=True, inline="always")
+def pass1_candidates(base, end, owner, nl_nbr, pos, radius, touch, cand_k, cand_i, hit):
+    """Write list entries base..end-1 that overlap now or touched last step (``touch``) into
+    ``cand_k`` / ``cand_i`` from slot ``base`` on, in list order; returns the slot after the
+    last.  Segment by segment of :data:`PASS1_SEGMENT` entries, each in one of two forms that
+    give the same slots: where the segment before had at least one candidate in eight (a
+    bed), the overlap tests go branch-free into ``hit`` (one byte per entry) and a second loop
+    compacts them (a compaction inside the test loop makes every store address wait for the
+    test before it: 6.4 against 5.5 ns per entry on the 10k and 40k beds); where it had fewer
+    (a gas), a branch that is almost never taken stores the rare candidate (3.7 against 5.6 ns
+    per entry on the falling 10k gas).  Segment-local, so a chunk that holds a bed and a gas
+    above it takes each form where it pays."""
+    nc = base
+    sparse = False
+    for s0 in range(base, end, PASS1_SEGMENT):
+        s1 = min(s0 + PASS1_SEGMENT, end)
+        n0 = nc
+        if sparse:
+            for k in range(s0, s1):
+                i = owner[k]
+                j = nl_nbr[k]
+                dx = pos[i, 0] - pos[j, 0]
+                dy = pos[i, 1] - pos[j, 1]
+                dz = pos[i, 2] - pos[j, 2]
+                rs = radius[i] + radius[j]
+                if (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0):
+                    cand_k[nc] = k
+                    cand_i[nc] = i
+                    nc += 1
+        else:
+            for k in range(s0, s1):
+                i = owner[k]
+                j = nl_nbr[k]
+                dx = pos[i, 0] - pos[j, 0]
+                dy = pos[i, 1] - pos[j, 1]
+                dz = pos[i, 2] - pos[j, 2]
+                rs = radius[i] + radius[j]
+                hit[k - s0] = (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
+            for k in range(s0, s1):
+                cand_k[nc] = k
+                cand_i[nc] = owner[k]
+                nc += hit[k - s0]
+        sparse = (nc - n0) * 8 < s1 - s0
+    return nc
+
+
 @njit(cache=True)
 def list_owners(nl_start, wall_mask):
     """(owner, wall_list) of a list build: ``owner[k]`` the particle i of list entry k, and the
@@ -469,6 +519,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
     JC, JK = jkr_tables(E, GAM)
     prefetch = pos.shape[0] >= PREFETCH_MIN_PARTICLES
     for t in prange(nthreads):
+        hit = np.empty(PASS1_SEGMENT, dtype=np.uint8)
         F = fbuf[t]
         TQ = tbuf[t]
         WF = wbuf[t]
@@ -479,22 +530,12 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         for b in range(dirty.shape[1]):
             dirty[t, b] = 0
         WF[:, :] = 0.0
-        # pass 1 (branch-free): the list entries that touch now or touched last step, written
-        # into this chunk's slice of the scratch arrays (one list entry each at most)
+        # pass 1: the list entries that touch now or touched last step, written into this
+        # chunk's slice of the scratch arrays (one list entry each at most), segment by segment
         # (one loop over the chunk's list entries, each with its owner i: a loop over particles
         # with an inner loop over their 0-8 entries paid a mispredicted loop exit per particle)
         base = nl_start[lo]
-        nc = base
-        for k in range(base, nl_start[hi]):
-            i = owner[k]
-            j = nl_nbr[k]
-            dx = pos[i, 0] - pos[j, 0]
-            dy = pos[i, 1] - pos[j, 1]
-            dz = pos[i, 2] - pos[j, 2]
-            rs = radius[i] + radius[j]
-            cand_k[nc] = k
-            cand_i[nc] = i
-            nc += (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
+        nc = pass1_candidates(base, nl_start[hi], owner, nl_nbr, pos, radius, touch, cand_k, cand_i, hit)
         # pass 2: contact forces of those pairs
         if pair_mode != GENERAL:
             pairs_batched(base, nc, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,

@@ -21,8 +21,8 @@ from ..geometry.motion import update_walls
 from ..geometry.walls import MESH, TriangleMesh, Wall
 from ..materials import InteractionTable, rayleigh_time
 from ..particles import ClumpTemplate
-from .integrator import (finish_and_start, integrate_clumps, max_displacement, members_max_displacement,
-                         rotation_matrix, start_step)
+from .integrator import (clump_block_flags, finish_and_start, integrate_clumps, max_displacement,
+                         members_max_displacement, rotation_matrix, start_step)
 from .bonding import BOND_STATE, ParallelBondLaw, bond_forces, touching_pairs
 from .batched_pairs import GENERAL, PAIR_PASS_NAMES, batched_mode
 from .kernel import (BLOCK_SHIFT, ERR_NAN, ERR_NONE, ERR_OVERLAP, HIST, MAX_OVERLAP_FRACTION, compute_forces, list_owners,
@@ -122,6 +122,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
     owner, wall_list = list_owners(nl_start, wall_mask)
     h_mass = h / mass
     h_inertia = h / inertia
+    clump_blocks = clump_block_flags(clump, dirty.shape[1])
     for s in range(nsteps):
         step = step0 + s + 1
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
@@ -134,7 +135,7 @@ def advance(nsteps, step0, dt, gx, gy, gz, drifted,
                         fbuf[0], tbuf[0], dirty[0])
         more = s + 1 < nsteps
         vmax = finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, h_mass, h_inertia,
-                                clump, gx, gy, gz, h, dt, more, err, step)
+                                clump, clump_blocks, gx, gy, gz, h, dt, more, err, step)
         if more:   # margins far above the rounding of x += dt v (relative 1e-9, 1e-15 m a step)
             bound += dt * vmax * (1.0 + 1e-9) + 1e-15
         disp = bound
