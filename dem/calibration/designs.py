@@ -20,9 +20,15 @@ from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
 import numpy as np
-import pyDOE3
 
 from .factors import FactorSpace
+
+
+def _pydoe3():
+    """pyDOE3, imported when a design is built (it imports scipy.stats: about 0.9 s that every
+    ``dibble`` command paid at start-up, since the command line assembles all sub-commands)."""
+    import pyDOE3
+    return pyDOE3
 
 STEEPEST_MODES = ("equal-steps", "gradient")
 
@@ -113,7 +119,7 @@ def plackett_burman(space: FactorSpace, n_runs: int | None = None) -> Design:
         raise ValueError(
             f"n_runs must be a multiple of 4 and at least k + 1 = {k + 1}, got {n_runs}")
     try:
-        matrix = np.asarray(pyDOE3.pbdesign(n_runs - 1), dtype=float)
+        matrix = np.asarray(_pydoe3().pbdesign(n_runs - 1), dtype=float)
     except AssertionError:  # pyDOE3 builds N = 2^a, 12 * 2^a and 20 * 2^a only
         raise ValueError(
             f"pyDOE3 has no {n_runs}-run Plackett-Burman design: n_runs must be 2^a, 12 * 2^a or "
@@ -420,7 +426,7 @@ def box_behnken(space: FactorSpace, center: int = 5) -> Design:
     if center < 0:
         raise ValueError(f"center must be >= 0, got {center}")
     if k in BBD_BLOCKS:
-        corners = np.asarray(pyDOE3.ff2n(3), dtype=float)
+        corners = np.asarray(_pydoe3().ff2n(3), dtype=float)
         rows = []
         for block in BBD_BLOCKS[k]:
             part = np.zeros((corners.shape[0], k))
@@ -428,5 +434,5 @@ def box_behnken(space: FactorSpace, center: int = 5) -> Design:
             rows.append(part)
         matrix = np.vstack(rows + [np.zeros((center, k))])
     else:
-        matrix = np.asarray(pyDOE3.bbdesign(k, center=center), dtype=float)
+        matrix = np.asarray(_pydoe3().bbdesign(k, center=center), dtype=float)
     return Design("bbd", space, matrix)
