@@ -262,7 +262,7 @@ def finish_and_start(fbuf, tbuf, dirty, chunks, force, torque, pos, vel, omega, 
         m = 0.0
         lo = chunks[t]
         hi = chunks[t + 1]
-        for b in range(lo >> BLOCK_SHIFT, ((hi - 1) >> BLOCK_SHIFT) + 1 if hi > lo else lo >> BLOCK_SHIFT):
+        for b in range(lo >> BLOCK_SHIFT, (hi + (1 << BLOCK_SHIFT) - 1) >> BLOCK_SHIFT):   # the blocks lo..hi-1 meet
             i0 = max(lo, b << BLOCK_SHIFT)
             i1 = min(hi, (b + 1) << BLOCK_SHIFT)
             flagged = clump_blocks[b]

@@ -431,6 +431,16 @@ def revolution_distance(px, py, pz, g, off):
     return 0.0, ux, uy, 0.0
 
 
+@njit(cache=True, inline="always")
+def _is_candidate(k, i, j, pos, radius, touch):
+    """List entry k, the pair (i, j): overlapping now, or touching last step (``touch``)."""
+    dx = pos[i, 0] - pos[j, 0]
+    dy = pos[i, 1] - pos[j, 1]
+    dz = pos[i, 2] - pos[j, 2]
+    rs = radius[i] + radius[j]
+    return (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
+
+
 #: list entries per segment of the candidate pass (:func:`pass1_candidates`)
 PASS1_SEGMENT = 256
 
@@ -454,25 +464,13 @@ def pass1_candidates(base, end, owner, nl_nbr, pos, radius, touch, cand_k, cand_
         n0 = nc
         if sparse:
             for k in range(s0, s1):
-                i = owner[k]
-                j = nl_nbr[k]
-                dx = pos[i, 0] - pos[j, 0]
-                dy = pos[i, 1] - pos[j, 1]
-                dz = pos[i, 2] - pos[j, 2]
-                rs = radius[i] + radius[j]
-                if (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0):
+                if _is_candidate(k, owner[k], nl_nbr[k], pos, radius, touch):
                     cand_k[nc] = k
-                    cand_i[nc] = i
+                    cand_i[nc] = owner[k]
                     nc += 1
         else:
             for k in range(s0, s1):
-                i = owner[k]
-                j = nl_nbr[k]
-                dx = pos[i, 0] - pos[j, 0]
-                dy = pos[i, 1] - pos[j, 1]
-                dz = pos[i, 2] - pos[j, 2]
-                rs = radius[i] + radius[j]
-                hit[k - s0] = (dx * dx + dy * dy + dz * dz < rs * rs) | (touch[k] != 0)
+                hit[k - s0] = _is_candidate(k, owner[k], nl_nbr[k], pos, radius, touch)
             for k in range(s0, s1):
                 cand_k[nc] = k
                 cand_i[nc] = owner[k]
