@@ -24,6 +24,7 @@ import numpy as np
 from .engine.batched_pairs import PAIR_PASS_NAMES
 from .geometry.walls import Box
 from .io import library_versions
+from .contact.law import LIGGGHTS_FORMS
 from .materials import Interaction, InteractionTable, Material
 
 PARTICLE = Material.from_youngs("particle", 2.8e7, 0.4, 632.0)
@@ -78,8 +79,9 @@ def settle_simulation(state: dict, threads: int | None = None, surface_energy: f
     both pairs (for profiling the cohesive contact path; the anchor deck itself has none)."""
     from .engine.simulation import Simulation
     table = InteractionTable([PARTICLE, WALL])
-    table.set("particle", "particle", Interaction(0.62, 0.0349, 0.5448, surface_energy=surface_energy))
-    table.set("particle", "wall", Interaction(0.25, 0.0233, 0.16, surface_energy=surface_energy))
+    # LIGGGHTS' forms (``rolling_friction cdt``), which the benchmark deck runs
+    table.set("particle", "particle", Interaction(0.62, 0.0349, 0.5448, surface_energy=surface_energy, **LIGGGHTS_FORMS))
+    table.set("particle", "wall", Interaction(0.25, 0.0233, 0.16, surface_energy=surface_energy, **LIGGGHTS_FORMS))
     sim = Simulation(table, gravity=(0, 0, -9.81), dt=1e-6, skin=3e-4, threads=threads)
     L = state["box"]
     sim.add_walls(Box((0, 0, 0), (L, L, 1.0), open_top=True, material="wall"))
@@ -96,7 +98,7 @@ def frozen_force_pass(sim):
     (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
      wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
      motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
-    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, batched, uniform = rest[-11:]
+    E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP, batched, uniform = rest[-11:]
     fb, tb, wb = sim._buffers()
     err = np.zeros(4, dtype=np.int64)
     ck = np.empty(nl_nbr.size, np.int32)
@@ -106,7 +108,7 @@ def frozen_force_pass(sim):
     def once():
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
-                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
+                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, LAW,
                        RDAMP, 1e-9, sim._chunks, fb, tb, wb, sim._dirty, ck, ci, owner, wall_list, err, 0,
                        batched, uniform)
 

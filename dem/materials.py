@@ -19,9 +19,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-#: Rolling resistance sub-models, chosen per material pair.  Codes are what
-#: the kernel switches on.
-ROLLING_MODELS = {"none": 0, "cdt": 1, "epsd": 2}
+from .contact.law import JKR_FORMS, ROLLING_CODES, ROLLING_LOADS, law_code
+
+#: Rolling resistance sub-models, chosen per material pair (:mod:`dem.contact.law`).
+ROLLING_MODELS = ROLLING_CODES
 #: Normal-force sub-models per material pair: "hertz" (Hertz, or JKR when the
 #: surface energy is > 0) and "eepa" (:mod:`dem.contact.eepa`).
 NORMAL_MODELS = ("hertz", "eepa")
@@ -72,8 +73,11 @@ STEEL = Material.from_youngs("steel", youngs_modulus=193e9, poisson_ratio=0.3, d
 class Interaction:
     """Properties of one material pair.
 
-    ``rolling_damping`` is the EPSD viscous damping ratio eta_r (Ai et al. 2011,
-    type C); it is ignored by the CDT model.
+    The sub-models by name (:mod:`dem.contact.law`): ``rolling_model`` ("standard": EDEM's
+    standard rolling friction, the default; "cdt": LIGGGHTS' CDT; "epsd"; "none"),
+    ``jkr_form`` ("edem", the default, or "thornton_yin") and ``rolling_load`` under JKR
+    ("repulsive", the default, or "net").  ``rolling_damping`` is the EPSD viscous damping
+    ratio eta_r (Ai et al. 2011, type C); the other rolling models ignore it.
 
     ``normal_model = "eepa"`` replaces the Hertz/JKR normal force by the EEPA law
     (Morrissey 2013; Thakur et al. 2014; :mod:`dem.contact.eepa`) with
@@ -91,8 +95,10 @@ class Interaction:
     rolling_friction: float = 0.0
     restitution: float = 0.5
     surface_energy: float = 0.0         # JKR gamma [J/m2]; 0 switches cohesion off
-    rolling_model: str = "cdt"
+    rolling_model: str = "standard"
     rolling_damping: float = 0.3
+    jkr_form: str = "edem"
+    rolling_load: str = "repulsive"
     normal_model: str = "hertz"
     plasticity_ratio: float = 0.0       # EEPA lambda_p in [0, 1)
     slope_exp: float = 1.5              # EEPA n
@@ -107,8 +113,10 @@ class Interaction:
         _check_range("restitution", self.restitution, 0.0, 1.0, lo_open=True)
         _check_range("surface_energy", self.surface_energy, 0.0, 1e3)
         _check_range("rolling_damping", self.rolling_damping, 0.0, 10.0)
-        if self.rolling_model not in ROLLING_MODELS:
-            raise ValueError(f"rolling_model = {self.rolling_model!r}; allowed: {', '.join(ROLLING_MODELS)}")
+        for name, allowed in (("rolling_model", ROLLING_MODELS), ("jkr_form", JKR_FORMS),
+                              ("rolling_load", ROLLING_LOADS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} = {getattr(self, name)!r}; allowed: {', '.join(allowed)}")
         if self.normal_model not in NORMAL_MODELS:
             raise ValueError(f"normal_model = {self.normal_model!r}; allowed: {', '.join(NORMAL_MODELS)}")
         _check_range("plasticity_ratio", self.plasticity_ratio, 0.0, 1.0, hi_open=True)
@@ -173,11 +181,12 @@ class InteractionTable:
         return self._pairs.get(self._key(a, b), self.default)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Dense (M, M) pair arrays and (M,) material arrays for the kernel."""
+        """Dense (M, M) pair arrays and (M,) material arrays for the kernel (``law``: the law code
+        of each pair, :func:`dem.contact.law.law_code`)."""
         m = len(self.materials)
         out = {k: np.zeros((m, m)) for k in
                ("E_star", "G_star", "beta", "mu", "mu_roll", "gamma", "roll_damp")}
-        out["roll_model"] = np.zeros((m, m), dtype=np.int64)
+        out["law"] = np.zeros((m, m), dtype=np.int64)
         out["eepa"] = np.zeros((m, m, 6))
         tmult = np.full((m, m), np.nan)
         for i, mi in enumerate(self.materials):
@@ -190,7 +199,8 @@ class InteractionTable:
                 out["mu_roll"][i, j] = it.rolling_friction
                 out["gamma"][i, j] = it.surface_energy
                 out["roll_damp"][i, j] = it.rolling_damping
-                out["roll_model"][i, j] = ROLLING_MODELS[it.rolling_model] if it.rolling_friction > 0 else 0
+                out["law"][i, j] = law_code(it.rolling_model if it.rolling_friction > 0 else "none", it.jkr_form,
+                                            it.rolling_load)
                 if it.normal_model == "eepa":
                     # the surface energy moves into the EEPA row (its adhesion floor); the JKR
                     # column is 0 so that none of the JKR paths runs for this pair

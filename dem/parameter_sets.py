@@ -29,12 +29,16 @@ Parameter file (JSON), accepted wherever a set name is::
      "name": "my-set", "contact_model": "hertz_mindlin_jkr", "source": "...", "description": "...",
      "shear_modulus_Pa": 1e7, "poisson_ratio": 0.4, "density_kg_m3": 632,
      "wall_youngs_modulus_Pa": 1.93e11, "wall_poisson_ratio": 0.3, "wall_density_kg_m3": 7850,
-     "rolling_model": "cdt", "rolling_damping": 0.3}
+     "rolling_model": "standard", "jkr_form": "edem", "rolling_load": "repulsive", "rolling_damping": 0.3}
 
 All keys except ``factors`` are optional; see ``EXTRA_KEYS`` for every extra key, its meaning,
-default and allowed range. ``rolling_model``: ``"cdt"`` (constant directional torque, the
-"standard" rolling friction of the reference code, default) or ``"epsd"`` (elastic–plastic spring
-dashpot, with the optional ``rolling_damping`` ratio). Values are SI.
+default and allowed range.  The contact sub-models (:mod:`dem.contact.law`), by name:
+``rolling_model``: ``"standard"`` (the reference code's (EDEM's) standard rolling friction, each
+body's own spin and lever; default), ``"cdt"`` (LIGGGHTS' relative-spin CDT), ``"epsd"``
+(elastic–plastic spring dashpot, with the optional ``rolling_damping`` ratio) or ``"none"``;
+``jkr_form``: ``"edem"`` (EDEM's JKR: Hertz–Mindlin stiffness and damping from sqrt(R* delta),
+friction from the repulsive part; default) or ``"thornton_yin"``; ``rolling_load`` under JKR:
+``"repulsive"`` (default) or ``"net"``.  Values are SI.
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ __all__ = [
     "list_parameter_sets",
     "get_parameter_set",
     "load_parameters",
+    "with_extras",
     "validate_factors",
 ]
 
@@ -97,8 +102,12 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
     "wall_youngs_modulus_Pa": ("steel wall Young's modulus", 1.93e11, 0.0, 1.0e13, False, True),
     "wall_poisson_ratio": ("steel wall Poisson's ratio", 0.3, 0.0, 0.5, True, False),
     "wall_density_kg_m3": ("steel wall density", 7850.0, 0.0, 25000.0, False, True),
-    "rolling_model": ("rolling resistance model ('cdt' or 'epsd')", "cdt", 0, 0, True, True),
-    "rolling_damping": ("EPSD rolling viscous damping ratio (ignored by cdt)", None, 0.0, 10.0,
+    "rolling_model": ("rolling resistance model ('standard', 'cdt', 'epsd' or 'none')", "standard", 0, 0,
+                      True, True),
+    "jkr_form": ("JKR stiffness, damping and friction form ('edem' or 'thornton_yin')", "edem", 0, 0, True, True),
+    "rolling_load": ("normal load of the rolling torque under JKR ('repulsive' or 'net')", "repulsive", 0, 0,
+                     True, True),
+    "rolling_damping": ("EPSD rolling viscous damping ratio (ignored by the others)", None, 0.0, 10.0,
                         True, True),
     # hertz_mindlin_bonding (cui)
     "normal_stiffness_N_m3": ("bond normal stiffness per area", None, 0.0, math.inf, False, False),
@@ -113,7 +122,10 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
     "eepa_tangential_stiff_multiplier": (
         "EEPA tangential stiffness multiplier", None, 0.0, math.inf, False, False),
 }
-ROLLING_MODELS = ("cdt", "epsd")
+ROLLING_MODELS = ("standard", "cdt", "epsd", "none")
+#: the extras that name a sub-model, and the names each allows
+NAMED_EXTRAS = {"rolling_model": ROLLING_MODELS, "jkr_form": ("edem", "thornton_yin"),
+                "rolling_load": ("repulsive", "net")}
 META_KEYS = ("factors", "name", "contact_model", "source", "description", "defaulted_factors")
 
 CONTACT_MODELS: tuple[str, ...] = (
@@ -182,11 +194,11 @@ def validate_factors(factors: Mapping[str, Any], where: str = "params") -> dict[
 
 def _validate_extra(key: str, value: Any, where: str) -> Any:
     meaning, _default, low, high, low_inc, high_inc = EXTRA_KEYS[key]
-    if key == "rolling_model":
-        if value not in ROLLING_MODELS:
+    if key in NAMED_EXTRAS:
+        if value not in NAMED_EXTRAS[key]:
             raise ParameterSetError(
-                f"{where}: rolling_model = {value!r} is not allowed; allowed: "
-                f"{', '.join(ROLLING_MODELS)}")
+                f"{where}: {key} = {value!r} is not allowed; allowed: "
+                f"{', '.join(NAMED_EXTRAS[key])}")
         return value
     name = f"{key} ({meaning})"
     v = _number(name, value, where)
@@ -333,6 +345,19 @@ def get_parameter_set(name: str) -> ParameterSet:
         raise ParameterSetError(
             f"params: unknown parameter set {name!r}; known sets: {', '.join(_SETS)} "
             f"(or give a path to a .json parameter file)") from None
+
+
+def with_extras(params, **extras) -> ParameterSet:
+    """A copy of a parameter set (anything :func:`load_parameters` takes) with the given extras
+    set, each validated (e.g. ``with_extras("xia2025", rolling_model="cdt")``)."""
+    import dataclasses
+    ps = load_parameters(params)
+    where = f"params {ps.name!r}"
+    for key, value in extras.items():
+        if key not in EXTRA_KEYS:
+            raise ParameterSetError(f"{where}: unknown key {key!r}; allowed: {', '.join(EXTRA_KEYS)}")
+        extras[key] = _validate_extra(key, value, where)
+    return dataclasses.replace(ps, extras={**ps.extras, **extras})
 
 
 def load_parameters(name_or_path: "str | Path | ParameterSet | Mapping[str, Any]") -> ParameterSet:

@@ -10,6 +10,7 @@ walls are stainless steel.
 """
 from __future__ import annotations
 
+from .contact.law import EDEM_FORMS
 from .factory import Template
 from .materials import Interaction, InteractionTable, Material
 from .parameter_sets import ParameterSet, load_parameters
@@ -40,8 +41,7 @@ def particle_interaction(params: ParameterSet, eepa: bool | None = None) -> Inte
     surface energy G, or, for an EEPA set (``eepa`` None: decided by the contact model), the
     EEPA normal law with the set's ``eepa_*`` extras and G as its surface energy."""
     f, x = params.factors, params.extras
-    it = Interaction(f["A"], f["B"], f["C"], surface_energy=f["G"],
-                     rolling_model=x.get("rolling_model", "cdt"), rolling_damping=x.get("rolling_damping", 0.3))
+    it = Interaction(f["A"], f["B"], f["C"], surface_energy=f["G"], **contact_forms(params))
     if eepa is None:
         eepa = params.contact_model == EEPA_MODEL
     if not eepa:
@@ -59,18 +59,25 @@ def particle_interaction(params: ParameterSet, eepa: bool | None = None) -> Inte
         raise ValueError(f"parameter set {params.name!r}: EEPA {exc}") from None
 
 
+def contact_forms(params: ParameterSet) -> dict:
+    """The sub-model choices of a parameter set (:mod:`dem.contact.law`) as Interaction fields;
+    the reference code's (EDEM's) forms where the set names none."""
+    x = params.extras
+    return {"rolling_model": x.get("rolling_model", EDEM_FORMS["rolling_model"]),
+            "jkr_form": x.get("jkr_form", EDEM_FORMS["jkr_form"]),
+            "rolling_load": x.get("rolling_load", EDEM_FORMS["rolling_load"]),
+            "rolling_damping": x.get("rolling_damping", 0.3)}
+
+
 def interaction_table(params) -> InteractionTable:
     """Interaction table for a parameter set name, file, dict or ParameterSet."""
     ps = load_parameters(params) if not isinstance(params, ParameterSet) else params
     ps.require_supported()
     f = ps.factors
-    rolling = ps.extras.get("rolling_model", "cdt")
-    damping = ps.extras.get("rolling_damping", 0.3)
     particle, steel = materials_from(ps)
     table = InteractionTable([particle, steel])
     table.set("substrate", "substrate", particle_interaction(ps))
-    table.set("substrate", "steel", Interaction(f["D"], f["E"], f["F"], rolling_model=rolling,
-                                                rolling_damping=damping))
+    table.set("substrate", "steel", Interaction(f["D"], f["E"], f["F"], **contact_forms(ps)))
     return table
 
 

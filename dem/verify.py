@@ -130,6 +130,19 @@ More checks
   its static overlap, in pure rolling (omega = v0 / R), v0 = 0.05 m/s,
   mu_r = 0.2, mu = 0.5: its speed at t_stop / 2 is v0 / 2 (deceleration
   5/7 mu_r g) and it stops after s = 7 v0^2 / (10 mu_r g) (1 % each).
+* Standard rolling friction (EDEM's, :func:`dem.contact.rolling.standard_torque`): the same
+  rolling sphere decelerates at 5/7 mu_r g R_i / R with the lever R_i = R - delta and stops
+  after 7 v0^2 / (10 mu_r g R_i / R) (1 % each); a sphere spinning about the plane's normal
+  (omega0 = 20 rad/s) is braked at I dw/dt = -mu_r m g R_i (omega halves in half the stopping
+  time, 1 %), which the CDT leaves free (the normal component removed: omega unchanged); two
+  spheres turning rigidly about their common centre (no contact-point slip) each get
+  -mu_r F_n R_i w_hat (1e-9) where the CDT, seeing no relative spin, gives zero.
+* JKR forms (:func:`dem.contact.law.jkr_loads`) at a compressed, an adhesive and a neck
+  overlap: EDEM's S_n = 2E* sqrt(R* max(delta, 0)) (zero in the neck), Coulomb base and
+  rolling load = the repulsive part 4E*a^3/(3R*); the net-load option max(F_JKR, 0);
+  Thornton & Yin's S_n = 2E*a and base F_JKR + 6 pi gamma R* (1e-12).  Engine: a sphere
+  adhered at zero net force to a plane that is dragged sideways (the sphere held) reaches the
+  sliding force mu 4E*a0^3/(3R) in EDEM's form and mu 6 pi gamma R in Thornton & Yin's (2 %).
 * Clumps: mass and principal inertia of (a) two non-overlapping spheres of
   different radii (parallel-axis theorem, 1e-9) and (b) two equal overlapping
   spheres, exact union = two spheres minus the lens (volume
@@ -278,8 +291,8 @@ def oblique_reference(vn, vt, omega_r, radius, mass, inertia, e_star, g_star, mu
 
 
 # ---------------------------------------------------------------- engine runs
-def _table(materials, mu=0.0, e=1.0, gamma=0.0, mu_r=0.0):
-    it = Interaction(sliding_friction=mu, rolling_friction=mu_r, restitution=e, surface_energy=gamma)
+def _table(materials, mu=0.0, e=1.0, gamma=0.0, mu_r=0.0, **forms):
+    it = Interaction(sliding_friction=mu, rolling_friction=mu_r, restitution=e, surface_energy=gamma, **forms)
     return InteractionTable(list(materials), default=it)
 
 
@@ -529,10 +542,24 @@ def _test_jkr(rows):
                      jkr_force(a_stable, e_star, r, gamma) / pi_g_r, f[k] / pi_g_r, 1e-2))
 
 
+def _rolling_sphere(rolling_model, duration_fraction=0.5):
+    """Glass sphere (R = 5 mm) in pure rolling on a steel plane at its static overlap."""
+    mat, r, v0, mu_r, g = GLASS, 0.005, 0.05, 0.2, 9.81
+    table = _table([mat, STEEL], mu=0.5, e=0.5, mu_r=mu_r, rolling_model=rolling_model)
+    e_star = effective_youngs(mat, STEEL)
+    m = mat.density * 4.0 / 3.0 * math.pi * r ** 3
+    d_eq = (3.0 * m * g / (4.0 * e_star * math.sqrt(r))) ** (2.0 / 3.0)
+    sim = Simulation(table, gravity=(0.0, 0.0, -g), dt_safety=0.4, threads=1)
+    sim.add_wall(Plane(material="steel"))
+    sim.add_spheres([(0.0, 0.0, r - d_eq)], r, mat.name, velocities=[(v0, 0.0, 0.0)],
+                    angular_velocities=[(0.0, v0 / r, 0.0)])
+    return sim, dict(r=r, v0=v0, mu_r=mu_r, g=g, m=m, d_eq=d_eq)
+
+
 def _test_rolling(rows):
     name = "CDT rolling friction"
     mat, r, v0, mu_r, g = GLASS, 0.005, 0.05, 0.2, 9.81
-    table = _table([mat, STEEL], mu=0.5, e=0.5, mu_r=mu_r)
+    table = _table([mat, STEEL], mu=0.5, e=0.5, mu_r=mu_r, rolling_model="cdt")
     e_star = effective_youngs(mat, STEEL)
     m = mat.density * 4.0 / 3.0 * math.pi * r ** 3
     d_eq = (3.0 * m * g / (4.0 * e_star * math.sqrt(r))) ** (2.0 / 3.0)
@@ -548,6 +575,117 @@ def _test_rolling(rows):
                      sim.a["vel"][0, 0] / v0, 1e-2))
     sim.run(duration=0.7 * t_stop)
     rows.append(_row(name, "stopping distance 7 v0^2/(10 mu_r g) [m]", s_exp, sim.a["pos"][0, 0], 1e-2))
+
+
+def _test_standard_rolling(rows):
+    """EDEM's standard rolling friction (:func:`dem.contact.rolling.standard_torque`)."""
+    name = "standard rolling friction"
+    # (a) pure rolling on a plane: deceleration 5/7 mu_r g R_i / R with the lever R_i = R - delta
+    sim, c = _rolling_sphere("standard")
+    r, v0, mu_r, g = c["r"], c["v0"], c["mu_r"], c["g"]
+    lever = (r - c["d_eq"]) / r
+    t_stop = v0 / (5.0 / 7.0 * mu_r * g * lever)
+    half = int(round(0.5 * t_stop / sim.dt))
+    sim.run(steps=half)
+    rows.append(_row(name, "rolling on a plane: speed at t_stop/2 / v0 (deceleration 5/7 mu_r g R_i/R)",
+                     1.0 - half * sim.dt / t_stop, sim.a["vel"][0, 0] / v0, 1e-2))
+    sim.run(duration=0.7 * t_stop)
+    rows.append(_row(name, "rolling on a plane: stopping distance 7 v0^2/(10 mu_r g R_i/R) [m]",
+                     7.0 * v0 * v0 / (10.0 * mu_r * g * lever), sim.a["pos"][0, 0], 1e-2))
+    # (b) a sphere spinning about the plane's normal: the body's own spin is not projected,
+    # so it is braked at I dw/dt = -mu_r m g R_i (the CDT removes the normal part: no torque)
+    w0 = 20.0
+    for model in ("standard", "cdt"):
+        mat = GLASS
+        table = _table([mat, STEEL], mu=0.5, e=0.5, mu_r=mu_r, rolling_model=model)
+        spin = Simulation(table, gravity=(0.0, 0.0, -g), dt_safety=0.4, threads=1)
+        spin.add_wall(Plane(material="steel"))
+        spin.add_spheres([(0.0, 0.0, r - c["d_eq"])], r, mat.name, angular_velocities=[(0.0, 0.0, w0)])
+        inertia = 0.4 * c["m"] * r * r
+        t_run = 0.5 * w0 * inertia / (mu_r * c["m"] * g * (r - c["d_eq"]))
+        spin.run(duration=t_run)
+        expected = 0.5 if model == "standard" else 1.0
+        rows.append(_row(name, f"spinning about the normal, {model}: omega / omega0 at half the standard "
+                               f"stopping time", expected, spin.a["omega"][0, 2] / w0, 1e-2))
+    # (c) two spheres turning rigidly about their common centre (contact-point velocity zero):
+    # each body gets -mu_r F_n R_i w_hat from its own spin; the CDT sees no relative spin
+    rr, delta, w = 1e-3, 2e-6, 30.0
+    for model in ("standard", "cdt"):
+        table = _table([SUBSTRATE], mu=0.5, e=0.5, mu_r=mu_r, rolling_model=model)
+        pair = Simulation(table, gravity=(0.0, 0.0, 0.0), threads=1)
+        x = rr - 0.5 * delta
+        pair.add_spheres([(-x, 0.0, 0.0), (x, 0.0, 0.0)], rr, SUBSTRATE.name,
+                         velocities=[(0.0, 0.0, w * x), (0.0, 0.0, -w * x)],
+                         angular_velocities=[(0.0, w, 0.0), (0.0, w, 0.0)])
+        pair._rebuild()
+        pair._initial_forces()
+        e_star = effective_youngs(SUBSTRATE, SUBSTRATE)
+        r_star = 0.5 * rr
+        fn = 4.0 / 3.0 * e_star * math.sqrt(r_star) * delta ** 1.5
+        tau = mu_r * fn * (rr - 0.5 * delta) if model == "standard" else 0.0
+        scale = mu_r * fn * rr
+        for body in (0, 1):
+            got = pair.torque[body, 1]
+            rows.append(_row(name, f"rigidly turning pair, {model}: torque on body {body} / (mu_r F_n R)",
+                             -tau / scale, got / scale, 1e-9 if tau else 1e-12))
+
+
+def _test_jkr_forms(rows):
+    """The JKR forms of :func:`dem.contact.law.jkr_loads`: EDEM's (Hertz–Mindlin stiffness and
+    damping from sqrt(R* delta), Coulomb base = the repulsive part) and Thornton & Yin's."""
+    from .contact.law import law_code, jkr_loads
+    from .contact.jkr import jkr_contact_radius
+    name = "JKR contact forms"
+    gamma, r = 0.4279, 0.5e-3
+    e_star = effective_youngs(SUBSTRATE, SUBSTRATE)
+    r_star = 0.5 * r
+    d_c = jkr_break_overlap(e_star, r_star, gamma)
+    for label, delta in (("delta = 0.02 R*", 0.02 * r_star), ("delta = 1e-3 R* (adhesive)", 1e-3 * r_star),
+                         ("delta = delta_c / 2 (neck)", 0.5 * d_c)):
+        a = jkr_contact_radius(delta, e_star, r_star, gamma, 0.0)
+        f_rep = 4.0 * e_star * a ** 3 / (3.0 * r_star)
+        f_el = jkr_force(a, e_star, r_star, gamma)
+        edem = jkr_loads(f_rep, f_el, a, delta, e_star, r_star, gamma, law_code("standard", "edem", "repulsive"))
+        net = jkr_loads(f_rep, f_el, a, delta, e_star, r_star, gamma, law_code("standard", "edem", "net"))
+        ty = jkr_loads(f_rep, f_el, a, delta, e_star, r_star, gamma, law_code("cdt", "thornton_yin", "repulsive"))
+        sn_hm = 2.0 * e_star * math.sqrt(r_star * max(delta, 0.0))
+        rows.append(_row(name, f"{label}, edem: S_n / (2 E* a)", sn_hm / (2 * e_star * a), edem[1] / (2 * e_star * a),
+                         1e-12))
+        rows.append(_row(name, f"{label}, edem: Coulomb base / (4 E* a^3 / 3 R*)", 1.0, edem[2] / f_rep, 1e-12))
+        rows.append(_row(name, f"{label}, edem: rolling load / (4 E* a^3 / 3 R*)", 1.0, edem[0] / f_rep, 1e-12))
+        rows.append(_row(name, f"{label}, net load: rolling load / (pi gamma R*)",
+                         max(f_el, 0.0) / (math.pi * gamma * r_star), net[0] / (math.pi * gamma * r_star), 1e-12))
+        rows.append(_row(name, f"{label}, thornton_yin: S_n / (2 E* a)", 1.0, ty[1] / (2 * e_star * a), 1e-12))
+        rows.append(_row(name, f"{label}, thornton_yin: Coulomb base / (pi gamma R*)",
+                         (f_el + 6 * math.pi * gamma * r_star) / (math.pi * gamma * r_star),
+                         ty[2] / (math.pi * gamma * r_star), 1e-12))
+    # engine: a sphere adhered to a plane at rest (no gravity) is dragged by the plane at a slow
+    # constant speed; its spin held at zero, the sliding force it reaches is mu F_rep(a0) in the
+    # EDEM form (a0: the JKR contact radius at zero net force) and mu 6 pi gamma R (= mu 2 F_po)
+    # in Thornton & Yin's
+    held = Material("substrate_held", SUBSTRATE.shear_modulus, SUBSTRATE.poisson_ratio, 1e5)
+    mu = 0.3
+    e_sw = effective_youngs(held, STEEL)
+    a0 = (9.0 * math.pi * gamma * r * r / e_sw) ** (1.0 / 3.0)      # F_JKR(a0) = 0
+    d0 = a0 * a0 / r - math.sqrt(4.0 * math.pi * gamma * a0 / e_sw)
+    for form, limit in (("edem", mu * 4.0 * e_sw * a0 ** 3 / (3.0 * r)), ("thornton_yin", mu * 6.0 * math.pi * gamma * r)):
+        table = _table([held, STEEL], mu=mu, e=1.0, gamma=gamma, jkr_form=form, rolling_model="none")
+        dt = 0.2 * rayleigh_time(r, SUBSTRATE)
+        v = 1e-4 * r / dt                       # the spring reaches the limit within ~1e4 steps
+        motion = VelocityProfile([0.0, 1.0], [(v, 0, 0), (v, 0, 0)])
+        sim = Simulation(table, gravity=(0.0, 0.0, 0.0), dt=dt, threads=1)
+        sim.add_wall(Plane(material="steel", point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), motion=motion))
+        sim.add_spheres([(0.0, 0.0, r - d0)], r, held.name)
+        peak = [0.0]
+
+        def hold(s):
+            peak[0] = max(peak[0], abs(s.wall_force[0, 0]))
+            s.a["pos"][0] = (0.0, 0.0, r - d0)
+            s.a["vel"][0] = 0.0
+            s.a["omega"][0] = 0.0
+        sim.run(steps=40000, output_every=1, on_output=hold)
+        rows.append(_row(name, f"engine, {form}: sliding force of an adhered sphere at rest / (mu F_limit)", 1.0,
+                         peak[0] / limit, 2e-2))
 
 
 def _lens_properties(r, d):
@@ -690,8 +828,8 @@ def _test_bonds(rows):
                      math.sqrt((2 * v0) ** 2 - ka * s_c * s_c / m_red), v_rel, 1e-3))
 
 
-TESTS = (_test1, _test2, _test3, _tests_4_6, _test7, _test8, _test_jkr, _test_rolling, _test_clumps, _test_energy,
-         _test_eepa, _test_bonds)
+TESTS = (_test1, _test2, _test3, _tests_4_6, _test7, _test8, _test_jkr, _test_rolling, _test_standard_rolling,
+         _test_jkr_forms, _test_clumps, _test_energy, _test_eepa, _test_bonds)
 
 
 def run_verification() -> list[dict]:

@@ -4,7 +4,9 @@ import pytest
 
 from grid_states import grid_state_file
 
-from dem.engine.batched_pairs import BATCHED_HERTZ, BATCHED_JKR, GENERAL, batched_mode
+from dem.contact.law import EDEM_FORMS, LIGGGHTS_FORMS
+from dem.engine.batched_pairs import (BATCHED_HERTZ, BATCHED_HERTZ_STANDARD, BATCHED_JKR, BATCHED_JKR_STANDARD,
+                                      GENERAL, batched_mode)
 from dem.engine.simulation import Simulation
 from dem.geometry.walls import Box
 from dem.materials import STEEL, SUBSTRATE, Interaction, InteractionTable, Material
@@ -12,22 +14,30 @@ from dem.materials import STEEL, SUBSTRATE, Interaction, InteractionTable, Mater
 PERLITE = Material.from_youngs("perlite", 5e7, 0.3, 400.0)
 
 
-def mixed_table(rolling=True, surface_energy=0.0):
+#: the sub-model choices both passes are held to each other with (:mod:`dem.contact.law`)
+FORMS = {"edem": EDEM_FORMS, "liggghts": LIGGGHTS_FORMS}
+#: the batched modes of the two, without and with JKR cohesion
+MODES = {"edem": (BATCHED_HERTZ_STANDARD, BATCHED_JKR_STANDARD), "liggghts": (BATCHED_HERTZ, BATCHED_JKR)}
+
+
+def mixed_table(rolling=True, surface_energy=0.0, forms=EDEM_FORMS):
     """Two particle materials (one pair without rolling resistance) and steel walls;
-    ``surface_energy`` > 0: JKR cohesion on the substrate pairs (perlite-perlite stays Hertz)."""
+    ``surface_energy`` > 0: JKR cohesion on the substrate pairs (perlite-perlite stays Hertz);
+    ``forms``: the sub-models of every pair."""
     g = surface_energy
     t = InteractionTable([SUBSTRATE, PERLITE, STEEL])
-    t.set("substrate", "substrate", Interaction(0.62, 0.0349, 0.5448, surface_energy=g))
-    t.set("substrate", "perlite", Interaction(0.4, 0.02 if rolling else 0.0, 0.3, surface_energy=0.5 * g))
-    t.set("perlite", "perlite", Interaction(0.3, 0.05, 0.6))
+    t.set("substrate", "substrate", Interaction(0.62, 0.0349, 0.5448, surface_energy=g, **forms))
+    t.set("substrate", "perlite", Interaction(0.4, 0.02 if rolling else 0.0, 0.3, surface_energy=0.5 * g, **forms))
+    t.set("perlite", "perlite", Interaction(0.3, 0.05, 0.6, **forms))
     for m in ("substrate", "perlite"):
-        t.set(m, "steel", Interaction(0.25, 0.0233, 0.16))
+        t.set(m, "steel", Interaction(0.25, 0.0233, 0.16, **forms))
     return t
 
 
-def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06, surface_energy=0.0, threads=1):
+def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06, surface_energy=0.0, threads=1,
+                forms=EDEM_FORMS):
     """A bed dropped into a box, then stirred with random velocities so contacts open and close."""
-    sim = Simulation(mixed_table(surface_energy=surface_energy), threads=threads)
+    sim = Simulation(mixed_table(surface_energy=surface_energy, forms=forms), threads=threads)
     sim.add_walls(Box((0, 0, 0), (6e-3, 6e-3, 0.03), material="steel"))
     rng = np.random.default_rng(seed)
     g = np.stack(np.meshgrid(np.arange(5), np.arange(5), np.arange(n // 25 + 1), indexing="ij"), -1)
@@ -43,19 +53,21 @@ def stirred_bed(materials=("substrate", "perlite"), n=240, seed=3, settle_s=0.06
 
 
 def test_the_batched_pass_follows_the_table_s_pair_laws():
+    p = mixed_table(forms=LIGGGHTS_FORMS).arrays()
+    assert batched_mode(p["gamma"], p["eepa"], p["law"]) == BATCHED_HERTZ
     t = mixed_table()
     p = t.arrays()
-    assert batched_mode(p["gamma"], p["eepa"], p["roll_model"]) == BATCHED_HERTZ
+    assert batched_mode(p["gamma"], p["eepa"], p["law"]) == BATCHED_HERTZ_STANDARD
     t.set("substrate", "perlite", Interaction(0.4, 0.02, 0.3, surface_energy=0.1))
     p = t.arrays()
-    assert batched_mode(p["gamma"], p["eepa"], p["roll_model"]) == BATCHED_JKR
+    assert batched_mode(p["gamma"], p["eepa"], p["law"]) == BATCHED_JKR_STANDARD
     t.set("perlite", "perlite", Interaction(0.3, 0.05, 0.6, rolling_model="epsd"))
     p = t.arrays()
-    assert batched_mode(p["gamma"], p["eepa"], p["roll_model"]) == GENERAL
+    assert batched_mode(p["gamma"], p["eepa"], p["law"]) == GENERAL
     sim = Simulation(t, threads=1)
     assert sim._pair_pass_args()[0] == GENERAL
     sim = Simulation(mixed_table(surface_energy=0.2), threads=1)
-    assert sim._pair_pass_args()[0] == BATCHED_JKR
+    assert sim._pair_pass_args()[0] == BATCHED_JKR_STANDARD
     sim.pair_pass = "general"
     assert sim._pair_pass_args()[0] == GENERAL
     sim.pair_pass = "fast"
@@ -63,13 +75,14 @@ def test_the_batched_pass_follows_the_table_s_pair_laws():
         sim._pair_pass_args()
 
 
+@pytest.mark.parametrize("forms", sorted(FORMS))
 @pytest.mark.parametrize("materials", [("substrate", "perlite"), ("perlite",)])
-def test_batched_forces_equal_the_general_path_to_rounding(materials):
+def test_batched_forces_equal_the_general_path_to_rounding(materials, forms):
     """Same state, both passes: forces, torques and the new shear springs agree to 1e-12 of
     their scale, and the same pairs are flagged touching."""
-    sim = stirred_bed(materials)
+    sim = stirred_bed(materials, forms=FORMS[forms])
     mode, uniform = sim._pair_pass_args()
-    assert mode == BATCHED_HERTZ and (uniform >= 0) == (len(materials) == 1)
+    assert mode == MODES[forms][0] and (uniform >= 0) == (len(materials) == 1)
     hist0, touch0 = sim._nl[2].copy(), sim._nl[3].copy()
     out = {}
     for mode in ("general", "auto"):
@@ -104,7 +117,7 @@ def test_a_contact_that_opens_forgets_its_spring_in_the_batched_pass():
                     velocities=[[0.02, 0.01, 0], [-0.02, -0.01, 0]])
     sim.gravity[:] = 0.0
     sim.run(steps=2)
-    assert sim._pair_pass_args() == (BATCHED_HERTZ, 0)
+    assert sim._pair_pass_args() == (BATCHED_HERTZ_STANDARD, 0)
     assert sim._nl[3][0] == 1 and np.abs(sim._nl[2][0]).max() > 0   # touching, spring loaded
     sim.a["vel"][0, 0], sim.a["vel"][1, 0] = -0.5, 0.5
     sim.run(steps=20)                         # 50 um apart: still in the list (within the skin)
@@ -134,13 +147,16 @@ def _necks(sim):
     return int(np.count_nonzero((touch == 1) & (d > r[i_of] + r[nbr])))
 
 
+@pytest.mark.parametrize("forms", sorted(FORMS) + ["net_load"])
 @pytest.mark.parametrize("materials", [("substrate", "perlite"), ("substrate",)])
-def test_batched_jkr_forces_equal_the_general_path_to_rounding(materials):
+def test_batched_jkr_forces_equal_the_general_path_to_rounding(materials, forms):
     """A cohesive stirred bed (JKR on the substrate pairs, Hertz between perlite spheres), taken
     when some adhesive necks hold at negative overlap: forces, torques, springs and contact
-    radii agree to 1e-12 of their scale and the same pairs are touching."""
-    sim = stirred_bed(materials, surface_energy=0.1)
-    assert sim._pair_pass_args()[0] == BATCHED_JKR
+    radii agree to 1e-12 of their scale and the same pairs are touching; in EDEM's and in
+    LIGGGHTS-Thornton-Yin forms, and with the net JKR force as the rolling load."""
+    chosen = {**EDEM_FORMS, "rolling_load": "net"} if forms == "net_load" else FORMS[forms]
+    sim = stirred_bed(materials, surface_energy=0.1, forms=chosen)
+    assert sim._pair_pass_args()[0] == MODES["liggghts" if forms == "liggghts" else "edem"][1]
     for _ in range(12):                       # the stirred contacts stretch and open
         sim.run(steps=50)
         if _necks(sim):
@@ -213,13 +229,13 @@ def test_every_force_buffer_row_written_lies_in_a_flagged_block(pass_name):
     (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
      wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
      motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
-    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, mode, uniform = rest[-11:]
+    E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP, mode, uniform = rest[-11:]
     fb, tb, wb = sim._buffers()
     assert not fb.any() and not tb.any()                   # the invariant between steps
     err = np.zeros(4, dtype=np.int64)
     compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, hist, touch,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
-                   tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
+                   tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, LAW,
                    RDAMP, 1e-7, sim._chunks, fb, tb, wb, sim._dirty, np.empty(nl_nbr.size, np.int32),
                    np.empty(nl_nbr.size, np.int32), *list_owners(nl_start, wall_mask), err, sim.step, mode, uniform)
     assert err[0] == 0
@@ -250,8 +266,8 @@ def test_the_prefetching_pass_of_a_large_bed_agrees_with_the_general_path(surfac
     (pos, vel, omega, radius, mass, inertia, material, clump, nl_start, nl_nbr, hist, touch, pos_build, skin,
      wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref0, wall_ref, wall_hist, motion_t, motion_v,
      motion_n, wall_off_build, tri, tri_wall, mc_start, mc_tri, wall_mask, *rest) = sim._kernel_args()
-    E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, mode, uniform = rest[-11:]
-    assert mode == (BATCHED_JKR if surface_energy > 0 else BATCHED_HERTZ)
+    E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP, mode, uniform = rest[-11:]
+    assert mode == (BATCHED_JKR if surface_energy > 0 else BATCHED_HERTZ)     # the deck's LIGGGHTS forms
     out = {}
     for m in (GENERAL, mode):
         fb, tb, wb = sim._buffers()
@@ -261,7 +277,7 @@ def test_the_prefetching_pass_of_a_large_bed_agrees_with_the_general_path(surfac
         err = np.zeros(4, dtype=np.int64)
         compute_forces(pos, vel, omega, radius, mass, inertia, material, nl_start, nl_nbr, h, tc,
                        wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, whist,
-                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL,
+                       tri, tri_wall, mc_start, mc_tri, wall_mask, E, TR, BETA, MU, MUR, GAM, EPA, LAW,
                        RDAMP, sim.dt, sim._chunks, fb, tb, wb, sim._dirty, np.empty(nl_nbr.size, np.int32),
                        np.empty(nl_nbr.size, np.int32), *list_owners(nl_start, wall_mask), err, sim.step, m,
                        uniform)

@@ -93,13 +93,13 @@ def test_epsd_rolling_runs_from_the_parameter_set():
     o = _opts("rolling_model", 0.4)
     ps, sim_ps = scaled_parameters(o.parameters, FID.press.size_scale)
     sim = pressing._new_sim(sim_ps, FID.press, 1, None)
-    assert sim.pair["roll_model"][0, 0] == 2 and sim.pair["roll_damp"][0, 0] == pytest.approx(0.4)
+    assert (sim.pair["law"][0, 0] & 3) == 2 and sim.pair["roll_damp"][0, 0] == pytest.approx(0.4)
     both = _opts("material_stiffness").to_dict()
     both["parameters"] = o.parameters
     ps, sim_ps = scaled_parameters(o.parameters, FID.press.size_scale)
     sim = pressing._new_sim(sim_ps, FID.press, 1, pressing._engine_options(both, ps))
     peat = _mat(sim, "peat")
-    assert sim.pair["roll_model"][peat, peat] == 2 and sim.pair["roll_model"][peat, _mat(sim, "tray")] == 2
+    assert (sim.pair["law"][peat, peat] & 3) == 2 and (sim.pair["law"][peat, _mat(sim, "tray")] & 3) == 2
 
 
 def test_bed_cache_key_follows_the_options_that_change_the_bed():

@@ -139,6 +139,9 @@ def test_aor_job_stops_on_request(tmp_path):
         run_aor_job({"params": "xia2025", "fidelity": "quick", "seed": 0}, tmp_path, lambda f, s: None,
                     lambda: True, checkpoint_dir=ck)
     assert (ck / "aor_checkpoint.h5").exists()
+    # the checkpoint names its run: another seed (or set, or preset) refuses it instead of going on
+    with pytest.raises(ValueError, match="belongs to another run"):
+        run_aor("xia2025", "quick", 1, tmp_path / "other.h5", checkpoint_dir=ck)
 
 
 # ----------------------------------------------------------------------------- pressed hole

@@ -209,3 +209,15 @@ def test_lump_whose_top_overhangs_one_side_still_has_two_flanks():
     cone_p, cone_r = synthetic_pile(35.0, seed=3)
     cone = measure_repose(cone_p, cone_r, n_views=0)
     assert cone.left_fit.u_max_mm < cone.apex_u_mm < cone.right_fit.u_min_mm
+
+
+def test_the_simulated_angle_is_the_mean_over_views():
+    """A pile steep on one side (30 deg / 40 deg): the front view sees the two flanks, a view
+    at 90 deg sees two sides of the same slope; the reported angle is the views' mean, and the
+    front view's where no view was measured."""
+    from dem.experiments.repose_measure import simulated_angle
+    p, r = synthetic_pile(30.0, 40.0, seed=3)
+    res = measure_repose(p, r, n_views=8)
+    assert simulated_angle(res) == pytest.approx(np.mean(res.view_angles_deg))
+    assert abs(simulated_angle(res) - res.angle_deg) > 0.1
+    assert simulated_angle(measure_repose(p, r, n_views=0)) == measure_repose(p, r, n_views=0).angle_deg

@@ -2,7 +2,10 @@
 
 Nothing is simulated: the simulator refuses to run, so every profile comes from the stored
 records (keyed by fidelity, parameters, effect values, condition, seed, bed recipe and hole
-measurement).  This is the README's result, reproduced by the code of this checkout.
+measurement).  This is the README's result, reproduced by the code of this checkout.  The presses were made
+with LIGGGHTS' CDT rolling friction and the Thornton–Yin JKR form (the engine's law before the
+sub-models were chosen by name; their keys name it since ``scripts/migrate_store_law.py``), so
+the set is xia2025 with those forms.
 """
 from pathlib import Path
 
@@ -10,8 +13,12 @@ import pytest
 
 from dem.diagnosis.data import reference_measured
 from dem.diagnosis.diagnose import diagnose
+from dem.contact.law import LIGGGHTS_FORMS
 from dem.diagnosis.simulators import CachedSimulator, DemSimulator, wrap_simulator
+from dem.parameter_sets import with_extras
 
+#: the set the stored presses ran
+XIA2025_STORED = with_extras("xia2025", **LIGGGHTS_FORMS)
 STORE = Path(__file__).resolve().parents[1] / "docs" / "stored" / "diagnosis_real_standard" / "results"
 
 
@@ -25,7 +32,7 @@ class _StoreOnly(DemSimulator):
 @pytest.fixture(scope="module")
 def result():
     sim = wrap_simulator(CachedSimulator(_StoreOnly("standard"), store=STORE), 6.0)
-    return diagnose(reference_measured(), sim, "xia2025",
+    return diagnose(reference_measured(), sim, XIA2025_STORED,
                     ["material_stiffness", "wall_friction", "rolling_model", "bonded_particles",
                      "particle_shape", "elastoplastic_adhesion"], heldout_from="grid")
 
@@ -63,7 +70,7 @@ def test_a_twin_with_bonds_at_the_fitted_values_is_diagnosed_blind_as_bonds():
     """The twin (bed seed 1001, kn 5.9e7 N/m3, 15 kPa, 0.1 mm noise) gives the file only."""
     from dem.diagnosis.data import read_measured
     sim = wrap_simulator(CachedSimulator(_StoreOnly("standard"), store=STORE), 6.0)
-    res = diagnose(read_measured(TWIN), sim, "xia2025",
+    res = diagnose(read_measured(TWIN), sim, XIA2025_STORED,
                    ["material_stiffness", "wall_friction", "rolling_model", "bonded_particles"],
                    heldout_from="grid")
     assert res["best_effect"] == "bonded_particles"

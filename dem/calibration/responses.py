@@ -86,12 +86,17 @@ class AorResponse:
 
     def setup(self) -> dict:
         """The experiment every run of a campaign must share: the fidelity's repose preset
-        (particles, coarse-graining, geometry, pour) and its cohesion scaling rule."""
+        (particles, coarse-graining, geometry, pour), its cohesion scaling rule, the contact
+        law's sub-models (:mod:`dem.contact.law`) and the angle's rule (the mean over views)."""
         from dem.experiments.fidelity import get_fidelity
+        from dem.parameter_sets import NAMED_EXTRAS, load_parameters
 
         fid = get_fidelity(self.fidelity)
+        ps = load_parameters(self.parameters({}))
         return {"experiment": "angle_of_repose", "fidelity": fid.name,
-                "aor_preset": dict(fid.to_dict()["aor"]), "cohesion_scaling": fid.cohesion_scaling}
+                "aor_preset": dict(fid.to_dict()["aor"]), "cohesion_scaling": fid.cohesion_scaling,
+                "contact_law": {k: ps.extras[k] for k in NAMED_EXTRAS},
+                "angle": "mean over 8 views"}
 
     @staticmethod
     def parameters(factors: Mapping[str, float]) -> dict:

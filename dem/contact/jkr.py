@@ -17,11 +17,10 @@ classical theory is w = 2 gamma.)  Conventions followed here:
   branch at a' (a_m < a' ), the last force the kernel applies before the break
   is F_JKR(a') ~ -1.83 pi gamma R*; the force-controlled pull-off (the minimum
   of F_JKR) is -3 pi gamma R* at a^3 = 9 pi gamma R*^2 / (4 E*).
-* Stiffnesses for damping and the tangential spring use the JKR contact
-  radius: S_n = 2 E* a, S_t = 8 G* a (Hertz's values with sqrt(R* delta) -> a).
-* Coulomb limit: |F_t| <= mu (F_JKR + 2 F_po) with F_po = 3 pi gamma R*
-  (Thornton & Yin 1991): the friction limit stays positive while the adhesive
-  contact is held together, and reduces to mu F_n without cohesion.
+* How the damping, the tangential spring and the Coulomb limit read a JKR contact is the
+  contact law's "JKR form" (:func:`dem.contact.law.jkr_loads`): EDEM's (Hertz–Mindlin
+  stiffness from sqrt(R* delta), limit mu 4 E* a^3 / (3 R*)) or Thornton & Yin's (S_n = 2 E* a,
+  S_t = 8 G* a, limit mu (F_JKR + 2 F_po) with F_po = 3 pi gamma R*).
 """
 from __future__ import annotations
 

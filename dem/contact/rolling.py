@@ -1,12 +1,24 @@
 """Rolling resistance sub-models.
 
-CDT — constant directional torque (Zhou et al. 1999; EDEM "type A"; LIGGGHTS
-``rolling_friction cdt``):  tau = -mu_r F_n R_r w_hat, with w the relative
-angular velocity (omega_i - omega_j) with its component along the normal
-removed, R_r = R* for particle pairs and the particle radius against walls,
-and F_n the elastic (Hertz) normal force.  Guard: the torque magnitude is
-capped at I_r |w| / dt so that it can stop the relative spin within one step
-but never reverse it (I_r: reduced moment of inertia of the pair).
+Standard — EDEM's "Standard Rolling Friction Model" (Sakaguchi, Ozaki & Igarashi 1993), as
+Altair's EDEM documentation gives it: "With mu_r as the Coefficient of Rolling Friction, R_i the
+distance of the contact point from the center of mass, and omega_i, the unit angular velocity
+vector of the object at the contact point: tau_i = -mu_r F_n R_i omega_i" (help page "Standard
+Rolling Friction Model").  Each body of a contact gets its own torque from its **own** spin and
+its own lever, so the two torques of a pair are neither equal nor opposite, and a pair that
+turns rigidly (omega_i = omega_j) is braked.  Guard (ours; the documentation gives none): each
+torque is capped at I_i |omega_i| / dt, so that it can stop the body's spin within one step
+but never reverse it.  For a clump member the lever is the member sphere's centre-to-contact
+distance, not the clump's centre of mass (EDEM's R_i): the kernel has no body position.
+
+CDT — constant directional torque as LIGGGHTS implements it (``rolling_friction cdt``;
+LIGGGHTS documentation: "torque_rf = rmu*k_n*delta_n*w_r_shear/mag(w_r_shear)*(R*) ... where
+w_r = w1-w2"): tau = -mu_r F_n R_r w_hat, with w the relative angular velocity
+(omega_i - omega_j) with its component along the normal removed, R_r = R* for particle pairs
+and the particle radius against walls, equal and opposite on the pair.  EDEM's relative-spin
+model of this kind is not its standard one (EDEM names a relative-velocity form "RVD").  Guard:
+the torque magnitude is capped at I_r |w| / dt so that it can stop the relative spin within one
+step but never reverse it (I_r: reduced moment of inertia of the pair).
 
 EPSD — elastic–plastic spring–dashpot (Ai, Chen, Rotter & Ooi 2011, "type C"):
 a rolling spring k_r = 2.25 k_n mu_r^2 R_r^2 (k_n = S_n), M_k += -k_r dtheta,
@@ -33,6 +45,21 @@ def cdt_torque(wx, wy, wz, nx, ny, nz, mu_r, fn, r_roll, i_red, dt):
     tmag = mu_r * fn * r_roll
     if tmag * dt > i_red * wmag:             # cap I_r |w| / dt, tested without a division
         tmag = i_red * wmag / dt
+    s = -tmag / wmag
+    return s * wx, s * wy, s * wz
+
+
+@njit(cache=True, inline="always")
+def standard_torque(wx, wy, wz, mu_r, fn, r_i, inertia_i, dt):
+    """EDEM standard rolling friction on one body: tau_i = -mu_r F_n R_i w_i / |w_i| with the
+    body's own spin w_i (not projected) and lever R_i, capped at I_i |w_i| / dt.  Returns
+    (tx, ty, tz)."""
+    wmag = math.sqrt(wx * wx + wy * wy + wz * wz)
+    if wmag <= 0.0 or fn <= 0.0:
+        return 0.0, 0.0, 0.0
+    tmag = mu_r * fn * r_i
+    if tmag * dt > inertia_i * wmag:          # cap I_i |w_i| / dt, tested without a division
+        tmag = inertia_i * wmag / dt
     s = -tmag / wmag
     return s * wx, s * wy, s * wz
 

@@ -79,10 +79,8 @@ def interaction_table(opts: SimulationOptions, parameter_set=None) -> Interactio
                                  x.get("wall_density_kg_m3", 7850.0))
     tray = Material("tray", steel.shear_modulus, steel.poisson_ratio, steel.density)
     table = InteractionTable(mats + [steel, tray])
-    rolling = x.get("rolling_model", "cdt")
-    damping = x.get("rolling_damping", 0.3)
     pp = particle_interaction(ps, eepa=True if opts.contact_law else None)
-    ps_steel = Interaction(f["D"], f["E"], f["F"], rolling_model=rolling, rolling_damping=damping)
+    ps_steel = Interaction(f["D"], f["E"], f["F"], **contact_forms(ps))
     tw = opts.tray_wall or {}
     ps_tray = ps_steel.with_(sliding_friction=tw.get("sliding_friction", f["D"]),
                              rolling_friction=tw.get("rolling_friction", f["E"]),

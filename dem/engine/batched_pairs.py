@@ -39,9 +39,9 @@ import math
 import numpy as np
 from numba import njit
 
-from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_tangential
+from ..contact.hertz_mindlin import hertz_normal
 from ..contact.jkr import DELTA_BREAK, WARM_LO
-from ..contact.rolling import cdt_torque
+from ..contact.law import ROLL_CDT, ROLL_EPSD, ROLL_MASK, ROLL_STANDARD, jkr_loads, tangential_rolling
 
 #: contacts per batch: the scratch tables (G_ROWS + R_ROWS rows of STRIDE doubles, 22 kB) stay in L1
 BATCH = 64
@@ -57,35 +57,49 @@ JKR_ITERATIONS = 2
 
 # rows of the gather table (JKR: surface energy gamma, c = sqrt(4 pi gamma / E*),
 # k = 4 sqrt(pi gamma E*) of the pair, last step's contact radius)
+# rows of the gather table (G_II, G_IJ: the two moments of inertia; G_MUR, G_MURS: the CDT and
+# the standard rolling coefficient, 0 where the pair has the other model; G_LAW: the law code)
 (G_DX, G_DY, G_DZ, G_RI, G_RJ, G_VX, G_VY, G_VZ, G_WIX, G_WIY, G_WIZ, G_WJX, G_WJY, G_WJZ,
- G_MSTAR, G_ISTAR, G_E, G_TR, G_BETA, G_MU, G_MUR, G_SX, G_SY, G_SZ, G_GAM, G_JC, G_JK, G_AW) = range(28)
-G_ROWS = 28
+ G_MSTAR, G_ISTAR, G_E, G_TR, G_BETA, G_MU, G_MUR, G_SX, G_SY, G_SZ, G_GAM, G_JC, G_JK, G_AW,
+ G_II, G_IJ, G_MURS, G_LAW) = range(32)
+G_ROWS = 32
 # rows of the result table (R_A, R_SCALAR: JKR contact radius, column left to the general law)
 (R_FX, R_FY, R_FZ, R_TIX, R_TIY, R_TIZ, R_TJX, R_TJY, R_TJZ, R_SX, R_SY, R_SZ, R_DELTA, R_APART,
  R_A, R_SCALAR) = range(16)
 R_ROWS = 16
 
 #: pair-pass modes of the force kernel, and their names in result files and benchmark rows
-GENERAL, BATCHED_HERTZ, BATCHED_JKR = 0, 1, 2
-PAIR_PASS_NAMES = {GENERAL: "general", BATCHED_HERTZ: "batched", BATCHED_JKR: "batched-jkr"}
+#: (``*_STANDARD``: some pair has EDEM's standard rolling friction)
+GENERAL, BATCHED_HERTZ, BATCHED_JKR, BATCHED_HERTZ_STANDARD, BATCHED_JKR_STANDARD = 0, 1, 2, 3, 4
+PAIR_PASS_NAMES = {GENERAL: "general", BATCHED_HERTZ: "batched", BATCHED_JKR: "batched-jkr",
+                   BATCHED_HERTZ_STANDARD: "batched-standard", BATCHED_JKR_STANDARD: "batched-jkr-standard"}
 
 
-def batched_mode(GAM, EPA, RMODEL) -> int:
+def batched_mode(GAM, EPA, LAW) -> int:
     """The pair pass a table allows: GENERAL if some pair has the EEPA law or EPSD rolling,
-    else BATCHED_JKR if some pair has JKR cohesion, else BATCHED_HERTZ."""
-    if np.any(np.asarray(EPA)[..., 0] > 0.0) or np.any(np.asarray(RMODEL) == 2):
+    else BATCHED_JKR if some pair has JKR cohesion, else BATCHED_HERTZ; the ``*_STANDARD``
+    variant where some pair has standard rolling friction."""
+    rolling = np.asarray(LAW) & ROLL_MASK
+    if np.any(np.asarray(EPA)[..., 0] > 0.0) or np.any(rolling == ROLL_EPSD):
         return GENERAL
-    return BATCHED_JKR if np.any(np.asarray(GAM) > 0.0) else BATCHED_HERTZ
+    std = bool(np.any(rolling == ROLL_STANDARD))
+    if np.any(np.asarray(GAM) > 0.0):
+        return BATCHED_JKR_STANDARD if std else BATCHED_JKR
+    return BATCHED_HERTZ_STANDARD if std else BATCHED_HERTZ
 
 
 @njit(cache=True, inline="always")
-def pair_constants(G, q, mi, mj, E, TR, BETA, MU, MUR, RMODEL):
-    """The constants of the material pair (mi, mj) into column q (a CDT-free pair gets mu_r 0)."""
+def pair_constants(G, q, mi, mj, E, TR, BETA, MU, MUR, LAW):
+    """The constants of the material pair (mi, mj) into column q (the rolling coefficient into
+    the row of its model, 0 into the other)."""
     G[G_E * STRIDE + q] = E[mi, mj]
     G[G_TR * STRIDE + q] = TR[mi, mj]
     G[G_BETA * STRIDE + q] = BETA[mi, mj]
     G[G_MU * STRIDE + q] = MU[mi, mj]
-    G[G_MUR * STRIDE + q] = MUR[mi, mj] if RMODEL[mi, mj] == 1 else 0.0
+    rolling = LAW[mi, mj] & ROLL_MASK
+    G[G_MUR * STRIDE + q] = MUR[mi, mj] if rolling == ROLL_CDT else 0.0
+    G[G_MURS * STRIDE + q] = MUR[mi, mj] if rolling == ROLL_STANDARD else 0.0
+    G[G_LAW * STRIDE + q] = LAW[mi, mj]
 
 
 @njit(cache=True)
@@ -124,17 +138,19 @@ def gather(G, q, i, j, k, pos, vel, omega, radius, mass, inertia, hist):
     G[G_WJZ * STRIDE + q] = omega[j, 2]
     G[G_MSTAR * STRIDE + q] = mass[i] * mass[j] / (mass[i] + mass[j])
     G[G_ISTAR * STRIDE + q] = inertia[i] * inertia[j] / (inertia[i] + inertia[j])
+    G[G_II * STRIDE + q] = inertia[i]
+    G[G_IJ * STRIDE + q] = inertia[j]
     G[G_SX * STRIDE + q] = hist[k, 0]
     G[G_SY * STRIDE + q] = hist[k, 1]
     G[G_SZ * STRIDE + q] = hist[k, 2]
 
 
 @njit(cache=True, inline="always")
-def _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_load, f_base):
-    """The part of the law after the normal force, common to :func:`compute` and
-    :func:`compute_jkr`: Tsuji damping, the Mindlin spring with its Coulomb cap (mu |F_n|, or
-    mu times ``f_base`` = F_JKR + 6 pi gamma R* when that is >= 0: the adhesive pair's cap),
-    the CDT torque from ``f_load`` and the outputs of column q."""
+def _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_roll, f_fric, std):
+    """Column q's part of the law after the normal force:
+    :func:`dem.contact.law.tangential_rolling` (the same function the contact-by-contact
+    law calls) on the column's inputs, and its outputs into the result table (the torque on j
+    as the amount the scatter subtracts)."""
     nx = dx / d
     ny = dy / d
     nz = dz / d
@@ -147,63 +163,67 @@ def _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_sta
     vrx = G[G_VX * STRIDE + q] - (wsy * nz - wsz * ny)
     vry = G[G_VY * STRIDE + q] - (wsz * nx - wsx * nz)
     vrz = G[G_VZ * STRIDE + q] - (wsx * ny - wsy * nx)
-    vn = vrx * nx + vry * ny + vrz * nz
-    vtx = vrx - vn * nx
-    vty = vry - vn * ny
-    vtz = vrz - vn * nz
-    gamma_n = damping_coefficient(G[G_BETA * STRIDE + q], sn, G[G_MSTAR * STRIDE + q])
-    fn = f_el - gamma_n * vn
-    limit = G[G_MU * STRIDE + q] * (abs(fn) if f_base < 0.0 else f_base)
-    tr = G[G_TR * STRIDE + q]
-    sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-        G[G_SX * STRIDE + q], G[G_SY * STRIDE + q], G[G_SZ * STRIDE + q], vtx, vty, vtz, nx, ny, nz, dt,
-        sn * tr * tr, gamma_n * tr, limit)
+    fn, sx, sy, sz, ftx, fty, ftz, tix, tiy, tiz, tjx, tjy, tjz = tangential_rolling(
+        f_el, f_roll, sn, f_fric, (nx, ny, nz), (vrx, vry, vrz),
+        (G[G_WIX * STRIDE + q], G[G_WIY * STRIDE + q], G[G_WIZ * STRIDE + q]),
+        (G[G_WJX * STRIDE + q], G[G_WJY * STRIDE + q], G[G_WJZ * STRIDE + q]), cri, crj,
+        G[G_TR * STRIDE + q], G[G_BETA * STRIDE + q], G[G_MU * STRIDE + q], G[G_MUR * STRIDE + q],
+        G[G_MURS * STRIDE + q], r_star, G[G_MSTAR * STRIDE + q], G[G_II * STRIDE + q], G[G_IJ * STRIDE + q],
+        G[G_ISTAR * STRIDE + q], dt, (G[G_SX * STRIDE + q], G[G_SY * STRIDE + q], G[G_SZ * STRIDE + q]), std)
     R[R_SX * STRIDE + q] = sx
     R[R_SY * STRIDE + q] = sy
     R[R_SZ * STRIDE + q] = sz
-    # CDT rolling torque (mu_r = 0 for a pair without rolling resistance)
-    rx, ry, rz = cdt_torque(G[G_WIX * STRIDE + q] - G[G_WJX * STRIDE + q],
-                            G[G_WIY * STRIDE + q] - G[G_WJY * STRIDE + q],
-                            G[G_WIZ * STRIDE + q] - G[G_WJZ * STRIDE + q], nx, ny, nz,
-                            G[G_MUR * STRIDE + q], f_load, r_star, G[G_ISTAR * STRIDE + q], dt)
     R[R_FX * STRIDE + q] = fn * nx + ftx
     R[R_FY * STRIDE + q] = fn * ny + fty
     R[R_FZ * STRIDE + q] = fn * nz + ftz
     tx = ny * ftz - nz * fty
     ty = nz * ftx - nx * ftz
     tz = nx * fty - ny * ftx
-    R[R_TIX * STRIDE + q] = rx - cri * tx
-    R[R_TIY * STRIDE + q] = ry - cri * ty
-    R[R_TIZ * STRIDE + q] = rz - cri * tz
-    R[R_TJX * STRIDE + q] = rx + crj * tx
-    R[R_TJY * STRIDE + q] = ry + crj * ty
-    R[R_TJZ * STRIDE + q] = rz + crj * tz
+    R[R_TIX * STRIDE + q] = tix - cri * tx
+    R[R_TIY * STRIDE + q] = tiy - cri * ty
+    R[R_TIZ * STRIDE + q] = tiz - cri * tz
+    R[R_TJX * STRIDE + q] = crj * tx - tjx
+    R[R_TJY * STRIDE + q] = crj * ty - tjy
+    R[R_TJZ * STRIDE + q] = crj * tz - tjz
+
+
+@njit(cache=True, inline="always")
+def _hertz_column(G, R, q, dt, std):
+    """Column q of :func:`compute`."""
+    ri = G[G_RI * STRIDE + q]
+    rj = G[G_RJ * STRIDE + q]
+    rsum = ri + rj
+    dx = G[G_DX * STRIDE + q]
+    dy = G[G_DY * STRIDE + q]
+    dz = G[G_DZ * STRIDE + q]
+    d2 = dx * dx + dy * dy + dz * dz
+    R[R_APART * STRIDE + q] = 1.0 if d2 >= rsum * rsum else 0.0
+    d = math.sqrt(d2)
+    delta = rsum - d
+    R[R_DELTA * STRIDE + q] = delta
+    dpos = max(delta, 0.0)
+    r_star = ri * rj / rsum
+    f_el, sn, _ = hertz_normal(dpos, G[G_E * STRIDE + q], r_star)
+    _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_el, -1.0, std)
 
 
 @njit(cache=True, fastmath={"contract", "arcp", "afn", "reassoc"}, error_model="numpy")
-def compute(G, R, dt):
-    """The Hertz–Mindlin–CDT law on the BATCH columns of G into R (see the module docstring).
+def compute(G, R, dt, std):
+    """The Hertz–Mindlin law with CDT (and, if ``std``, standard) rolling friction on the BATCH
+    columns of G into R (see the module docstring).
 
     G and R are flat (row * STRIDE + column) and the loop runs over all BATCH columns (a short
     batch's unused columns repeat its first), so that the compiler can prove the rows
     disjoint and run four columns per vector instruction.  A column whose spheres are apart
-    (R_APART set: they touched last step) gets values that the scatter does not read."""
-    for q in range(BATCH):
-        ri = G[G_RI * STRIDE + q]
-        rj = G[G_RJ * STRIDE + q]
-        rsum = ri + rj
-        dx = G[G_DX * STRIDE + q]
-        dy = G[G_DY * STRIDE + q]
-        dz = G[G_DZ * STRIDE + q]
-        d2 = dx * dx + dy * dy + dz * dz
-        R[R_APART * STRIDE + q] = 1.0 if d2 >= rsum * rsum else 0.0
-        d = math.sqrt(d2)
-        delta = rsum - d
-        R[R_DELTA * STRIDE + q] = delta
-        dpos = max(delta, 0.0)
-        r_star = ri * rj / rsum
-        f_el, sn, _ = hertz_normal(dpos, G[G_E * STRIDE + q], r_star)
-        _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_el, -1.0)
+    (R_APART set: they touched last step) gets values that the scatter does not read.  The two
+    loops differ only in the constant ``std`` they pass, so a table without standard rolling
+    runs code without it."""
+    if std:
+        for q in range(BATCH):
+            _hertz_column(G, R, q, dt, True)
+    else:
+        for q in range(BATCH):
+            _hertz_column(G, R, q, dt, False)
 
 
 @njit(cache=True, inline="always")
@@ -222,51 +242,65 @@ def _newton_step(s, c, inv_r, delta, done, s_root):
     return s_new, done or conv, s_root
 
 
+@njit(cache=True, inline="always")
+def _jkr_column(G, R, q, dt, std):
+    """Column q of :func:`compute_jkr`."""
+    ri = G[G_RI * STRIDE + q]
+    rj = G[G_RJ * STRIDE + q]
+    rsum = ri + rj
+    dx = G[G_DX * STRIDE + q]
+    dy = G[G_DY * STRIDE + q]
+    dz = G[G_DZ * STRIDE + q]
+    d2 = dx * dx + dy * dy + dz * dz
+    d = math.sqrt(d2)
+    delta = rsum - d
+    R[R_DELTA * STRIDE + q] = delta
+    r_star = ri * rj / rsum
+    e_star = G[G_E * STRIDE + q]
+    gamma = G[G_GAM * STRIDE + q]
+    jkr = gamma > 0.0
+    # JKR contact radius: jkr_root's iteration from its warm start (last step's radius,
+    # when in (1.02 a_m, 4 a_m)); any other start is left to the scalar root
+    c = G[G_JC * STRIDE + q]
+    inv_r = 1.0 / r_star
+    cr = c * r_star
+    a_guess = G[G_AW * STRIDE + q]
+    s = math.sqrt(a_guess)
+    s3 = s * s * s
+    warm_in = s3 > WARM_LO * cr and s3 < 2.0 * cr
+    done = False
+    s_root = s
+    for _ in range(JKR_ITERATIONS):
+        s, done, s_root = _newton_step(s, c, inv_r, delta, done, s_root)
+    g = gamma / e_star
+    x = delta / DELTA_BREAK
+    broken = jkr and delta < 0.0 and x * x * x > g * g * r_star
+    R[R_SCALAR * STRIDE + q] = 1.0 if (jkr and not broken and not (warm_in and done)) else 0.0
+    R[R_APART * STRIDE + q] = 1.0 if (broken or (not jkr and d2 >= rsum * rsum)) else 0.0
+    a = s_root * s_root
+    f_rep = 4.0 * e_star * a * a * a / (3.0 * r_star)
+    f_jkr = f_rep - G[G_JK * STRIDE + q] * a * s_root
+    f_roll_jkr, sn_jkr, f_fric_jkr = jkr_loads(f_rep, f_jkr, a, delta, e_star, r_star, gamma,
+                                               int(G[G_LAW * STRIDE + q]))
+    f_hz, sn_hz, _ = hertz_normal(max(delta, 0.0), e_star, r_star)
+    f_el = f_jkr if jkr else f_hz
+    f_roll = f_roll_jkr if jkr else f_hz
+    sn = sn_jkr if jkr else sn_hz
+    f_fric = f_fric_jkr if jkr else -1.0
+    R[R_A * STRIDE + q] = a if jkr else a_guess
+    _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_roll, f_fric,
+                                std)
+
+
 @njit(cache=True, fastmath={"contract", "arcp", "afn", "reassoc"}, error_model="numpy")
-def compute_jkr(G, R, dt):
+def compute_jkr(G, R, dt, std):
     """:func:`compute` for tables with JKR cohesion: per column the Hertz law (G_GAM = 0) or the
-    JKR law of :func:`dem.engine.kernel.normal_law` (G_GAM > 0), both evaluated and one
-    selected, so that the loop stays branch-free (see the module docstring)."""
-    for q in range(BATCH):
-        ri = G[G_RI * STRIDE + q]
-        rj = G[G_RJ * STRIDE + q]
-        rsum = ri + rj
-        dx = G[G_DX * STRIDE + q]
-        dy = G[G_DY * STRIDE + q]
-        dz = G[G_DZ * STRIDE + q]
-        d2 = dx * dx + dy * dy + dz * dz
-        d = math.sqrt(d2)
-        delta = rsum - d
-        R[R_DELTA * STRIDE + q] = delta
-        r_star = ri * rj / rsum
-        e_star = G[G_E * STRIDE + q]
-        gamma = G[G_GAM * STRIDE + q]
-        jkr = gamma > 0.0
-        # JKR contact radius: jkr_root's iteration from its warm start (last step's radius,
-        # when in (1.02 a_m, 4 a_m)); any other start is left to the scalar root
-        c = G[G_JC * STRIDE + q]
-        inv_r = 1.0 / r_star
-        cr = c * r_star
-        a_guess = G[G_AW * STRIDE + q]
-        s = math.sqrt(a_guess)
-        s3 = s * s * s
-        warm_in = s3 > WARM_LO * cr and s3 < 2.0 * cr
-        done = False
-        s_root = s
-        for _ in range(JKR_ITERATIONS):
-            s, done, s_root = _newton_step(s, c, inv_r, delta, done, s_root)
-        g = gamma / e_star
-        x = delta / DELTA_BREAK
-        broken = jkr and delta < 0.0 and x * x * x > g * g * r_star
-        R[R_SCALAR * STRIDE + q] = 1.0 if (jkr and not broken and not (warm_in and done)) else 0.0
-        R[R_APART * STRIDE + q] = 1.0 if (broken or (not jkr and d2 >= rsum * rsum)) else 0.0
-        a = s_root * s_root
-        f_load_jkr = 4.0 * e_star * a * a * a / (3.0 * r_star)
-        f_jkr = f_load_jkr - G[G_JK * STRIDE + q] * a * s_root
-        f_hz, sn_hz, _ = hertz_normal(max(delta, 0.0), e_star, r_star)
-        f_el = f_jkr if jkr else f_hz
-        f_load = f_load_jkr if jkr else f_hz
-        sn = 2.0 * e_star * a if jkr else sn_hz
-        f_base = f_jkr + 6.0 * math.pi * gamma * r_star if jkr else -1.0
-        R[R_A * STRIDE + q] = a if jkr else a_guess
-        _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_star, sn, f_el, f_load, f_base)
+    JKR law of :func:`dem.engine.kernel.normal_law` (G_GAM > 0) in the form of the column's
+    law code (:func:`dem.contact.law.jkr_loads`), both evaluated and one selected, so that the
+    loop stays branch-free (see the module docstring)."""
+    if std:
+        for q in range(BATCH):
+            _jkr_column(G, R, q, dt, True)
+    else:
+        for q in range(BATCH):
+            _jkr_column(G, R, q, dt, False)

@@ -122,6 +122,8 @@ def bond_forces(pos, vel, omega, radius, bond_i, bond_j, state, intact, law, dt,
         dirty[i >> BLOCK_SHIFT] = 1
         dirty[j >> BLOCK_SHIFT] = 1
         # shear force at the bond plane, moments +M on i and -M on j
-        apply_pair(i, j, fx, fy, fz, fsx, fsy, fsz, mn * nx + msx, mn * ny + msy, mn * nz + msz,
-                   nx, ny, nz, cri, crj, F, TQ)
+        mx = mn * nx + msx
+        my = mn * ny + msy
+        mz = mn * nz + msz
+        apply_pair(i, j, fx, fy, fz, fsx, fsy, fsz, mx, my, mz, -mx, -my, -mz, nx, ny, nz, cri, crj, F, TQ)
     return broke

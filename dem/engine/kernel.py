@@ -26,11 +26,12 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from ..contact.hertz_mindlin import damping_coefficient, hertz_normal, mindlin_tangential
+from ..contact.hertz_mindlin import hertz_normal
 from ..contact.jkr import jkr_break_overlap, jkr_force_s, jkr_pull_off_force, jkr_root
 from ..contact.eepa import LOADING, eepa_k1_hertz, eepa_min_force, eepa_normal_force
-from ..contact.rolling import cdt_torque, epsd_torque
-from .batched_pairs import (BATCH, BATCHED_JKR, GENERAL, STRIDE, G_AW, G_RI, G_RJ, G_ROWS, R_A, R_APART, R_DELTA,
+from ..contact.law import ROLL_CDT, ROLL_EPSD, ROLL_MASK, ROLL_STANDARD, jkr_loads, tangential_rolling
+from ..contact.rolling import epsd_torque
+from .batched_pairs import (BATCH, BATCHED_HERTZ_STANDARD, BATCHED_JKR, BATCHED_JKR_STANDARD, GENERAL, STRIDE, G_AW, G_RI, G_RJ, G_ROWS, R_A, R_APART, R_DELTA,
                             R_FX, R_FY, R_FZ, R_ROWS, R_SCALAR, R_SX, R_SY, R_SZ, R_TIX, R_TIY, R_TIZ, R_TJX, R_TJY,
                             R_TJZ, compute, compute_jkr, gather, jkr_constants, jkr_tables, pair_constants)
 from ..geometry.stl import closest_point_on_triangle_xyz
@@ -68,11 +69,11 @@ MAX_OVERLAP_FRACTION = 0.5
 PREFETCH_MIN_PARTICLES = 20_000
 
 
-def pair_history_width(gamma, eepa, roll_model) -> int:
+def pair_history_width(gamma, eepa, law) -> int:
     """Columns of the pair history: HIST if any pair has JKR cohesion (contact radius), the
     EEPA law (plastic overlap) or EPSD rolling (rolling spring), else HIST_SHEAR."""
     needs_more = (np.any(np.asarray(gamma) > 0.0) or np.any(np.asarray(eepa)[..., 0] > 0.0)
-                  or np.any(np.asarray(roll_model) == 2))
+                  or np.any((np.asarray(law) & ROLL_MASK) == ROLL_EPSD))
     return HIST if needs_more else HIST_SHEAR
 
 
@@ -89,25 +90,26 @@ def _reset_wall(WH, i, w):
 
 
 @njit(cache=True, inline="always")
-def normal_law(delta, e_star, r_star, gamma, ep, H, k):
-    """Normal elastic force, load for friction/rolling and stiffnesses.
+def normal_law(delta, e_star, r_star, gamma, ep, code, H, k):
+    """Normal elastic force, rolling load, stiffness and Coulomb base of one contact.
 
     Hertz when ``gamma`` = 0 and the pair's EEPA row ``ep`` is off (slope
-    exponent ep[0] = 0); JKR when ``gamma`` > 0 (see :mod:`dem.contact.jkr`);
-    EEPA when ep[0] > 0 (:mod:`dem.contact.eepa`: k1 = 4/3 E* sqrt(R*), floor
-    f_min = f0 - 3/2 pi gamma_eepa sqrt(R* delta)).  H[k] is the contact's
-    history row (JKR contact radius as a warm start, or the EEPA plastic overlap).
-    Returns (F_elastic, F_load, S_n, friction_base).  The tangential stiffness
-    is S_t = S_n 4G*/E* for Hertz and JKR (S_n = 2E* a, S_t = 8G* a); EEPA's
-    S_n is the slope of its loading or un/reloading branch (the reloading slope
-    on the adhesive branch), and its friction base and rolling load are the
-    force above the constant pull-off, F - f0 (>= 0)."""
+    exponent ep[0] = 0); JKR when ``gamma`` > 0 (see :mod:`dem.contact.jkr`), in the
+    form its law ``code`` names (:func:`dem.contact.law.jkr_loads`); EEPA when ep[0] > 0
+    (:mod:`dem.contact.eepa`: k1 = 4/3 E* sqrt(R*), floor f_min = f0 - 3/2 pi gamma_eepa
+    sqrt(R* delta)).  H[k] is the contact's history row (JKR contact radius as a warm start,
+    or the EEPA plastic overlap).  Returns (F_elastic, F_roll, S_n, F_fric): the rolling load,
+    the normal stiffness of the damping and the tangential spring (S_t = S_n 4G*/E*), and the
+    Coulomb base (-1: Hertz, the cap is mu |F_n|).  EEPA's S_n is the slope of its loading or
+    un/reloading branch (the reloading slope on the adhesive branch), and its Coulomb base and
+    rolling load are the force above the constant pull-off, F - f0 (>= 0)."""
     if gamma > 0.0:
         a, sa = jkr_root(delta, e_star, r_star, gamma, H[k, H_A])
         H[k, H_A] = a
         f_el = jkr_force_s(a, sa, e_star, r_star, gamma)
-        f_load = 4.0 * e_star * a * a * a / (3.0 * r_star)
-        return f_el, f_load, 2.0 * e_star * a, f_el + 2.0 * jkr_pull_off_force(r_star, gamma)
+        f_rep = 4.0 * e_star * a * a * a / (3.0 * r_star)
+        f_roll, sn, f_fric = jkr_loads(f_rep, f_el, a, delta, e_star, r_star, gamma, code)
+        return f_el, f_roll, sn, f_fric
     if ep[0] > 0.0:
         n = ep[0]
         lam = ep[1]
@@ -123,39 +125,41 @@ def normal_law(delta, e_star, r_star, gamma, ep, H, k):
 
 
 @njit(cache=True, inline="always")
-def contact_law(delta, nx, ny, nz, vrx, vry, vrz, wx, wy, wz, e_star, tr, beta, mu, mu_r, gamma, ep, rmodel,
-                rdamp, r_star, m_star, i_red, dt, H, k):
-    """The contact law of one contact, the same for pairs and walls.
+def contact_law(delta, n, vr, wi, wj, cri, crj, e_star, tr, beta, mu, mu_r, gamma, ep, code, rdamp, r_star, m_star,
+                inertia_i, inertia_j, dt, H, k):
+    """The contact law of one contact, the same for pairs and walls (a wall is body j with
+    zero spin; its torque is dropped).
 
-    Inputs: overlap, unit normal (towards this body), relative velocity of the
-    contact point and relative spin, the pair's constants, and the history row
-    H[k] (shear spring, rolling spring, JKR contact radius or EEPA plastic
-    overlap), updated in place; ``ep`` is the pair's EEPA row.
-    Returns the force on this body (fx, fy, fz), its tangential part
-    (ftx, fty, ftz) and the rolling torque on this body (rx, ry, rz)."""
-    f_el, f_load, sn, f_base = normal_law(delta, e_star, r_star, gamma, ep, H, k)
-    vn = vrx * nx + vry * ny + vrz * nz
-    vtx = vrx - vn * nx
-    vty = vry - vn * ny
-    vtz = vrz - vn * nz
-    gamma_n = damping_coefficient(beta, sn, m_star)
-    fn = f_el - gamma_n * vn
-    limit = mu * (abs(fn) if f_base < 0.0 else max(f_base, 0.0))
-    sx, sy, sz, ftx, fty, ftz = mindlin_tangential(
-        H[k, H_SX], H[k, H_SY], H[k, H_SZ], vtx, vty, vtz, nx, ny, nz, dt, sn * tr * tr, gamma_n * tr, limit)
+    Inputs: overlap, unit normal n (towards body i), relative velocity vr of the contact point,
+    both spins wi, wj (3-tuples) and lever arms, the pair's constants, its law ``code``
+    (:mod:`dem.contact.law`), R* (the particle radius at a wall; also the lever of CDT and
+    EPSD) and the history row H[k] (shear spring, rolling spring, JKR contact
+    radius or EEPA plastic overlap), updated in place; ``ep`` is the pair's EEPA row.
+    Returns the force on body i (fx, fy, fz), its tangential part (ftx, fty, ftz) and the
+    rolling torques on i (tix, tiy, tiz) and on j (tjx, tjy, tjz)."""
+    f_el, f_roll, sn, f_fric = normal_law(delta, e_star, r_star, gamma, ep, code, H, k)
+    rolling = code & ROLL_MASK
+    i_red = 1.0 / (1.0 / inertia_i + 1.0 / inertia_j)     # a wall (inertia_j = inf): inertia_i
+    std_on = rolling == ROLL_STANDARD
+    mu_r_cdt = mu_r if rolling == ROLL_CDT else 0.0
+    mu_r_std = mu_r if std_on else 0.0
+    fn, sx, sy, sz, ftx, fty, ftz, tix, tiy, tiz, tjx, tjy, tjz = tangential_rolling(
+        f_el, f_roll, sn, f_fric, n, vr, wi, wj, cri, crj, tr, beta, mu, mu_r_cdt, mu_r_std, r_star, m_star,
+        inertia_i, inertia_j, i_red, dt, (H[k, H_SX], H[k, H_SY], H[k, H_SZ]), std_on)
     H[k, H_SX] = sx
     H[k, H_SY] = sy
     H[k, H_SZ] = sz
-    rx = ry = rz = 0.0
-    if rmodel == 1:
-        rx, ry, rz = cdt_torque(wx, wy, wz, nx, ny, nz, mu_r, f_load, r_star, i_red, dt)
-    elif rmodel == 2:
-        mx, my, mz, rx, ry, rz = epsd_torque(H[k, H_MX], H[k, H_MY], H[k, H_MZ], wx, wy, wz, nx, ny, nz,
-                                             mu_r, f_load, sn, r_star, i_red, rdamp, dt)
+    nx, ny, nz = n
+    if rolling == ROLL_EPSD:
+        mx, my, mz, tix, tiy, tiz = epsd_torque(H[k, H_MX], H[k, H_MY], H[k, H_MZ], wi[0] - wj[0], wi[1] - wj[1],
+                                                wi[2] - wj[2], nx, ny, nz, mu_r, f_roll, sn, r_star, i_red, rdamp, dt)
         H[k, H_MX] = mx
         H[k, H_MY] = my
         H[k, H_MZ] = mz
-    return fn * nx + ftx, fn * ny + fty, fn * nz + ftz, ftx, fty, ftz, rx, ry, rz
+        tjx = -tix
+        tjy = -tiy
+        tjz = -tiz
+    return fn * nx + ftx, fn * ny + fty, fn * nz + ftz, ftx, fty, ftz, tix, tiy, tiz, tjx, tjy, tjz
 
 
 @njit(cache=True, inline="always")
@@ -171,10 +175,11 @@ def contact_point_velocity(i, j, nx, ny, nz, cri, crj, vel, omega):
 
 
 @njit(cache=True, inline="always")
-def apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, rx, ry, rz, nx, ny, nz, cri, crj, F, TQ):
+def apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, tix, tiy, tiz, tjx, tjy, tjz, nx, ny, nz, cri, crj, F, TQ):
     """Add a pair interaction to both bodies: force f on i and -f on j; the torque of its
     tangential part ft acting at the contact plane, tau = -cr (n x ft) on both bodies (n from j
-    to i, lever arms cri, crj); and a moment r on i, -r on j (rolling resistance, bond moments)."""
+    to i, lever arms cri, crj); and the moments ti on i and tj on j (rolling resistance, bond
+    moments)."""
     F[i, 0] += fx
     F[i, 1] += fy
     F[i, 2] += fz
@@ -184,17 +189,17 @@ def apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, rx, ry, rz, nx, ny, nz, cri, crj
     tx = ny * ftz - nz * fty
     ty = nz * ftx - nx * ftz
     tz = nx * fty - ny * ftx
-    TQ[i, 0] += rx - cri * tx
-    TQ[i, 1] += ry - cri * ty
-    TQ[i, 2] += rz - cri * tz
-    TQ[j, 0] -= rx + crj * tx
-    TQ[j, 1] -= ry + crj * ty
-    TQ[j, 2] -= rz + crj * tz
+    TQ[i, 0] += tix - cri * tx
+    TQ[i, 1] += tiy - cri * ty
+    TQ[i, 2] += tiz - cri * tz
+    TQ[j, 0] -= crj * tx - tjx
+    TQ[j, 1] -= crj * ty - tjy
+    TQ[j, 2] -= crj * tz - tjz
 
 
 @njit(cache=True, inline="always")
 def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                 E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step):
+                 E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP, dt, F, TQ, err, step):
     """Forces between particles i and j (neighbour entry k), added to F and TQ."""
     dx = pos[i, 0] - pos[j, 0]
     dy = pos[i, 1] - pos[j, 1]
@@ -230,16 +235,16 @@ def pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist
     nx = dx / d
     ny = dy / d
     nz = dz / d
-    # relative velocity of the contact point (i relative to j) and relative spin
+    # relative velocity of the contact point (i relative to j), lever arms to the contact plane
     cri = ri - 0.5 * delta
     crj = rj - 0.5 * delta
     vrx, vry, vrz = contact_point_velocity(i, j, nx, ny, nz, cri, crj, vel, omega)
-    fx, fy, fz, ftx, fty, ftz, rx, ry, rz = contact_law(
-        delta, nx, ny, nz, vrx, vry, vrz, omega[i, 0] - omega[j, 0], omega[i, 1] - omega[j, 1],
-        omega[i, 2] - omega[j, 2], e_star, TR[mi, mj], BETA[mi, mj], MU[mi, mj], MUR[mi, mj], gamma,
-        EPA[mi, mj], RMODEL[mi, mj], RDAMP[mi, mj], r_star, mass[i] * mass[j] / (mass[i] + mass[j]),
-        inertia[i] * inertia[j] / (inertia[i] + inertia[j]), dt, hist, k)
-    apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, rx, ry, rz, nx, ny, nz, cri, crj, F, TQ)
+    fx, fy, fz, ftx, fty, ftz, tix, tiy, tiz, tjx, tjy, tjz = contact_law(
+        delta, (nx, ny, nz), (vrx, vry, vrz), (omega[i, 0], omega[i, 1], omega[i, 2]),
+        (omega[j, 0], omega[j, 1], omega[j, 2]), cri, crj, e_star, TR[mi, mj], BETA[mi, mj], MU[mi, mj], MUR[mi, mj], gamma,
+        EPA[mi, mj], LAW[mi, mj], RDAMP[mi, mj], r_star, mass[i] * mass[j] / (mass[i] + mass[j]),
+        inertia[i], inertia[j], dt, hist, k)
+    apply_pair(i, j, fx, fy, fz, ftx, fty, ftz, tix, tiy, tiz, tjx, tjy, tjz, nx, ny, nz, cri, crj, F, TQ)
 
 
 @njit(cache=True, inline="always")
@@ -262,11 +267,12 @@ def prefetch_batch(c_lo, c_hi, cand_k, nl_nbr, pos, vel, omega, radius, mass, in
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
-                  material, hist, touch, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, JC, JK, mode,
+                  material, hist, touch, E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP, JC, JK, mode,
                   uniform_material, dt, F, TQ, dirty, err, step, prefetch):
     """Candidates c_lo..c_hi-1 of chunk t (rows below ``hi`` its own) through the batched
     pair pass of :mod:`dem.engine.batched_pairs`: gather, compute (:func:`compute`, or
-    :func:`compute_jkr` when ``mode`` is BATCHED_JKR), then the scatter below, which does what
+    :func:`compute_jkr` when ``mode`` has JKR; with the standard rolling torques when it is a
+    ``*_STANDARD`` mode), then the scatter below, which does what
     :func:`pair_contact` and :func:`apply_pair` do and hands a column the vector loop left
     (R_SCALAR) to :func:`pair_contact` itself.  ``uniform_material`` is the material of every
     particle, or -1 if they differ; JC, JK the JKR constants of
@@ -275,11 +281,12 @@ def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, ra
     G = np.empty(G_ROWS * STRIDE)
     R = np.empty(R_ROWS * STRIDE)
     ncol = hist.shape[1]
-    jkr = mode == BATCHED_JKR
+    jkr = mode == BATCHED_JKR or mode == BATCHED_JKR_STANDARD
+    std = mode == BATCHED_HERTZ_STANDARD or mode == BATCHED_JKR_STANDARD
     uniform = uniform_material >= 0
     if uniform:                               # the constants once, for every column
         for q in range(BATCH):
-            pair_constants(G, q, uniform_material, uniform_material, E, TR, BETA, MU, MUR, RMODEL)
+            pair_constants(G, q, uniform_material, uniform_material, E, TR, BETA, MU, MUR, LAW)
             if jkr:
                 jkr_constants(G, q, uniform_material, uniform_material, GAM, JC, JK)
     for c0 in range(c_lo, c_hi, BATCH):
@@ -301,16 +308,21 @@ def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, ra
                 i = cand_i[c]
                 j = nl_nbr[k]
                 gather(G, q, i, j, k, pos, vel, omega, radius, mass, inertia, hist)
-                pair_constants(G, q, material[i], material[j], E, TR, BETA, MU, MUR, RMODEL)
+                pair_constants(G, q, material[i], material[j], E, TR, BETA, MU, MUR, LAW)
                 if jkr:
                     jkr_constants(G, q, material[i], material[j], GAM, JC, JK)
         if jkr:
             for q in range(BATCH):
                 c = c0 + q if q < m else c0
                 G[G_AW * STRIDE + q] = hist[cand_k[c], H_A]
-            compute_jkr(G, R, dt)
+            if std:
+                compute_jkr(G, R, dt, True)
+            else:
+                compute_jkr(G, R, dt, False)
+        elif std:
+            compute(G, R, dt, True)
         else:
-            compute(G, R, dt)
+            compute(G, R, dt, False)
         for q in range(m):
             k = cand_k[c0 + q]
             i = cand_i[c0 + q]
@@ -319,7 +331,7 @@ def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, ra
             dirty[t, j >> BLOCK_SHIFT] = 1
             if jkr and R[R_SCALAR * STRIDE + q] != 0.0:  # a start other than the warm one, or a slow root
                 pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                             E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
+                             E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP, dt, F, TQ, err, step)
                 continue
             if R[R_APART * STRIDE + q] != 0.0:          # apart now (or the adhesive neck broke)
                 for c in range(ncol):
@@ -354,7 +366,7 @@ def pairs_batched(c_lo, c_hi, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, ra
 
 @njit(cache=True, inline="always")
 def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia, material,
-                 wall_mat, wall_vel, wall_ref, WH, E, TR, BETA, MU, MUR, GAM, RMODEL, RDAMP,
+                 wall_mat, wall_vel, wall_ref, WH, E, TR, BETA, MU, MUR, GAM, LAW, RDAMP,
                  dt, F, TQ, WF):
     """Force of wall w on particle i; n points from the wall into the particle.
 
@@ -378,10 +390,10 @@ def wall_contact(i, w, delta, nx, ny, nz, pos, vel, omega, radius, mass, inertia
     vrx = vel[i, 0] - wall_vel[w, 0] - (wsy * nz - wsz * ny)
     vry = vel[i, 1] - wall_vel[w, 1] - (wsz * nx - wsx * nz)
     vrz = vel[i, 2] - wall_vel[w, 2] - (wsx * ny - wsy * nx)
-    fx, fy, fz, ftx, fty, ftz, rx, ry, rz = contact_law(
-        delta, nx, ny, nz, vrx, vry, vrz, omega[i, 0], omega[i, 1], omega[i, 2], e_star, TR[mi, mw],
-        BETA[mi, mw], MU[mi, mw], MUR[mi, mw], gamma, NO_EEPA, RMODEL[mi, mw], RDAMP[mi, mw], ri, mass[i], inertia[i],
-        dt, WH[i], w)
+    fx, fy, fz, ftx, fty, ftz, rx, ry, rz, _, _, _ = contact_law(
+        delta, (nx, ny, nz), (vrx, vry, vrz), (omega[i, 0], omega[i, 1], omega[i, 2]), (0.0, 0.0, 0.0), cri, 0.0, e_star,
+        TR[mi, mw], BETA[mi, mw], MU[mi, mw], MUR[mi, mw], gamma, NO_EEPA, LAW[mi, mw], RDAMP[mi, mw], ri, mass[i],
+        inertia[i], math.inf, dt, WH[i], w)
     F[i, 0] += fx
     F[i, 1] += fy
     F[i, 2] += fz
@@ -496,7 +508,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                    nl_start, nl_nbr, hist, touch,
                    wall_kind, wall_geom, wall_mat, wall_off, wall_vel, wall_ref, wall_hist,
                    tri, tri_wall, mc_start, mc_tri, wall_mask,
-                   E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP,
+                   E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP,
                    dt, chunks, fbuf, tbuf, wbuf, dirty, cand_k, cand_i, owner, wall_list, err, step, pair_mode,
                    uniform_material):
     """All contact forces and torques at the current positions.
@@ -537,7 +549,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
         # pass 2: contact forces of those pairs
         if pair_mode != GENERAL:
             pairs_batched(base, nc, hi, t, cand_k, cand_i, nl_nbr, pos, vel, omega, radius, mass, inertia,
-                          material, hist, touch, E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, JC, JK, pair_mode,
+                          material, hist, touch, E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP, JC, JK, pair_mode,
                           uniform_material, dt, F, TQ, dirty, err, step, prefetch)
         else:
             for c in range(base, nc):
@@ -545,7 +557,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                 j = nl_nbr[k]
                 i = cand_i[c]
                 pair_contact(i, j, k, pos, vel, omega, radius, mass, inertia, material, hist, touch,
-                             E, TR, BETA, MU, MUR, GAM, EPA, RMODEL, RDAMP, dt, F, TQ, err, step)
+                             E, TR, BETA, MU, MUR, GAM, EPA, LAW, RDAMP, dt, F, TQ, err, step)
                 dirty[t, i >> BLOCK_SHIFT] = 1
                 dirty[t, j >> BLOCK_SHIFT] = 1
         # walls and meshes: the chunk's particles near a wall (wall_list, ascending)
@@ -609,7 +621,7 @@ def compute_forces(pos, vel, omega, radius, mass, inertia, material,
                     dirty[t, i >> BLOCK_SHIFT] = 1
                     if wall_contact(i, w, ri - dist, nx, ny, nz, pos, vel, omega, radius, mass, inertia,
                                     material, wall_mat, wall_vel, wall_ref, wall_hist, E, TR, BETA, MU, MUR, GAM,
-                                    RMODEL, RDAMP, dt, F, TQ, WF) and err[0] == ERR_NONE:
+                                    LAW, RDAMP, dt, F, TQ, WF) and err[0] == ERR_NONE:
                         err[0] = ERR_OVERLAP
                         err[1] = step
                         err[2] = i

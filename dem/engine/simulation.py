@@ -557,7 +557,7 @@ class Simulation:
             self._permute(order)
             old_index = old_index[order]
         self._nl = build_pair_list(self.a["pos"], self.a["radius"], self.a["clump"], skin, *old, old_index,
-                                   pair_history_width(p["gamma"], p["eepa"], p["roll_model"]))
+                                   pair_history_width(p["gamma"], p["eepa"], p["law"]))
         wa = self._wall_arrays
         wa["wall_off_build"][:] = wa["wall_off"]
         tri_off = wa["wall_off"][wa["tri_wall"]] if wa["tri"].shape[0] else np.zeros((0, 3))
@@ -623,7 +623,7 @@ class Simulation:
                 a["body_inertia"], a["member_start"], a["member_idx"], a["member_offset"],
                 a["bond_i"], a["bond_j"], a["bond_state"], a["bond_intact"], a["bond_law"],
                 p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"], p["gamma"], p["eepa"],
-                p["roll_model"], p["roll_damp"], *self._pair_pass_args())
+                p["law"], p["roll_damp"], *self._pair_pass_args())
 
     def _pair_pass_args(self):
         """(pair_mode, uniform_material) for the force pass: the batched pass of
@@ -633,7 +633,7 @@ class Simulation:
         if self.pair_pass not in ("auto", "general"):
             raise ValueError(f"pair_pass = {self.pair_pass!r} must be 'auto' or 'general'")
         p = self.pair
-        mode = batched_mode(p["gamma"], p["eepa"], p["roll_model"]) if self.pair_pass == "auto" else GENERAL
+        mode = batched_mode(p["gamma"], p["eepa"], p["law"]) if self.pair_pass == "auto" else GENERAL
         m = self.a["material"]
         uniform = int(m[0]) if m.size and bool(np.all(m == m[0])) else -1
         return mode, uniform
@@ -647,7 +647,7 @@ class Simulation:
     def _wide_enough(self, hist):
         """A copy of the pair history with at least the columns this simulation's laws need."""
         p = self.pair
-        need = pair_history_width(p["gamma"], p["eepa"], p["roll_model"])
+        need = pair_history_width(p["gamma"], p["eepa"], p["law"])
         if hist.shape[1] >= need:
             return hist.copy()
         wide = np.zeros((hist.shape[0], need))
@@ -663,7 +663,7 @@ class Simulation:
                        self._nl[0], self._nl[1], self._nl[2], self._nl[3], wa["wall_kind"], wa["wall_geom"], wa["wall_mat"],
                        wa["wall_off"], wa["wall_vel"], wa["wall_ref"], self._wall_hist, wa["tri"], wa["tri_wall"],
                        self._mc[0], self._mc[1], self._wall_mask, p["E_star"], p["tangential_ratio"], p["beta"], p["mu"], p["mu_roll"],
-                       p["gamma"], p["eepa"], p["roll_model"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb,
+                       p["gamma"], p["eepa"], p["law"], p["roll_damp"], 0.0, self._chunks, fb, tb, wb,
                        self._dirty, np.empty(self._nl[1].size, dtype=np.int32),
                        np.empty(self._nl[1].size, dtype=np.int32), *list_owners(self._nl[0], self._wall_mask), err,
                        self.step, *self._pair_pass_args())

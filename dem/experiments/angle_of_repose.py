@@ -19,8 +19,9 @@ result file is written (summary angle NaN, the reason in ``measurement/json``).
 
 Measurement (:func:`dem.experiments.repose_measure.measure_repose`): front-view silhouette of the
 particles below the funnel -> contour -> a line fitted to each flank between 15 % and 85 % of the
-pile height -> angle from the mean slope; left/right angles, fit quality, and the mean over 8
-azimuthal views as a cross-check are stored in the result file.  PNG like the paper's Figure 4f.
+pile height -> angle from the mean slope, from 8 azimuths over 180 deg; the reported angle is
+the mean over the 8 views (:func:`dem.experiments.repose_measure.simulated_angle`), the front
+view alone ``front_view_deg``; left/right angles and fit quality are stored in the result file.  PNG like the paper's Figure 4f.
 
 Geometry and sizes per fidelity preset: :mod:`dem.experiments.fidelity`.
 """
@@ -41,11 +42,12 @@ from ..io import ResultWriter, read_group, read_metadata, read_snapshot
 from .common import (Collector, Stopped, load_checkpoint, particle_count, run_stage, save_checkpoint,
                      scaled_parameters, to_jsonable)
 from .fidelity import get_fidelity
-from .repose_measure import measure_repose, plot_repose
+from .repose_measure import measure_repose, plot_repose, simulated_angle
 
 __all__ = ["build_funnel", "run_aor", "run_aor_job", "measure_aor_file", "AOR_FIELDS", "NoPile"]
 
-AOR_FIELDS = ("angle_of_repose_deg", "left_deg", "right_deg", "particles", "sim_time_s",
+AOR_FIELDS = ("angle_of_repose_deg", "front_view_deg", "left_deg", "right_deg", "views_sd_deg", "particles",
+              "sim_time_s",
               "wall_time_s", "png")
 OUTPUT_DT_S = 0.01       # energy series and rest check interval
 PILE_TOP_FRACTION = 0.8  # the pile region ends (the funnel's begins) at this fraction of the outlet height
@@ -169,9 +171,13 @@ def run_aor(params="xia2025", fidelity="standard", seed: int = 0, out="aor.h5", 
     sim, geom = build_funnel(sim_ps, p, int(seed), int(threads))
     col = Collector()
     ck = Path(checkpoint_dir) / "aor_checkpoint.h5" if checkpoint_dir else None
+    identity = to_jsonable({"params": sim_ps.to_dict(), "aor_preset": fid.to_dict()["aor"], "seed": int(seed)})
     resumed_from = 0.0
     if ck is not None and ck.exists():
-        load_checkpoint(ck, sim, col)
+        _, extra = load_checkpoint(ck, sim, col)
+        if extra.get("run", identity) != identity:
+            raise ValueError(f"checkpoint {ck} belongs to another run (parameters, preset or seed differ); "
+                             "remove it or give another --checkpoint-dir")
         resumed_from = sim.time
     for f in sim.factories:
         f.prime(sim)
@@ -189,7 +195,7 @@ def run_aor(params="xia2025", fidelity="standard", seed: int = 0, out="aor.h5", 
 
     def checkpoint():
         if ck is not None:
-            save_checkpoint(ck, sim, col, "pour")
+            save_checkpoint(ck, sim, col, "pour", extra={"run": identity})
 
     rest = run_stage(sim, p.max_sim_s - sim.time, every, on_output, progress=progress, stage="pour",
                      frac0=0.0, frac1=0.95, should_stop=should_stop, rest_speed=p.rest_speed_m_s,
@@ -208,8 +214,10 @@ def run_aor(params="xia2025", fidelity="standard", seed: int = 0, out="aor.h5", 
     if res is not None:
         plot_repose(res, png, title=f"{ps.name}, fidelity {fid.name}, seed {seed}: pile at t = {sim.time:.2f} s")
     nan = float("nan")
-    summary = {"angle_of_repose_deg": res.angle_deg if res else nan, "left_deg": res.left_deg if res else nan,
-               "right_deg": res.right_deg if res else nan, "particles": particle_count(sim),
+    summary = {"angle_of_repose_deg": simulated_angle(res) if res else nan,
+               "front_view_deg": res.angle_deg if res else nan, "left_deg": res.left_deg if res else nan,
+               "right_deg": res.right_deg if res else nan,
+               "views_sd_deg": res.angle_sd_over_views_deg if res else nan, "particles": particle_count(sim),
                "sim_time_s": sim.time, "wall_time_s": time.perf_counter() - t_wall,
                "png": str(png) if res else None}
     details = {"at_rest": bool(rest["at_rest"]), "rms_speed_m_s": rest["rms_speed_m_s"],
@@ -249,8 +257,8 @@ def measure_aor_file(path, png=None) -> dict:
     png = Path(png) if png else Path(path).with_suffix(".remeasured.png")
     plot_repose(res, png, title="re-measured from " + Path(path).name)
     out = dict(stored)
-    out.update(angle_of_repose_deg=res.angle_deg, left_deg=res.left_deg, right_deg=res.right_deg,
-               png=str(png))
+    out.update(angle_of_repose_deg=simulated_angle(res), front_view_deg=res.angle_deg, left_deg=res.left_deg,
+               right_deg=res.right_deg, views_sd_deg=res.angle_sd_over_views_deg, png=str(png))
     return to_jsonable(out)
 
 

@@ -23,6 +23,9 @@ def _common(p, out_default):
 
 def register(sub):
     p = sub.add_parser("aor", help="angle of repose by the funnel method (HDF5 + XDMF + PNG)")
+    p.add_argument("--checkpoint-dir", default=None,
+                   help="keep a checkpoint here (every minute of wall time) and resume from it if one is "
+                        "there: a long run (the paper preset, ~8-11 h) goes on where it stopped")
     _common(p, "runs/aor.h5")
     p.set_defaults(func=_aor)
 
@@ -72,10 +75,13 @@ def _aor(args):
     from .common import scaled_parameters
     _check_fidelity(args.fidelity)
     scaled_parameters(args.params, 1.0)  # validate the set before any work
+    if args.checkpoint_dir is not None:
+        Path(args.checkpoint_dir).mkdir(parents=True, exist_ok=True)
     r = run_aor(args.params, args.fidelity, args.seed, args.out, progress=None if args.json else _bar(),
-                threads=args.threads)
-    return _emit(r, args.json, lambda r: f"angle of repose {r['angle_of_repose_deg']:.2f} deg (left "
-                 f"{r['left_deg']:.2f}, right {r['right_deg']:.2f}); {r['particles']} particles, "
+                threads=args.threads, checkpoint_dir=args.checkpoint_dir)
+    return _emit(r, args.json, lambda r: f"angle of repose {r['angle_of_repose_deg']:.2f} deg (mean over 8 views; "
+                 f"front view {r['front_view_deg']:.2f}, left {r['left_deg']:.2f}, right {r['right_deg']:.2f}); "
+                 f"{r['particles']} particles, "
                  f"{r['sim_time_s']:.3f} s simulated in {r['wall_time_s']:.0f} s; {args.out}, {r['png']}")
 
 

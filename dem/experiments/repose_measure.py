@@ -32,8 +32,13 @@ Steps (``measure_repose``):
    ``base_width_mm`` is the distance between the points where the two fitted lines meet the
    table (robust to single particles at the toe); ``footprint_width_mm`` is the silhouette's
    full horizontal extent.
-5. Cross-check: the same measurement from ``n_views`` azimuths evenly spaced over [0, 180) deg
+5. Views: the same measurement from ``n_views`` azimuths evenly spaced over [0, 180) deg
    (a view and its opposite give mirror images); ``angle_mean_over_views_deg`` is their mean.
+   **The simulated angle** (:func:`simulated_angle`, what the experiment reports and the
+   calibration fits) is that mean over views: a simulated pile is one sample of a
+   random pile whose front view is an arbitrary azimuth, so the expectation over azimuths is
+   what a photograph of a real pile estimates.  The front view alone (azimuth 0) is kept as
+   ``front_view_deg``; it scattered from the 8-view mean by up to 8 deg on one pile.
 
 Accuracy (tests/test_repose_measure.py): on random spheres (radii 0.15–1 mm) inscribed in cones of
 30 and 40 deg the angle comes back 0.1–0.3 deg low (a silhouette point near the apex is set only
@@ -323,6 +328,13 @@ def measure_repose(positions, radii, z_table: float = 0.0, pixel_size: float = 0
         result.angle_mean_over_views_deg = float(good.mean()) if good.size else math.nan
         result.angle_sd_over_views_deg = float(good.std(ddof=1)) if good.size > 1 else 0.0
     return result
+
+
+def simulated_angle(result: ReposeResult) -> float:
+    """The angle a simulated pile reports: the mean over its views when any view was measured
+    (see the module docstring, step 5), else the front view's."""
+    m = result.angle_mean_over_views_deg
+    return float(m) if m is not None and math.isfinite(m) else float(result.angle_deg)
 
 
 def plot_repose(result: ReposeResult, png_path, title: str | None = None) -> str:

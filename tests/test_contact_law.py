@@ -1,0 +1,100 @@
+"""The composed contact law's sub-models by name: EDEM's standard rolling friction, the JKR forms,
+the law codes and how parameter sets and campaigns carry them."""
+import math
+
+import numpy as np
+import pytest
+
+from dem.contact.law import (EDEM_FORMS, LIGGGHTS_FORMS, law_code, law_names, jkr_loads, tangential_rolling)
+from dem.contact.rolling import standard_torque
+from dem.materials import SUBSTRATE, Interaction, InteractionTable
+from dem.parameter_sets import ParameterSetError, load_parameters, with_extras
+
+
+def test_standard_torque_opposes_the_body_s_own_spin_with_mu_r_fn_r():
+    tx, ty, tz = standard_torque(0.0, 3.0, 4.0, 0.1, 2.0, 1e-3, 1.0, 1e-6)
+    # magnitude mu_r F_n R_i, direction -w_hat (the normal component is not removed)
+    assert math.isclose(math.sqrt(tx * tx + ty * ty + tz * tz), 0.1 * 2.0 * 1e-3, rel_tol=1e-12)
+    assert tx == 0.0 and math.isclose(ty / tz, 3.0 / 4.0) and ty < 0 and tz < 0
+
+
+def test_standard_torque_stops_a_spin_but_never_reverses_it():
+    inertia, dt, w = 1e-12, 1e-6, 1e-3
+    tx, _, _ = standard_torque(w, 0.0, 0.0, 0.5, 1.0, 1e-3, inertia, dt)
+    assert math.isclose(-tx * dt / inertia, w, rel_tol=1e-12)     # the cap: exactly stopped
+    assert standard_torque(0.0, 0.0, 0.0, 0.5, 1.0, 1e-3, inertia, dt) == (0.0, 0.0, 0.0)
+    assert standard_torque(1.0, 0.0, 0.0, 0.5, -1.0, 1e-3, 1.0, dt) == (0.0, 0.0, 0.0)   # tension: none
+
+
+def _torques(code_name, wi, wj):
+    mu_r = 0.2
+    out = tangential_rolling(1.0, 1.0, 1e3, -1.0, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), wi, wj, 1e-3, 2e-3, 0.8,
+                             0.0, 0.5, mu_r if code_name == "cdt" else 0.0, mu_r if code_name == "standard" else 0.0,
+                             0.6e-3, 1e-6, 1.0, 1.0, 0.5, 1e-6, (0.0, 0.0, 0.0), code_name == "standard")
+    return np.array(out[7:10]), np.array(out[10:13])
+
+
+def test_a_rigidly_turning_pair_is_braked_by_standard_rolling_and_left_free_by_cdt():
+    w = (0.0, 5.0, 0.0)
+    ti, tj = _torques("standard", w, w)
+    np.testing.assert_allclose(ti, [0, -0.2 * 1e-3, 0], rtol=1e-12)      # lever cri = 1 mm
+    np.testing.assert_allclose(tj, [0, -0.2 * 2e-3, 0], rtol=1e-12)      # lever crj = 2 mm
+    ti, tj = _torques("cdt", w, w)
+    assert not ti.any() and not tj.any()
+    ti, tj = _torques("cdt", w, (0.0, 0.0, 0.0))                          # CDT: equal and opposite
+    np.testing.assert_allclose(ti, -tj, rtol=0, atol=0)
+    np.testing.assert_allclose(ti, [0, -0.2 * 0.6e-3, 0], rtol=1e-12)    # lever R*
+
+
+def test_jkr_forms_read_the_contact_as_their_sources_state():
+    e, r, g = 1e7, 2.5e-4, 0.4
+    a, delta = 2e-5, -1e-7                                  # in the neck
+    f_rep = 4 * e * a ** 3 / (3 * r)
+    f_el = f_rep - 4 * math.sqrt(math.pi * g * e) * a ** 1.5
+    roll, sn, fric = jkr_loads(f_rep, f_el, a, delta, e, r, g, law_code(**EDEM_FORMS))
+    assert sn == 0.0 and fric == f_rep and roll == f_rep
+    roll, sn, fric = jkr_loads(f_rep, f_el, a, delta, e, r, g, law_code("standard", "edem", "net"))
+    assert roll == max(f_el, 0.0) == 0.0
+    roll, sn, fric = jkr_loads(f_rep, f_el, a, delta, e, r, g, law_code(**LIGGGHTS_FORMS))
+    assert sn == 2 * e * a and math.isclose(fric, f_el + 6 * math.pi * g * r)
+
+
+def test_law_codes_round_trip_and_bad_names_are_named():
+    for rolling in ("none", "cdt", "epsd", "standard"):
+        for form in ("edem", "thornton_yin"):
+            for load in ("repulsive", "net"):
+                names = {"rolling_model": rolling, "jkr_form": form, "rolling_load": load}
+                assert law_names(law_code(**names)) == names
+    with pytest.raises(ValueError, match="jkr_form = 'dmt'; allowed: edem, thornton_yin"):
+        law_code("standard", "dmt")
+    with pytest.raises(ValueError, match="rolling_load"):
+        Interaction(rolling_load="gross")
+
+
+def test_the_interaction_table_gives_each_pair_its_code():
+    t = InteractionTable([SUBSTRATE])
+    t.set("substrate", "substrate", Interaction(0.5, 0.05, 0.5, surface_energy=0.1, **LIGGGHTS_FORMS))
+    assert law_names(t.arrays()["law"][0, 0]) == LIGGGHTS_FORMS
+    t.set("substrate", "substrate", Interaction(0.5, 0.0, 0.5))           # no rolling coefficient: none
+    assert law_names(t.arrays()["law"][0, 0])["rolling_model"] == "none"
+
+
+def test_parameter_sets_run_edem_s_forms_unless_they_name_others():
+    ps = load_parameters("xia2025")
+    assert {k: ps.extras[k] for k in EDEM_FORMS} == EDEM_FORMS
+    old = with_extras("xia2025", **LIGGGHTS_FORMS)
+    assert {k: old.extras[k] for k in LIGGGHTS_FORMS} == LIGGGHTS_FORMS and old.factors == ps.factors
+    with pytest.raises(ParameterSetError, match="jkr_form = 'dmt' is not allowed; allowed: edem, thornton_yin"):
+        load_parameters({"factors": {}, "jkr_form": "dmt"})
+    with pytest.raises(ParameterSetError, match="unknown key 'rolling'"):
+        with_extras("xia2025", rolling="cdt")
+    from dem.substrate import interaction_table
+    table = interaction_table(old)
+    assert law_names(table.arrays()["law"][0, 0]) == LIGGGHTS_FORMS
+    assert law_names(interaction_table("xia2025").arrays()["law"][0, 1]) == EDEM_FORMS   # walls too
+
+
+def test_a_repose_campaign_records_the_contact_law_and_the_angle_rule():
+    from dem.calibration.responses import AorResponse
+    setup = AorResponse("quick").setup()
+    assert setup["contact_law"] == EDEM_FORMS and setup["angle"] == "mean over 8 views"
