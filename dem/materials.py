@@ -76,7 +76,7 @@ class Interaction:
     The sub-models by name (:mod:`dem.contact.law`): ``rolling_model`` ("standard": EDEM's
     standard rolling friction, the default; "cdt": LIGGGHTS' CDT; "epsd"; "none"),
     ``jkr_form`` ("edem", the default, or "thornton_yin") and ``rolling_load`` under JKR
-    ("repulsive", the default, or "net").  ``rolling_damping`` is the EPSD viscous damping
+    ("net", the default, or "repulsive").  ``rolling_damping`` is the EPSD viscous damping
     ratio eta_r (Ai et al. 2011, type C); the other rolling models ignore it.
 
     ``normal_model = "eepa"`` replaces the Hertz/JKR normal force by the EEPA law
@@ -98,7 +98,7 @@ class Interaction:
     rolling_model: str = "standard"
     rolling_damping: float = 0.3
     jkr_form: str = "edem"
-    rolling_load: str = "repulsive"
+    rolling_load: str = "net"
     normal_model: str = "hertz"
     plasticity_ratio: float = 0.0       # EEPA lambda_p in [0, 1)
     slope_exp: float = 1.5              # EEPA n

@@ -29,7 +29,7 @@ Parameter file (JSON), accepted wherever a set name is::
      "name": "my-set", "contact_model": "hertz_mindlin_jkr", "source": "...", "description": "...",
      "shear_modulus_Pa": 1e7, "poisson_ratio": 0.4, "density_kg_m3": 632,
      "wall_youngs_modulus_Pa": 1.93e11, "wall_poisson_ratio": 0.3, "wall_density_kg_m3": 7850,
-     "rolling_model": "standard", "jkr_form": "edem", "rolling_load": "repulsive", "rolling_damping": 0.3}
+     "rolling_model": "standard", "jkr_form": "edem", "rolling_load": "net", "rolling_damping": 0.3}
 
 All keys except ``factors`` are optional; see ``EXTRA_KEYS`` for every extra key, its meaning,
 default and allowed range.  The contact sub-models (:mod:`dem.contact.law`), by name:
@@ -38,7 +38,8 @@ body's own spin and lever; default), ``"cdt"`` (LIGGGHTS' relative-spin CDT), ``
 (elastic–plastic spring dashpot, with the optional ``rolling_damping`` ratio) or ``"none"``;
 ``jkr_form``: ``"edem"`` (EDEM's JKR: Hertz–Mindlin stiffness and damping from sqrt(R* delta),
 friction from the repulsive part; default) or ``"thornton_yin"``; ``rolling_load`` under JKR:
-``"repulsive"`` (default) or ``"net"``.  Values are SI.
+``"net"`` (the JKR normal force, clamped at >= 0; default), ``"repulsive"`` or ``"magnitude"``
+(|F_JKR|).  Values are SI.
 """
 
 from __future__ import annotations
@@ -105,7 +106,7 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
     "rolling_model": ("rolling resistance model ('standard', 'cdt', 'epsd' or 'none')", "standard", 0, 0,
                       True, True),
     "jkr_form": ("JKR stiffness, damping and friction form ('edem' or 'thornton_yin')", "edem", 0, 0, True, True),
-    "rolling_load": ("normal load of the rolling torque under JKR ('repulsive' or 'net')", "repulsive", 0, 0,
+    "rolling_load": ("normal load of the rolling torque under JKR ('net', 'repulsive' or 'magnitude')", "net", 0, 0,
                      True, True),
     "rolling_damping": ("EPSD rolling viscous damping ratio (ignored by the others)", None, 0.0, 10.0,
                         True, True),
@@ -125,7 +126,7 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
 ROLLING_MODELS = ("standard", "cdt", "epsd", "none")
 #: the extras that name a sub-model, and the names each allows
 NAMED_EXTRAS = {"rolling_model": ROLLING_MODELS, "jkr_form": ("edem", "thornton_yin"),
-                "rolling_load": ("repulsive", "net")}
+                "rolling_load": ("net", "repulsive", "magnitude")}
 META_KEYS = ("factors", "name", "contact_model", "source", "description", "defaulted_factors")
 
 CONTACT_MODELS: tuple[str, ...] = (

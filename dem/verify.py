@@ -138,8 +138,8 @@ More checks
   spheres turning rigidly about their common centre (no contact-point slip) each get
   -mu_r F_n R_i w_hat (1e-9) where the CDT, seeing no relative spin, gives zero.
 * JKR forms (:func:`dem.contact.law.jkr_loads`) at a compressed, an adhesive and a neck
-  overlap: EDEM's S_n = 2E* sqrt(R* max(delta, 0)) (zero in the neck), Coulomb base and
-  rolling load = the repulsive part 4E*a^3/(3R*); the net-load option max(F_JKR, 0);
+  overlap: EDEM's S_n = 2E* sqrt(R* max(delta, 0)) (zero in the neck) and Coulomb base = the
+  repulsive part 4E*a^3/(3R*); the rolling load max(F_JKR, 0) (default) or the repulsive part;
   Thornton & Yin's S_n = 2E*a and base F_JKR + 6 pi gamma R* (1e-12).  Engine: a sphere
   adhered at zero net force to a plane that is dragged sideways (the sphere held) reaches the
   sliding force mu 4E*a0^3/(3R) in EDEM's form and mu 6 pi gamma R in Thornton & Yin's (2 %).
@@ -652,8 +652,9 @@ def _test_jkr_forms(rows):
         rows.append(_row(name, f"{label}, edem: S_n / (2 E* a)", sn_hm / (2 * e_star * a), edem[1] / (2 * e_star * a),
                          1e-12))
         rows.append(_row(name, f"{label}, edem: Coulomb base / (4 E* a^3 / 3 R*)", 1.0, edem[2] / f_rep, 1e-12))
-        rows.append(_row(name, f"{label}, edem: rolling load / (4 E* a^3 / 3 R*)", 1.0, edem[0] / f_rep, 1e-12))
-        rows.append(_row(name, f"{label}, net load: rolling load / (pi gamma R*)",
+        rows.append(_row(name, f"{label}, repulsive load: rolling load / (4 E* a^3 / 3 R*)", 1.0, edem[0] / f_rep,
+                         1e-12))
+        rows.append(_row(name, f"{label}, net load (default): rolling load / (pi gamma R*)",
                          max(f_el, 0.0) / (math.pi * gamma * r_star), net[0] / (math.pi * gamma * r_star), 1e-12))
         rows.append(_row(name, f"{label}, thornton_yin: S_n / (2 E* a)", 1.0, ty[1] / (2 * e_star * a), 1e-12))
         rows.append(_row(name, f"{label}, thornton_yin: Coulomb base / (pi gamma R*)",

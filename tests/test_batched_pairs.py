@@ -147,14 +147,14 @@ def _necks(sim):
     return int(np.count_nonzero((touch == 1) & (d > r[i_of] + r[nbr])))
 
 
-@pytest.mark.parametrize("forms", sorted(FORMS) + ["net_load"])
+@pytest.mark.parametrize("forms", sorted(FORMS) + ["repulsive", "magnitude"])
 @pytest.mark.parametrize("materials", [("substrate", "perlite"), ("substrate",)])
 def test_batched_jkr_forces_equal_the_general_path_to_rounding(materials, forms):
     """A cohesive stirred bed (JKR on the substrate pairs, Hertz between perlite spheres), taken
     when some adhesive necks hold at negative overlap: forces, torques, springs and contact
     radii agree to 1e-12 of their scale and the same pairs are touching; in EDEM's and in
-    LIGGGHTS-Thornton-Yin forms, and with the net JKR force as the rolling load."""
-    chosen = {**EDEM_FORMS, "rolling_load": "net"} if forms == "net_load" else FORMS[forms]
+    LIGGGHTS-Thornton-Yin forms, and with the other two rolling loads."""
+    chosen = {**EDEM_FORMS, "rolling_load": forms} if forms in ("repulsive", "magnitude") else FORMS[forms]
     sim = stirred_bed(materials, surface_energy=0.1, forms=chosen)
     assert sim._pair_pass_args()[0] == MODES["liggghts" if forms == "liggghts" else "edem"][1]
     for _ in range(12):                       # the stirred contacts stretch and open

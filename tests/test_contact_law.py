@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dem.contact.law import (EDEM_FORMS, LIGGGHTS_FORMS, law_code, law_names, jkr_loads, tangential_rolling)
-from dem.contact.rolling import standard_torque
+from dem.contact.rolling import STANDARD_CAP_CONTACTS, standard_torque
 from dem.materials import SUBSTRATE, Interaction, InteractionTable
 from dem.parameter_sets import ParameterSetError, load_parameters, with_extras
 
@@ -21,7 +21,9 @@ def test_standard_torque_opposes_the_body_s_own_spin_with_mu_r_fn_r():
 def test_standard_torque_stops_a_spin_but_never_reverses_it():
     inertia, dt, w = 1e-12, 1e-6, 1e-3
     tx, _, _ = standard_torque(w, 0.0, 0.0, 0.5, 1.0, 1e-3, inertia, dt)
-    assert math.isclose(-tx * dt / inertia, w, rel_tol=1e-12)     # the cap: exactly stopped
+    # the cap: twelve such contacts together stop the spin exactly, none reverses it
+    assert math.isclose(-STANDARD_CAP_CONTACTS * tx * dt / inertia, w, rel_tol=1e-12)
+    assert STANDARD_CAP_CONTACTS == 12
     assert standard_torque(0.0, 0.0, 0.0, 0.5, 1.0, 1e-3, inertia, dt) == (0.0, 0.0, 0.0)
     assert standard_torque(1.0, 0.0, 0.0, 0.5, -1.0, 1e-3, 1.0, dt) == (0.0, 0.0, 0.0)   # tension: none
 
@@ -52,9 +54,11 @@ def test_jkr_forms_read_the_contact_as_their_sources_state():
     f_rep = 4 * e * a ** 3 / (3 * r)
     f_el = f_rep - 4 * math.sqrt(math.pi * g * e) * a ** 1.5
     roll, sn, fric = jkr_loads(f_rep, f_el, a, delta, e, r, g, law_code(**EDEM_FORMS))
-    assert sn == 0.0 and fric == f_rep and roll == f_rep
-    roll, sn, fric = jkr_loads(f_rep, f_el, a, delta, e, r, g, law_code("standard", "edem", "net"))
-    assert roll == max(f_el, 0.0) == 0.0
+    assert sn == 0.0 and fric == f_rep and roll == max(f_el, 0.0) == 0.0     # the neck is in tension
+    roll, sn, fric = jkr_loads(f_rep, f_el, a, delta, e, r, g, law_code("standard", "edem", "repulsive"))
+    assert roll == f_rep
+    roll, sn, fric = jkr_loads(f_rep, f_el, a, delta, e, r, g, law_code("standard", "edem", "magnitude"))
+    assert roll == abs(f_el) > 0
     roll, sn, fric = jkr_loads(f_rep, f_el, a, delta, e, r, g, law_code(**LIGGGHTS_FORMS))
     assert sn == 2 * e * a and math.isclose(fric, f_el + 6 * math.pi * g * r)
 
@@ -62,7 +66,7 @@ def test_jkr_forms_read_the_contact_as_their_sources_state():
 def test_law_codes_round_trip_and_bad_names_are_named():
     for rolling in ("none", "cdt", "epsd", "standard"):
         for form in ("edem", "thornton_yin"):
-            for load in ("repulsive", "net"):
+            for load in ("repulsive", "net", "magnitude"):
                 names = {"rolling_model": rolling, "jkr_form": form, "rolling_load": load}
                 assert law_names(law_code(**names)) == names
     with pytest.raises(ValueError, match="jkr_form = 'dmt'; allowed: edem, thornton_yin"):
@@ -98,3 +102,28 @@ def test_a_repose_campaign_records_the_contact_law_and_the_angle_rule():
     from dem.calibration.responses import AorResponse
     setup = AorResponse("quick").setup()
     assert setup["contact_law"] == EDEM_FORMS and setup["angle"] == "mean over 8 views"
+
+
+def test_a_small_grain_wedged_among_six_is_spun_down_not_flipped():
+    """Standard rolling friction on a 0.45 mm grain held by six 1 mm neighbours: every
+    contact's torque points along -w, and all six are at the cap.  With a cap of I |w| / dt
+    per contact the spin would flip and grow fivefold every step (w -> (1 - 6) w, what blew up
+    a pressing run); with the cap shared by 12 contacts it only decays."""
+    from dem.engine.simulation import Simulation
+    table = InteractionTable([SUBSTRATE], default=Interaction(0.0, 0.3, 0.5, rolling_model="standard"))
+    sim = Simulation(table, gravity=(0.0, 0.0, 0.0), threads=1)
+    rs, rb = 0.45e-3, 1.0e-3
+    gap = rs + rb - 0.02 * rs                 # each neighbour overlaps the grain by 2 % of rs
+    sim.add_spheres([(0.0, 0.0, 0.0)], rs, "substrate")
+    sim.add_spheres([(gap, 0, 0), (-gap, 0, 0), (0, gap, 0), (0, -gap, 0), (0, 0, gap), (0, 0, -gap)], rb,
+                    "substrate")
+    small = int(np.argmin(sim.a["radius"]))
+    sim.run(steps=1)                          # the force pass of a step (with its time step) from here on
+    w0 = 1.0
+    sim.a["omega"][small] = (0.0, w0, 0.0)
+    spins = []
+    for _ in range(30):
+        sim.run(steps=1)
+        spins.append(float(np.linalg.norm(sim.a["omega"][small])))
+    assert max(spins) <= w0                   # never grows
+    assert spins[-1] < 0.5 * w0               # and is braked

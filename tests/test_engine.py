@@ -10,6 +10,7 @@ import pytest
 from dem.contact.hertz_mindlin import hertz_normal, mindlin_tangential
 from dem.contact.jkr import (jkr_break_overlap, jkr_break_radius, jkr_contact_radius, jkr_force, jkr_force_s,
                              jkr_overlap, jkr_pull_off_force, jkr_root)
+from dem.contact.law import EDEM_FORMS, LIGGGHTS_FORMS
 from dem.contact.rolling import cdt_torque, epsd_torque
 from dem.engine.neighbours import build_pair_list
 from dem.engine.simulation import Simulation, SimulationError
@@ -335,27 +336,31 @@ def test_two_threads_match_one_thread_physics():
     np.testing.assert_allclose(a.a["pos"], b.a["pos"], rtol=0, atol=1e-9)
 
 
-def test_spatial_sorting_keeps_contact_history():
+@pytest.mark.parametrize("forms, duration, atol", [(LIGGGHTS_FORMS, 0.02, 1e-8), (EDEM_FORMS, 0.01, 1e-12)])
+def test_spatial_sorting_keeps_contact_history(forms, duration, atol):
     # reordering particles at every list build must not change the physics
     # beyond summation order: compare with a run that never sorts.  Random
     # velocities make pairs swap order while in contact (their springs must
     # be negated; without that the runs differ by ~2e-5 m after 0.02 s, with
-    # it by ~1e-10 m: rounding, amplified by the chaos of the flow).
+    # it by ~1e-10 m: rounding, amplified by the chaos of the flow).  With EDEM's
+    # forms (free rolling where the JKR force is zero) the flow is more chaotic: the
+    # difference grows ~10x per 2.5 ms from 3e-18 m and reaches 2e-8 m at 0.02 s, so
+    # that law is compared at 0.01 s, where rounding has grown to ~1e-14 m.
     def make(sort_every, order="rows"):
-        sim = drop_sim(surface_energy=0.4, n=200, seed=2)
+        sim = drop_sim(surface_energy=0.4, n=200, seed=2, **forms)
         sim.a["vel"][:] = np.random.default_rng(5).normal(0, 0.15, (sim.n, 3))
         sim.sort_every = sort_every
         sim.sort_order = order
         return sim
     b = make(0)
-    b.run(duration=0.02)
+    b.run(duration=duration)
     pb = b.a["pos"][np.argsort(b.a["id"])]
     for order in ("rows", "morton"):
         a = make(1, order)
-        a.run(duration=0.02)
+        a.run(duration=duration)
         pa = a.a["pos"][np.argsort(a.a["id"])]
-        assert a.rebuilds > 20
-        np.testing.assert_allclose(pa, pb, rtol=0, atol=1e-8)
+        assert a.rebuilds > 10
+        np.testing.assert_allclose(pa, pb, rtol=0, atol=atol)
         assert not np.array_equal(a.a["id"], np.arange(a.n))      # it did reorder
 
 

@@ -22,11 +22,13 @@ by name per material pair (:class:`dem.materials.Interaction`):
   (:func:`.hertz_mindlin.mindlin_tangential`);
 * rolling (:mod:`.rolling`): ``"standard"`` (EDEM's standard rolling friction: each body's own
   spin and lever), ``"cdt"`` (LIGGGHTS' relative-spin CDT), ``"epsd"`` or ``"none"``;
-* the **rolling load** F_n of a JKR contact: ``"repulsive"`` (the repulsive part
-  4 E* a^3 / (3 R*), the force EDEM's JKR documentation names for friction) or ``"net"``
-  (the net JKR force, clamped at >= 0).  EDEM's rolling page writes only "F_n"; which of the
-  two its JKR model hands the rolling model is not documented (docs/convergence.md measures
-  both).  Without cohesion both are the Hertz force.
+* the **rolling load** F_n of a JKR contact: ``"net"`` (the JKR normal force F_JKR, clamped at
+  >= 0: a contact under tension has no rolling resistance; default) or ``"repulsive"`` (the
+  repulsive part 4 E* a^3 / (3 R*)).  EDEM's rolling page writes "F_n", the normal force, and
+  its JKR page names the repulsive part for the friction only, so the normal force it is;
+  the repulsive part is kept as the alternative reading, and ``"magnitude"`` |F_JKR| (the
+  length of the normal force, tension included) as a third (docs/convergence.md measures all).
+  Without cohesion both are the Hertz force.
 
 The kernel reads one integer **law code** per material pair (``law_code``: the rolling model in
 bits 0-1, the JKR form and the rolling load as flags); the result files record it by name
@@ -50,17 +52,18 @@ ROLL_MASK = 3
 #: JKR forms (flag 4 of the law code)
 JKR_FORMS = {"edem": 0, "thornton_yin": 4}
 JKR_THORNTON_YIN = 4
-#: the rolling load of a JKR contact (flag 8 of the law code)
-ROLLING_LOADS = {"repulsive": 0, "net": 8}
-LOAD_NET = 8
+#: the rolling load of a JKR contact (flags 8 and 16 of the law code)
+ROLLING_LOADS = {"repulsive": 0, "net": 8, "magnitude": 16}
+LOAD_NET = 8   # the code of "net" (the default) is a flag so that LIGGGHTS' forms keep code 1
+LOAD_MAGNITUDE = 16
 
 #: the forms the paper's parameter sets run with (the reference code's, EDEM 2021)
-EDEM_FORMS = {"rolling_model": "standard", "jkr_form": "edem", "rolling_load": "repulsive"}
+EDEM_FORMS = {"rolling_model": "standard", "jkr_form": "edem", "rolling_load": "net"}
 #: the forms the LIGGGHTS benchmark compares (``model hertz tangential history rolling_friction cdt``)
 LIGGGHTS_FORMS = {"rolling_model": "cdt", "jkr_form": "thornton_yin", "rolling_load": "repulsive"}
 
 
-def law_code(rolling_model: str = "standard", jkr_form: str = "edem", rolling_load: str = "repulsive") -> int:
+def law_code(rolling_model: str = "standard", jkr_form: str = "edem", rolling_load: str = "net") -> int:
     """The kernel's integer code of a sub-model choice; an unknown name raises ValueError."""
     for field, value, table in (("rolling_model", rolling_model, ROLLING_CODES), ("jkr_form", jkr_form, JKR_FORMS),
                                 ("rolling_load", rolling_load, ROLLING_LOADS)):
@@ -75,7 +78,7 @@ def law_names(code: int) -> dict:
     inv = lambda table, v: next(k for k, c in table.items() if c == v)
     return {"rolling_model": inv(ROLLING_CODES, code & ROLL_MASK),
             "jkr_form": inv(JKR_FORMS, code & JKR_THORNTON_YIN),
-            "rolling_load": inv(ROLLING_LOADS, code & LOAD_NET)}
+            "rolling_load": inv(ROLLING_LOADS, code & (LOAD_NET | LOAD_MAGNITUDE))}
 
 
 @njit(cache=True, inline="always")
@@ -87,7 +90,7 @@ def jkr_loads(f_rep, f_el, a, delta, e_star, r_star, gamma, code):
     ty = (code & JKR_THORNTON_YIN) != 0
     sn = 2.0 * e_star * a if ty else 2.0 * e_star * math.sqrt(r_star * max(delta, 0.0))
     f_fric = f_el + 6.0 * math.pi * gamma * r_star if ty else f_rep
-    f_roll = max(f_el, 0.0) if (code & LOAD_NET) != 0 else f_rep
+    f_roll = max(f_el, 0.0) if (code & LOAD_NET) != 0 else (abs(f_el) if (code & LOAD_MAGNITUDE) != 0 else f_rep)
     return f_roll, sn, f_fric
 
 

@@ -7,8 +7,13 @@ vector of the object at the contact point: tau_i = -mu_r F_n R_i omega_i" (help 
 Rolling Friction Model").  Each body of a contact gets its own torque from its **own** spin and
 its own lever, so the two torques of a pair are neither equal nor opposite, and a pair that
 turns rigidly (omega_i = omega_j) is braked.  Guard (ours; the documentation gives none): each
-torque is capped at I_i |omega_i| / dt, so that it can stop the body's spin within one step
-but never reverse it.  For a clump member the lever is the member sphere's centre-to-contact
+contact's torque is capped at I_i |omega_i| / (STANDARD_CAP_CONTACTS dt), so that up to
+``STANDARD_CAP_CONTACTS`` (12) contacts together can stop the body's spin within one step but
+never reverse it.  All of a body's standard torques point along -omega_i, so a cap of
+I_i |omega_i| / dt per contact would let n capped contacts turn omega into (1 - n) omega: a
+spin that flips and grows every step.  That happened to a 0.36 mm grain squeezed under the
+pressing head (3600 rad/s, then an exploding overlap); the cap removes it, and it binds only
+where the full torque would stop the spin within 12 steps (below ~1 microsecond of physics).  For a clump member the lever is the member sphere's centre-to-contact
 distance, not the clump's centre of mass (EDEM's R_i): the kernel has no body position.
 
 CDT — constant directional torque as LIGGGHTS implements it (``rolling_friction cdt``;
@@ -31,6 +36,9 @@ import math
 
 from numba import njit
 
+#: contacts whose capped standard torques together stop, but never reverse, a body's spin
+STANDARD_CAP_CONTACTS = 12
+
 
 @njit(cache=True, inline="always")
 def cdt_torque(wx, wy, wz, nx, ny, nz, mu_r, fn, r_roll, i_red, dt):
@@ -52,14 +60,15 @@ def cdt_torque(wx, wy, wz, nx, ny, nz, mu_r, fn, r_roll, i_red, dt):
 @njit(cache=True, inline="always")
 def standard_torque(wx, wy, wz, mu_r, fn, r_i, inertia_i, dt):
     """EDEM standard rolling friction on one body: tau_i = -mu_r F_n R_i w_i / |w_i| with the
-    body's own spin w_i (not projected) and lever R_i, capped at I_i |w_i| / dt.  Returns
-    (tx, ty, tz)."""
+    body's own spin w_i (not projected) and lever R_i, capped at I_i |w_i| / (12 dt)
+    (``STANDARD_CAP_CONTACTS``; see the module docstring).  Returns (tx, ty, tz)."""
     wmag = math.sqrt(wx * wx + wy * wy + wz * wz)
     if wmag <= 0.0 or fn <= 0.0:
         return 0.0, 0.0, 0.0
     tmag = mu_r * fn * r_i
-    if tmag * dt > inertia_i * wmag:          # cap I_i |w_i| / dt, tested without a division
-        tmag = inertia_i * wmag / dt
+    dt_cap = STANDARD_CAP_CONTACTS * dt
+    if tmag * dt_cap > inertia_i * wmag:      # the cap, tested without a division
+        tmag = inertia_i * wmag / dt_cap
     s = -tmag / wmag
     return s * wx, s * wy, s * wz
 

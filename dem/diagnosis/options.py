@@ -38,7 +38,7 @@ import numpy as np
 from ..materials import Interaction, InteractionTable, Material
 from ..parameter_sets import ParameterSet, load_parameters
 from ..particles import ClumpTemplate
-from ..substrate import particle_interaction
+from ..substrate import contact_forms, particle_interaction
 from ..substrate import templates as substrate_templates
 from .effects import SimulationOptions
 

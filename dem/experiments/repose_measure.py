@@ -365,10 +365,11 @@ def plot_repose(result: ReposeResult, png_path, title: str | None = None) -> str
     lo, hi = result.band
     for frac in (lo, hi):
         ax.axhline(frac * result.pile_height_mm, color="0.5", lw=0.6, ls=":")
-    text = f"angle of repose {result.angle_deg:.2f}°"
     if result.angle_mean_over_views_deg is not None:
-        text += (f"\nmean over {len(result.view_angles_deg)} views "
-                 f"{result.angle_mean_over_views_deg:.2f}° ± {result.angle_sd_over_views_deg:.2f}°")
+        text = (f"angle of repose {simulated_angle(result):.2f}° ± {result.angle_sd_over_views_deg:.2f}° "
+                f"(mean over {len(result.view_angles_deg)} views)\nthis view {result.angle_deg:.2f}°")
+    else:
+        text = f"angle of repose {result.angle_deg:.2f}°"
     ax.text(0.02, 0.95, text, transform=ax.transAxes, va="top", fontsize=10,
             bbox=dict(facecolor="white", alpha=0.8, edgecolor="none"))
     ax.set_xlabel("u [mm] (horizontal, relative to pile axis)")
