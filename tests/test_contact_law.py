@@ -127,3 +127,10 @@ def test_a_small_grain_wedged_among_six_is_spun_down_not_flipped():
         spins.append(float(np.linalg.norm(sim.a["omega"][small])))
     assert max(spins) <= w0                   # never grows
     assert spins[-1] < 0.5 * w0               # and is braked
+
+
+def test_the_shipped_old_law_file_is_xia2025_with_liggghts_forms():
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "docs" / "params" / "xia2025_liggghts_forms.json"
+    shipped, built = load_parameters(path), with_extras("xia2025", **LIGGGHTS_FORMS)
+    assert shipped.factors == built.factors and shipped.extras == built.extras

@@ -116,11 +116,12 @@ def test_aor_pile_comes_to_rest_with_two_flanks(aor_run):
     assert ke_pile < 0.01 * e["kinetic_energy_J"].max()
     assert e["kinetic_energy_J"][-1] < e["kinetic_energy_J"].max()
     assert stages and all(0 <= f <= 1 for f, _ in stages)
-    # the file names the engine that computed it: the repose table is cohesive (JKR)
+    # the file names the engine that computed it: the repose table is cohesive (JKR) with
+    # EDEM's standard rolling friction
     from dem.io import read_metadata
     meta = read_metadata(out)
     engine = meta["engine"]
-    assert engine["pair_pass"] == "batched-jkr" and engine["threads"] == 1 and meta["versions"]["dibble"]
+    assert engine["pair_pass"] == "batched-jkr-standard" and engine["threads"] == 1 and meta["versions"]["dibble"]
 
 
 def test_aor_is_remeasured_from_the_file(aor_run, capsys, tmp_path):
