@@ -4,7 +4,9 @@
 ParaView).  ``run_settle_job`` is the service's ``settle`` job runner: it
 checkpoints every output interval and resumes from the last checkpoint when a
 killed job is re-queued; frames already computed are kept on disk beside the
-checkpoint and go into the final file, so nothing computed is lost.
+checkpoint and go into the final file, so nothing computed is lost.  A run ended
+early by ``should_stop`` writes no result file (it raises ``Stopped``; the job
+runner turns that into ``Cancelled``): a result file is a finished run.
 """
 from __future__ import annotations
 
@@ -78,8 +80,11 @@ def run_settle(out, n_particles=1000, sim_time_s=0.1, seed=0, params="xia2025", 
 
     remaining = total_steps - sim.step
     if remaining > 0:
-        sim.run(steps=remaining, output_every=every, on_output=on_output,
-                stop_when=(lambda s: bool(should_stop and should_stop())))
+        done = sim.run(steps=remaining, output_every=every, on_output=on_output,
+                       stop_when=(lambda s: bool(should_stop and should_stop())))
+        if done < remaining:
+            from .experiments.common import Stopped
+            raise Stopped(f"settle: stopped on request at t = {sim.time:.4f} s of {sim_time_s:g} s")
     if frame_dir is not None:
         frames_mem = []
         for f in sorted(frame_dir.glob("*.npz")):
@@ -110,8 +115,14 @@ def _ensure_particles(sim, state):
 
 def run_settle_job(spec: dict, job_dir: Path, progress, should_stop, *, checkpoint_dir: Path = None) -> dict:
     """Service runner for the ``settle`` job kind."""
+    from .experiments.common import Stopped
+
     out = Path(job_dir) / "settle.h5"
-    return run_settle(out, n_particles=int(spec.get("n_particles", 1000)),
-                      sim_time_s=float(spec.get("sim_time_s", 0.1)), seed=int(spec.get("seed", 0)),
-                      params=spec.get("params", "xia2025"), threads=int(spec.get("threads", 1)),
-                      progress=progress, should_stop=should_stop, checkpoint_dir=checkpoint_dir)
+    try:
+        return run_settle(out, n_particles=int(spec.get("n_particles", 1000)),
+                          sim_time_s=float(spec.get("sim_time_s", 0.1)), seed=int(spec.get("seed", 0)),
+                          params=spec.get("params", "xia2025"), threads=int(spec.get("threads", 1)),
+                          progress=progress, should_stop=should_stop, checkpoint_dir=checkpoint_dir)
+    except Stopped:
+        from worker.tasks import Cancelled
+        raise Cancelled() from None

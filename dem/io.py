@@ -12,6 +12,12 @@ Layout of a result file (all quantities SI)::
 A result is written to ``<path>.partial`` and renamed onto ``path`` only when it
 is closed cleanly (DESIGN.md: "the job record points only to complete files"),
 so a file at ``path`` is always complete; its ``complete`` attribute says so too.
+One exception: the worker marks the result files of a job that was cancelled or
+failed after they were written ``complete=False`` in place (:func:`mark_incomplete`),
+so they can still be fetched and inspected but are never taken for a result.
+
+:func:`check_result_path` and :func:`check_output_folder` check an output option
+before a run starts, so a bad path fails in a second, not after the simulation.
 
 The sidecar follows the XDMF 3 model (https://www.xdmf.org/index.php/XDMF_Model_and_Format):
 a temporal collection of Uniform grids with Polyvertex topology, ``XYZ`` geometry
@@ -45,6 +51,9 @@ __all__ = [
     "read_group",
     "read_metadata",
     "is_complete",
+    "mark_incomplete",
+    "check_result_path",
+    "check_output_folder",
     "write_checkpoint",
     "read_checkpoint",
     "library_versions",
@@ -135,6 +144,63 @@ def _as_storable(name: str, array: Any) -> np.ndarray:
     if a.dtype.kind not in "iuf":
         raise TypeError(f"array {name!r}: dtype {a.dtype} is not a real number type")
     return np.asarray(a, order="C")  # (ascontiguousarray would turn 0-d into 1-d)
+
+
+# --------------------------------------------------------------------------- output paths
+
+
+def _writable_folder(folder: Path, option: str, given: str) -> None:
+    """Raise ValueError unless ``folder`` is, or can be made as, a folder we can write in."""
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{option} {given}: {existing} is not a folder")
+    try:  # a real probe: also right for read-only mounts, ACLs and root
+        fd, probe = tempfile.mkstemp(prefix=".dibble-write-test-", dir=existing)
+    except OSError:
+        where = f"folder {existing} is not writable"
+        if existing != folder:
+            where += f" (cannot create {folder})"
+        raise ValueError(f"{option} {given}: {where}") from None
+    os.close(fd)
+    os.unlink(probe)
+
+
+def check_result_path(path: str | os.PathLike, option: str = "--out",
+                      folder_name: str | None = None) -> Path:
+    """The result file an output option names, checked before any work is done.
+
+    The rule: a file name ending in ``.h5`` (missing folders above it are created when the
+    result is written), or, when ``folder_name`` is given, an existing folder, in which the
+    result is written as ``folder_name``. The folder must be writable: the .xdmf sidecar,
+    the PNGs and the ``.partial`` file are written beside the result. Raises ValueError with
+    one line naming ``option``.
+    """
+    given = os.fspath(path)
+    out = Path(given)
+    if out.is_dir():
+        if folder_name is None:
+            raise ValueError(f"{option} {given}: is a folder; give a file name ending in .h5")
+        out = out / folder_name
+    elif out.suffix.lower() != ".h5":
+        raise ValueError(f"{option} {given}: a result file name must end in .h5"
+                         + (" (or name an existing folder)" if folder_name else ""))
+    elif out.exists() and not out.is_file():
+        raise ValueError(f"{option} {given}: exists and is not a file")
+    _writable_folder(out.parent, option, given)
+    return out
+
+
+def check_output_folder(path: str | os.PathLike, option: str = "--out") -> Path:
+    """An output folder option, checked before any work: an existing writable folder, or
+    one that can be created (it is not created here). Raises ValueError naming ``option``."""
+    given = os.fspath(path)
+    out = Path(given)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{option} {given}: is not a folder")
+    _writable_folder(out, option, given)
+    return out
 
 
 def _open_h5(path: str | os.PathLike, mode: str = "r") -> h5py.File:
@@ -502,6 +568,22 @@ def is_complete(path: str | os.PathLike) -> bool:
     try:
         with _open_h5(path) as f:
             return bool(f.attrs.get("complete", False))
+    except (FileNotFoundError, OSError):
+        return False
+
+
+def mark_incomplete(path: str | os.PathLike) -> bool:
+    """Set ``complete=False`` on a result file (a cancelled or failed job's); checkpoint
+    files and files that are not Dibble result files are left alone. True if it was
+    marked complete before."""
+    try:
+        with _open_h5(path, "r+") as f:
+            if "dibble_format" not in f.attrs or f.attrs.get("kind") == _CHECKPOINT_KIND:
+                return False
+            was = bool(f.attrs.get("complete", False))
+            if was:
+                f.attrs["complete"] = False
+            return was
     except (FileNotFoundError, OSError):
         return False
 

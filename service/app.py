@@ -22,7 +22,8 @@ Endpoints (interactive docs at ``/docs``):
 
 Client mistakes get 4xx answers with a message naming the problem: 401 (token),
 404 (unknown job or file), 409 (wrong state), 413 (body too large), 422 (bad spec:
-names the field and its allowed range), 429 (queue full).
+names the field and its allowed range; also a body that is not JSON or is nested
+deeper than :data:`MAX_JSON_DEPTH`), 429 (queue full).
 """
 from __future__ import annotations
 
@@ -58,6 +59,8 @@ MEDIA_TYPES = {".h5": "application/x-hdf5", ".hdf5": "application/x-hdf5",
                ".json": "application/json", ".csv": "text/csv", ".txt": "text/plain",
                ".svg": "image/svg+xml", ".pdf": "application/pdf"}
 _UNSET: Any = object()
+#: Deepest nesting of arrays and objects a job body may have (the deepest spec needs 3).
+MAX_JSON_DEPTH = 32
 
 
 @dataclasses.dataclass
@@ -192,6 +195,26 @@ def _jsonable(obj: Any) -> Any:
     return str(obj)
 
 
+def _nesting(data: Any) -> int:
+    """Depth of nested lists and dicts in parsed JSON, without recursion."""
+    deepest, stack = 0, [(data, 1)]
+    while stack:
+        value, depth = stack.pop()
+        if isinstance(value, (list, dict)):
+            deepest = max(deepest, depth)
+            if depth > MAX_JSON_DEPTH:
+                break
+            items = value.values() if isinstance(value, dict) else value
+            stack.extend((item, depth + 1) for item in items if isinstance(item, (list, dict)))
+    return deepest
+
+
+def _too_deep() -> JSONResponse:
+    return _unprocessable([{"loc": ("body",), "type": "json_too_deep",
+                            "msg": f"body is nested too deeply (at most {MAX_JSON_DEPTH} levels "
+                                   "of arrays and objects)"}])
+
+
 def _unprocessable(errors: list[dict]) -> JSONResponse:
     described = specs.describe_errors(errors, extra_allowed=_QUERY_ALLOWED)
     return JSONResponse(status_code=422, content={
@@ -308,6 +331,10 @@ def _job_routes(api: APIRouter, config: ServiceConfig, store: JobStore) -> None:
         except (ValueError, UnicodeDecodeError) as exc:
             return _unprocessable([{"loc": ("body",), "type": "json_invalid",
                                     "msg": f"body is not valid JSON ({exc})"}])
+        except RecursionError:  # deeper than the parser's own limit (about 1000 levels)
+            return _too_deep()
+        if _nesting(data) > MAX_JSON_DEPTH:
+            return _too_deep()
         try:
             spec = await run_in_threadpool(specs.parse_spec, data)
         except ValidationError as exc:

@@ -8,6 +8,9 @@ names are the CLI options, underscored::
 
 Every field states its allowed range in :data:`ALLOWED`; validation errors quote
 it, so a client always learns which field is wrong and what would be right.
+Numbers are strict: a float field takes a JSON number (an integer too), an int
+field a JSON integer; ``true`` and numeric strings such as ``"5"`` are refused,
+and so are ``1``/``"true"`` for a boolean field.
 Workers receive the validated spec as a plain ``dict`` (``spec.model_dump()``).
 
 Server-side code may add kinds with :func:`register_spec` (tests do); clients
@@ -204,9 +207,10 @@ Fidelity = Annotated[
     Literal["quick", "standard", "paper"],
     Field(description="fidelity preset: " + ALLOWED["fidelity"]),
 ]
-Seed = Annotated[int, Field(ge=0, le=2**32 - 1, description="random seed, " + ALLOWED["seed"])]
-Depth = Annotated[float, Field(gt=0, le=40)]
-Speed = Annotated[float, Field(gt=0, le=100)]
+Seed = Annotated[int, Field(strict=True, ge=0, le=2**32 - 1,
+                            description="random seed, " + ALLOWED["seed"])]
+Depth = Annotated[float, Field(strict=True, gt=0, le=40)]
+Speed = Annotated[float, Field(strict=True, gt=0, le=100)]
 
 
 class _Spec(BaseModel):
@@ -228,9 +232,11 @@ class PressSpec(_Spec):
     """One pressed hole at a given depth and head speed."""
 
     kind: Literal["press"] = "press"
-    depth_mm: float = Field(..., gt=0, le=40, description="pressing depth, " + ALLOWED["depth_mm"])
+    depth_mm: float = Field(
+        ..., strict=True, gt=0, le=40, description="pressing depth, " + ALLOWED["depth_mm"]
+    )
     speed_mm_s: float = Field(
-        ..., gt=0, le=100, description="head speed, " + ALLOWED["speed_mm_s"]
+        ..., strict=True, gt=0, le=100, description="head speed, " + ALLOWED["speed_mm_s"]
     )
     params: Params = "xia2025"
     fidelity: Fidelity = "standard"
@@ -256,24 +262,32 @@ class CalibrationSpec(_Spec):
     """A calibration campaign towards a target angle of repose."""
 
     kind: Literal["calibration"] = "calibration"
-    target: float = Field(32.86, gt=0, lt=90, description="target angle, " + ALLOWED["target"])
+    target: float = Field(
+        32.86, strict=True, gt=0, lt=90, description="target angle, " + ALLOWED["target"]
+    )
     fidelity: Fidelity = "standard"
     seed: Seed = 0
     response: Literal["aor", "synthetic"] = Field("aor", description="response, " + ALLOWED["response"])
-    max_runs: int | None = Field(None, ge=1, le=10_000, description="run budget, " + ALLOWED["max_runs"])
+    max_runs: int | None = Field(
+        None, strict=True, ge=1, le=10_000, description="run budget, " + ALLOWED["max_runs"]
+    )
     max_refinements: int | None = Field(
-        None, ge=0, le=20, description="refinement rounds after the first verification, " + ALLOWED["max_refinements"]
+        None, strict=True, ge=0, le=20,
+        description="refinement rounds after the first verification, " + ALLOWED["max_refinements"]
     )
     max_attempts: int = Field(
-        2, ge=1, le=10, description="attempts of a run that fails with the same error each time (a run "
+        2, strict=True, ge=1, le=10,
+        description="attempts of a run that fails with the same error each time (a run "
         "repeats its seed) before it gives up; a lost worker does not count, " + ALLOWED["max_attempts"]
     )
     drop_failed: bool = Field(
-        False, description="go on without runs that gave up (each point's mean over its other "
+        False, strict=True,
+        description="go on without runs that gave up (each point's mean over its other "
         "replicates; recorded as dropped_runs) instead of failing the job"
     )
     steepest_patience: int = Field(
-        0, ge=0, le=20, description="end the steepest-ascent path once this many levels in a row "
+        0, strict=True, ge=0, le=20,
+        description="end the steepest-ascent path once this many levels in a row "
         "after the one nearest the target moved farther from it (0: every level), " + ALLOWED["steepest_patience"]
     )
 
@@ -283,9 +297,9 @@ class MeasuredPoint(BaseModel):
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    depth_mm: float = Field(..., gt=0, le=40)
-    speed_mm_s: float = Field(..., gt=0, le=100)
-    ZE_mm: float = Field(..., ge=0, le=40)
+    depth_mm: float = Field(..., strict=True, gt=0, le=40)
+    speed_mm_s: float = Field(..., strict=True, gt=0, le=100)
+    ZE_mm: float = Field(..., strict=True, ge=0, le=40)
 
 
 EffectName = Annotated[str, Field(pattern=NAME_PATTERN.pattern)]
@@ -300,7 +314,7 @@ class DiagnosisSpec(_Spec):
     )
     effects: list[EffectName] | None = Field(None, max_length=20, description=ALLOWED["effects"])
     holdout_depth_mm: float | None = Field(
-        None, gt=0, le=40, description=ALLOWED["holdout_depth_mm"]
+        None, strict=True, gt=0, le=40, description=ALLOWED["holdout_depth_mm"]
     )
     params: Params = "xia2025"
     fidelity: Fidelity = "standard"
@@ -310,15 +324,18 @@ class DiagnosisSpec(_Spec):
         "diagnosis in seconds, " + ALLOWED["simulator"]
     )
     beds: int = Field(
-        1, ge=1, le=16, description="beds every simulated profile is averaged over (seeds seed..seed+beds-1; "
+        1, strict=True, ge=1, le=16,
+        description="beds every simulated profile is averaged over (seeds seed..seed+beds-1; "
         "bed-to-bed scatter divided by about sqrt(beds) at beds times the runs), " + ALLOWED["beds"]
     )
     null_beds: int = Field(
-        4, ge=0, le=32, description="beds of the baseline for the bed-replicate null test (a candidate must "
+        4, strict=True, ge=0, le=32,
+        description="beds of the baseline for the bed-replicate null test (a candidate must "
         "fit the data better than it fits the baseline on those beds; 0 = no test), " + ALLOWED["null_beds"]
     )
     pool_speeds_mm_s: float | None = Field(
-        None, gt=0, le=100, description="simulate every condition at this press speed and use the profile for "
+        None, strict=True, gt=0, le=100,
+        description="simulate every condition at this press speed and use the profile for "
         "all speeds of its depth (a third of the runs), " + ALLOWED["pool_speeds_mm_s"]
     )
     heldout_from: Literal["runs", "grid"] = Field(
@@ -339,10 +356,10 @@ class SettleSpec(_Spec):
 
     kind: Literal["settle"] = "settle"
     n_particles: int = Field(
-        1000, ge=10, le=200_000, description="particle count, " + ALLOWED["n_particles"]
+        1000, strict=True, ge=10, le=200_000, description="particle count, " + ALLOWED["n_particles"]
     )
     sim_time_s: float = Field(
-        0.3, gt=0, le=2, description="simulated time, " + ALLOWED["sim_time_s"]
+        0.3, strict=True, gt=0, le=2, description="simulated time, " + ALLOWED["sim_time_s"]
     )
     params: Params = "xia2025"
     seed: Seed = 0

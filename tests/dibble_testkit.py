@@ -96,6 +96,35 @@ register_spec(FanSpec)
 register_runner("fan", run_fan)
 
 
+class WriteSpec(BaseModel):
+    """Write a complete HDF5 result first, then wait for a stop request or fail."""
+
+    model_config = ConfigDict(extra="forbid")
+    kind: Literal["write"] = "write"
+    then: Literal["raise_cancelled", "return", "fail"] = "raise_cancelled"
+
+
+def run_write(spec: dict, job_dir: Path, progress, should_stop) -> dict:
+    """A runner whose result file is complete before the cancel comes (or before it fails),
+    as a DEM run's is while it measures and plots."""
+    from dem.io import ResultWriter
+
+    with ResultWriter(job_dir / "run.h5", {"kind": "write"}) as w:
+        w.add_snapshot(0.0, 0, {"position": [[0.0, 0.0, 0.0]], "radius": [1e-3]})
+    progress(0.5, "written")
+    if spec["then"] == "fail":
+        raise RuntimeError("measurement failed after the result was written")
+    while not should_stop():
+        time.sleep(0.01)
+    if spec["then"] == "raise_cancelled":
+        raise Cancelled()
+    return {"written": True}  # finished anyway: the cancel came during its last stage
+
+
+register_spec(WriteSpec)
+register_runner("write", run_write)
+
+
 # -- helpers shared by the service tests ---------------------------------------------
 def wait_for(predicate, timeout: float = 15.0, interval: float = 0.05, what: str = "condition"):
     """Poll ``predicate()`` until it returns something truthy; return that."""

@@ -357,3 +357,19 @@ def test_run_continued_from_checkpoint_equals_uninterrupted_run(tmp_path):
     nudged = dict(half, x=half["x"].copy())
     nudged["x"][0] = np.nextafter(nudged["x"][0], np.inf)
     assert _bits(_chaotic_steps(nudged, 200)["x"]) != _bits(straight["x"])
+
+
+def test_mark_incomplete_flips_a_result_and_leaves_checkpoints_and_other_files(tmp_path):
+    result = tmp_path / "run.h5"
+    with io.ResultWriter(result, {"kind": "t"}) as w:
+        w.add_snapshot(0.0, 0, {"position": np.zeros((2, 3)), "radius": np.ones(2)})
+    checkpoint = io.write_checkpoint(tmp_path / "ck.h5", {"x": np.arange(3)})
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f.attrs["complete"] = True
+    (tmp_path / "notes.h5").write_text("not HDF5")
+    assert io.mark_incomplete(result) and not io.is_complete(result)
+    assert not io.mark_incomplete(result)  # already incomplete
+    assert io.read_snapshot(result, -1)[2]["radius"].tolist() == [1.0, 1.0]
+    assert not io.mark_incomplete(checkpoint) and io.read_checkpoint(checkpoint)[0]["x"].tolist() == [0, 1, 2]
+    assert not io.mark_incomplete(tmp_path / "other.h5") and io.is_complete(tmp_path / "other.h5")
+    assert not io.mark_incomplete(tmp_path / "notes.h5") and not io.mark_incomplete(tmp_path / "none.h5")

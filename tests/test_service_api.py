@@ -314,3 +314,85 @@ def test_a_diagnosis_job_on_the_surrogate_runs_end_to_end(client):
     assert {r["effect"] for r in result["ranking"]} >= {"material_stiffness", "wall_friction"}
     names = {f["name"] for f in client.get(f"/jobs/{job_id}/files").json()["files"]}
     assert {"diagnosis.h5", "diagnosis.json"} <= names
+
+
+# -- issue 32: deep JSON, strict numbers, no complete file for a cancelled job ---------
+DEEP = [b"[" * 2000 + b"]" * 2000,                                  # ~4 kB, depth 2000
+        b'{"a":' * 2000 + b"1" + b"}" * 2000,
+        b'{"kind": "aor", "params": ' + b"[" * 1500 + b"]" * 1500 + b"}",
+        b'{"kind": "count", "steps": ' + b"[" * 900 + b"]" * 900 + b"}",   # under json's limit
+        b'{"kind": "diagnosis", "measured": ' + b"[" * 40 + b"]" * 40 + b"}"]
+
+
+@pytest.mark.parametrize("token", [None, "s3cret"])
+def test_deeply_nested_json_is_4xx_not_500(tmp_path, token):
+    headers = {"Authorization": f"Bearer {token}", "content-type": "application/json"}
+    with make_client(tmp_path, workers=0, token=token) as c:
+        for body in DEEP:
+            r = c.post("/jobs", content=body, headers=headers)
+            assert r.status_code == 422, (body[:40], r.status_code, r.text[:200])
+            assert "nested too deeply" in r.json()["message"]
+        # an endpoint that takes no body ignores one
+        job_id = submit(c, kind="count") if token is None else c.post(
+            "/jobs", json={"kind": "count"}, headers=headers).json()["id"]
+        r = c.post(f"/jobs/{job_id}/cancel", content=DEEP[0], headers=headers)
+        assert r.status_code == 200 and r.json()["state"] == "cancelled"
+        assert [j["id"] for j in c.get("/jobs", headers=headers).json()["jobs"]] == [job_id]
+
+
+def test_a_spec_of_ordinary_depth_is_still_accepted(idle):
+    submit(idle, kind="diagnosis", simulator="surrogate",
+           measured=[{"depth_mm": 5, "speed_mm_s": 4, "ZE_mm": 2.4}],
+           params={"factors": {"A": 0.5, "G": 0.4}})
+
+
+@pytest.mark.parametrize("body, field", [
+    ({"kind": "press", "depth_mm": True, "speed_mm_s": 6}, "depth_mm"),
+    ({"kind": "press", "depth_mm": "5", "speed_mm_s": 6}, "depth_mm"),
+    ({"kind": "press", "depth_mm": 5, "speed_mm_s": "6.0"}, "speed_mm_s"),
+    ({"kind": "aor", "seed": "5"}, "seed"),
+    ({"kind": "aor", "seed": True}, "seed"),
+    ({"kind": "aor", "seed": 5.0}, "seed"),
+    ({"kind": "settle", "n_particles": "100"}, "n_particles"),
+    ({"kind": "settle", "sim_time_s": False}, "sim_time_s"),
+    ({"kind": "press-grid", "depths_mm": [5, "10"]}, "depths_mm.1"),
+    ({"kind": "calibration", "target": "30"}, "target"),
+    ({"kind": "calibration", "max_runs": True}, "max_runs"),
+    ({"kind": "calibration", "drop_failed": 1}, "drop_failed"),
+    ({"kind": "diagnosis", "beds": "2"}, "beds"),
+    ({"kind": "diagnosis", "holdout_depth_mm": True}, "holdout_depth_mm"),
+    ({"kind": "diagnosis", "measured": [{"depth_mm": 5, "speed_mm_s": 4, "ZE_mm": "2.4"}]},
+     "measured.0.ZE_mm"),
+])
+def test_numeric_fields_are_strict(idle, body, field):
+    r = idle.post("/jobs", json=body)
+    assert r.status_code == 422, r.text
+    assert field in [d["field"] for d in r.json()["detail"]], r.json()
+    assert idle.get("/jobs").json()["jobs"] == []
+
+
+def test_integers_are_numbers_and_stay_accepted(idle):
+    job_id = submit(idle, kind="press", depth_mm=10, speed_mm_s=6, seed=3)
+    assert idle.get(f"/jobs/{job_id}").json()["spec"] == {
+        "kind": "press", "depth_mm": 10.0, "speed_mm_s": 6.0, "params": "xia2025",
+        "fidelity": "standard", "seed": 3}
+
+
+@pytest.mark.parametrize("then, state", [("raise_cancelled", "cancelled"),
+                                         ("return", "cancelled"), ("fail", "failed")])
+def test_a_cancelled_or_failed_job_has_no_complete_result_file(client, tmp_path, then, state):
+    from dem.io import is_complete, read_snapshot
+
+    job_id = submit(client, kind="write", then=then)
+    path = tmp_path / "data" / "jobs" / job_id / "run.h5"
+    if state == "cancelled":
+        kit.wait_for(lambda: client.get(f"/jobs/{job_id}").json()["stage"] == "written",
+                     what="the result file")
+        assert is_complete(path)  # what a runner may leave behind while a cancel comes
+        client.post(f"/jobs/{job_id}/cancel")
+    job = wait_state(client, job_id)
+    assert job["state"] == state
+    assert path.exists() and not is_complete(path)
+    assert read_snapshot(path, -1)[2]["radius"].tolist() == [1e-3]  # the data are kept
+    names = [f["name"] for f in client.get(f"/jobs/{job_id}/files").json()["files"]]
+    assert "run.h5" in names

@@ -27,3 +27,21 @@ def test_settle_job_runs_the_engine_and_serves_its_files(tmp_path):
         path.write_bytes(body)
         with h5py.File(path) as f:
             assert bool(f.attrs["complete"]) and len(f["snapshots"]) >= 2
+
+
+def test_a_settle_run_stopped_early_writes_no_complete_result(tmp_path):
+    from dem.demo import run_settle_job
+    from dem.io import is_complete
+    from worker.tasks import Cancelled
+
+    job_dir, checkpoint = tmp_path / "job", tmp_path / "job" / "checkpoint"
+    checkpoint.mkdir(parents=True)
+    spec = {"n_particles": 40, "sim_time_s": 0.004, "seed": 3}
+    with pytest.raises(Cancelled):  # stopped at its first output, a tenth of the way
+        run_settle_job(spec, job_dir, lambda f, s: None, lambda: True, checkpoint_dir=checkpoint)
+    assert not is_complete(job_dir / "settle.h5")
+    assert sorted(p.name for p in job_dir.iterdir()) == ["checkpoint"]
+    # the re-queued job resumes from the checkpoint and finishes
+    summary = run_settle_job(spec, job_dir, lambda f, s: None, lambda: False, checkpoint_dir=checkpoint)
+    assert summary["resumed_from_s"] > 0 and summary["sim_time_s"] == pytest.approx(0.004, rel=1e-3)
+    assert is_complete(job_dir / "settle.h5")

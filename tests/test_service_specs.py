@@ -121,3 +121,38 @@ def test_calibration_budget_fields_reach_the_campaign_config():
     assert (config.max_runs, config.max_refinements, config.response_name) == (40, 2, "synthetic")
     default = specs.parse_spec({"kind": "calibration"}).model_dump()
     assert default["response"] == "aor" and default["max_runs"] is None
+
+
+def _numeric(info):
+    from service.commands import _plain  # the CLI's reading of a field's type
+    kind, detail = _plain(info.annotation)
+    return kind in ("int", "float") or (kind == "list" and detail in (int, float))
+
+
+NUMERIC = [(model, name) for model in specs.BUILTIN_SPECS
+           for name, info in model.model_fields.items() if _numeric(info)]
+REQUIRED = {"press": {"depth_mm": 10, "speed_mm_s": 6}}
+
+
+def test_every_numeric_field_is_covered():
+    names = {name for _, name in NUMERIC}
+    assert {"seed", "depth_mm", "speed_mm_s", "depths_mm", "target", "max_runs", "beds",
+            "holdout_depth_mm", "n_particles", "sim_time_s"} <= names
+
+
+@pytest.mark.parametrize("model, name", NUMERIC, ids=lambda v: getattr(v, "__name__", v))
+@pytest.mark.parametrize("value", [True, False, "5", "1e1"])
+def test_numeric_fields_refuse_booleans_and_numeric_strings(model, name, value):
+    kind = model.model_fields["kind"].default
+    body = {"kind": kind, **REQUIRED.get(kind, {}),
+            name: [value] if name in ("depths_mm", "speeds_mm_s") else value}
+    fields = [e["field"] for e in errors_of(body)]
+    assert any(f == name or f.startswith(name + ".") for f in fields), fields
+
+
+def test_measured_rows_are_strict_too():
+    row = {"depth_mm": 5, "speed_mm_s": 4, "ZE_mm": 2.4}
+    assert specs.parse_spec({"kind": "diagnosis", "measured": [row]}).measured[0].ZE_mm == 2.4
+    for bad in (True, "2.4"):
+        fields = [e["field"] for e in errors_of({"kind": "diagnosis", "measured": [{**row, "ZE_mm": bad}]})]
+        assert "measured.0.ZE_mm" in fields, fields

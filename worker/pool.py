@@ -10,6 +10,10 @@ process that dies is replaced and its lease ended, so its job is re-queued and
 resumes from its checkpoint folder. A runner that ignores a cancel for
 ``cancel_grace_s`` is stopped by ending its worker process.
 
+A job that ends cancelled or failed keeps no HDF5 result marked complete: files
+its runner wrote before the cancel came (or before it failed) are marked
+``complete=False`` in place (:func:`unmark_results`).
+
 The heartbeat is a thread beside the runner, so a runner must not hold the GIL
 for longer than a lease (``lease_s``, 30 s by default) in one call; Numba
 kernels called step by step, or compiled with ``nogil=True``, are fine.
@@ -175,6 +179,7 @@ class JobWorker:
                 executor.shutdown(cancel=True)
             self._current = None
             self._record(job_id, run, outcome, payload, checkpoint_dir)
+            self._unmark_if_ended_badly(job_id)
 
     def _record(self, job_id: str, run: _Run, outcome: str, payload, checkpoint_dir: Path) -> None:
         store = self.store
@@ -201,6 +206,14 @@ class JobWorker:
         else:  # stopped without a cancel, shutdown or lost lease: treat as a failure
             store.fail(job_id, self.owner, "runner stopped without a cancel request")
 
+    def _unmark_if_ended_badly(self, job_id: str) -> None:
+        """If the job ended cancelled or failed, mark its result files incomplete."""
+        try:
+            if self.store.get(job_id)["state"] in ("cancelled", "failed"):
+                unmark_results(self.store.job_dir(job_id))
+        except Exception:  # never let this take the worker down
+            log.exception("job %s: marking its result files incomplete failed", job_id)
+
     def _heartbeat(self, job_id: str, run: _Run) -> None:
         cfg = self.config
         while not run.ended.wait(cfg.heartbeat_s):
@@ -225,12 +238,27 @@ class JobWorker:
         """The runner ignored should_stop(): end the job, and the process if we may."""
         if run.cancel:
             self.store.mark_cancelled(job_id, self.owner)
+            self._unmark_if_ended_badly(job_id)
         run.abandoned = True
         log.warning("job %s: runner ignored the stop request for %.0f s; %s", job_id,
                     self.config.cancel_grace_s,
                     "ending worker process" if self.can_exit else "abandoning it")
         if self.can_exit:
             os._exit(EXIT_RUNNER_STOPPED)
+
+
+def unmark_results(job_dir: str | os.PathLike) -> list[Path]:
+    """Mark the HDF5 result files in ``job_dir`` (not its checkpoint folder) ``complete=False``;
+    the files that were marked complete. For a job that was cancelled or failed."""
+    folder = Path(job_dir)
+    files = [p for p in sorted(folder.glob("*.h5")) if p.is_file() and not p.is_symlink()]
+    if not files:
+        return []
+    try:
+        from dem.io import mark_incomplete
+    except ImportError:  # a service without the DEM library writes no result files
+        return []
+    return [p for p in files if mark_incomplete(p)]
 
 
 # -- processes ------------------------------------------------------------------

@@ -307,9 +307,10 @@ def _exit_on_sigterm():
 
 
 def cmd_calibrate(args) -> int:
+    from ..io import check_result_path
     from .campaign import Campaign, InProcessExecutor, PoolExecutor, config_for_fidelity
 
-    out = Path(args.out)
+    out = check_result_path(args.out, "--out")  # before any run: a writable .h5 file name
     if out.exists() and not args.resume:
         raise ValueError(f"--out {out} exists; pass --resume to continue that campaign "
                          "or choose another --out")
@@ -359,6 +360,7 @@ def cmd_calibrate(args) -> int:
 
     if args.max_attempts < 1:
         raise ValueError(f"--max-attempts must be >= 1, got {args.max_attempts}")
+    out.parent.mkdir(parents=True, exist_ok=True)  # checked above; made once all options are valid
     campaign = Campaign(out, config, response, executor, progress, resume=args.resume,
                         max_attempts=args.max_attempts, retry_failed=args.retry_failed,
                         drop_failed=args.drop_failed, steepest_patience=args.steepest_patience)
@@ -685,7 +687,9 @@ def register(subparsers) -> None:
     cal.add_argument("--fidelity", choices=sorted(FIDELITY_PRESETS), default="standard",
                      help="budget preset, also passed to the response: quick (1 replicate, "
                           "smoke test) or standard (the reference's replicates and design sizes)")
-    cal.add_argument("--out", required=True, help="campaign HDF5 file")
+    cal.add_argument("--out", required=True,
+                     help="campaign HDF5 file, a name ending in .h5 (a folder or any other name is "
+                          "refused), in a folder that is writable or can be created")
     cal.add_argument("--resume", action="store_true", help="continue the campaign in --out")
     cal.add_argument("--response", default=None,
                      help="response to calibrate: " + "; ".join(

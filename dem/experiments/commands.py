@@ -12,13 +12,18 @@ from pathlib import Path
 from .fidelity import PRESETS
 
 
-def _common(p, out_default):
+def _common(p, out_default, out_help):
     p.add_argument("--params", default="xia2025", help="parameter-set name or JSON parameter file (default xia2025)")
     p.add_argument("--fidelity", default="standard", help=f"one of {', '.join(PRESETS)} (default standard)")
     p.add_argument("--seed", type=int, default=0, help="random seed, an integer in [0, 4294967295]")
     p.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
-    p.add_argument("--out", default=out_default, help=f"result file or folder (default {out_default})")
+    p.add_argument("--out", default=out_default, help=f"{out_help} (default {out_default})")
     p.add_argument("--json", action="store_true", help="print the JSON result")
+
+
+def _result_help(name):
+    return ("result file, a name ending in .h5 (any other name is refused), or an existing folder, "
+            f"in which the result is written as {name}; the .xdmf and PNGs go beside it")
 
 
 def register(sub):
@@ -26,7 +31,7 @@ def register(sub):
     p.add_argument("--checkpoint-dir", default=None,
                    help="keep a checkpoint here (every minute of wall time) and resume from it if one is "
                         "there: a long run (the paper preset, ~8-11 h) goes on where it stopped")
-    _common(p, "runs/aor.h5")
+    _common(p, "runs/aor.h5", _result_help("aor.h5"))
     p.set_defaults(func=_aor)
 
     p = sub.add_parser("press", help="press one hole in the plug-tray cell (HDF5 + XDMF + PNGs)")
@@ -35,14 +40,15 @@ def register(sub):
     p.add_argument("--head-angle-deg", type=float, default=100.0, help="cone included angle (default 100)")
     p.add_argument("--head-stl", default=None, help="STL file of the head (metres), tip down")
     p.add_argument("--cache-dir", default=None, help="where settled beds are kept (default ~/.cache/dibble)")
-    _common(p, "runs/press.h5")
+    _common(p, "runs/press.h5", _result_help("press_d<depth>_v<speed>.h5, e.g. press_d10_v6.h5"))
     p.set_defaults(func=_press)
 
     p = sub.add_parser("press-grid", help="the speed x depth grid of Table 2 with two-way ANOVA")
     p.add_argument("--depths-mm", type=float, nargs="+", default=[5.0, 10.0, 15.0])
     p.add_argument("--speeds-mm-s", type=float, nargs="+", default=[4.0, 6.0, 8.0])
     p.add_argument("--cache-dir", default=None)
-    _common(p, "runs/press_grid")
+    _common(p, "runs/press_grid", "output folder: one press_d<depth>_v<speed>.h5 per run, the profile PNG "
+            "and press_grid.json")
     p.set_defaults(func=_press_grid)
 
     p = sub.add_parser("measure", help="re-measure a result file (aor or press) without re-simulating")
@@ -55,6 +61,13 @@ def register(sub):
 def _check_fidelity(name):
     if name not in PRESETS:
         raise ValueError(f"fidelity = {name!r} is unknown; allowed: {', '.join(PRESETS)}")
+
+
+def _check_out(args, folder_name):
+    """Check --out before any work (see :func:`dem.io.check_result_path`); the result path."""
+    from ..io import check_result_path
+    args.out = str(check_result_path(args.out, "--out", folder_name))
+    return args.out
 
 
 def _emit(result, as_json, what):
@@ -73,9 +86,12 @@ def _bar():
 def _aor(args):
     from .angle_of_repose import run_aor
     from .common import scaled_parameters
+    from ..io import check_output_folder
     _check_fidelity(args.fidelity)
     scaled_parameters(args.params, 1.0)  # validate the set before any work
+    _check_out(args, "aor.h5")
     if args.checkpoint_dir is not None:
+        check_output_folder(args.checkpoint_dir, "--checkpoint-dir")
         Path(args.checkpoint_dir).mkdir(parents=True, exist_ok=True)
     r = run_aor(args.params, args.fidelity, args.seed, args.out, progress=None if args.json else _bar(),
                 threads=args.threads, checkpoint_dir=args.checkpoint_dir)
@@ -92,6 +108,7 @@ def _press(args):
     _check_fidelity(args.fidelity)
     validate_press_input(args.depth_mm, args.speed_mm_s, get_fidelity(args.fidelity))
     scaled_parameters(args.params, 1.0)
+    _check_out(args, f"press_d{args.depth_mm:g}_v{args.speed_mm_s:g}.h5")
     r = run_press(args.depth_mm, args.speed_mm_s, args.params, args.fidelity, args.seed, args.out,
                   progress=None if args.json else _bar(), threads=args.threads, cache_dir=args.cache_dir,
                   head_angle_deg=args.head_angle_deg, head_stl=args.head_stl)
@@ -102,10 +119,12 @@ def _press(args):
 
 
 def _press_grid(args):
+    from ..io import check_output_folder
     from .pressing import run_press_grid
     from .common import scaled_parameters
     _check_fidelity(args.fidelity)
     scaled_parameters(args.params, 1.0)
+    check_output_folder(args.out, "--out")
     r = run_press_grid(args.params, args.fidelity, args.seed, args.out, progress=None if args.json else _bar(),
                        threads=args.threads, cache_dir=args.cache_dir, depths_mm=args.depths_mm,
                        speeds_mm_s=args.speeds_mm_s)
