@@ -103,6 +103,8 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
     "wall_youngs_modulus_Pa": ("steel wall Young's modulus", 1.93e11, 0.0, 1.0e13, False, True),
     "wall_poisson_ratio": ("steel wall Poisson's ratio", 0.3, 0.0, 0.5, True, False),
     "wall_density_kg_m3": ("steel wall density", 7850.0, 0.0, 25000.0, False, True),
+    "wall_surface_energy_J_m2": ("JKR surface energy of the particle-steel pair (none when not given)", None, 0.0,
+                                 100.0, True, True),
     "rolling_model": ("rolling resistance model ('standard', 'cdt', 'epsd' or 'none')", "standard", 0, 0,
                       True, True),
     "jkr_form": ("JKR stiffness, damping and friction form ('edem' or 'thornton_yin')", "edem", 0, 0, True, True),

@@ -77,7 +77,10 @@ def interaction_table(params) -> InteractionTable:
     particle, steel = materials_from(ps)
     table = InteractionTable([particle, steel])
     table.set("substrate", "substrate", particle_interaction(ps))
-    table.set("substrate", "steel", Interaction(f["D"], f["E"], f["F"], **contact_forms(ps)))
+    # the paper gives one surface energy (G) and does not say whether its walls were cohesive:
+    # by default they are not; ``wall_surface_energy_J_m2`` makes the particle-steel pair JKR
+    wall_gamma = ps.extras.get("wall_surface_energy_J_m2") or 0.0
+    table.set("substrate", "steel", Interaction(f["D"], f["E"], f["F"], surface_energy=wall_gamma, **contact_forms(ps)))
     return table
 
 

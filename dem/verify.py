@@ -558,15 +558,8 @@ def _rolling_sphere(rolling_model, duration_fraction=0.5):
 
 def _test_rolling(rows):
     name = "CDT rolling friction"
-    mat, r, v0, mu_r, g = GLASS, 0.005, 0.05, 0.2, 9.81
-    table = _table([mat, STEEL], mu=0.5, e=0.5, mu_r=mu_r, rolling_model="cdt")
-    e_star = effective_youngs(mat, STEEL)
-    m = mat.density * 4.0 / 3.0 * math.pi * r ** 3
-    d_eq = (3.0 * m * g / (4.0 * e_star * math.sqrt(r))) ** (2.0 / 3.0)
-    sim = Simulation(table, gravity=(0.0, 0.0, -g), dt_safety=0.4, threads=1)
-    sim.add_wall(Plane(material="steel"))
-    sim.add_spheres([(0.0, 0.0, r - d_eq)], r, mat.name, velocities=[(v0, 0.0, 0.0)],
-                    angular_velocities=[(0.0, v0 / r, 0.0)])
+    sim, c = _rolling_sphere("cdt")
+    v0, mu_r, g = c["v0"], c["mu_r"], c["g"]
     s_exp = 7.0 * v0 * v0 / (10.0 * mu_r * g)
     t_stop = v0 / (5.0 / 7.0 * mu_r * g)
     half = int(round(0.5 * t_stop / sim.dt))

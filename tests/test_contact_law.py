@@ -134,3 +134,15 @@ def test_the_shipped_old_law_file_is_xia2025_with_liggghts_forms():
     path = Path(__file__).resolve().parents[1] / "docs" / "params" / "xia2025_liggghts_forms.json"
     shipped, built = load_parameters(path), with_extras("xia2025", **LIGGGHTS_FORMS)
     assert shipped.factors == built.factors and shipped.extras == built.extras
+
+
+def test_a_cohesive_wall_is_an_option_scaled_like_the_particles():
+    from dem.experiments.common import scaled_parameters
+    from dem.substrate import interaction_table
+    assert interaction_table("xia2025").arrays()["gamma"][0, 1] == 0.0          # default: no wall cohesion
+    ps = with_extras("xia2025", wall_surface_energy_J_m2=0.4)
+    assert interaction_table(ps).arrays()["gamma"][0, 1] == 0.4
+    _, sim = scaled_parameters(ps, 1.5)
+    assert math.isclose(interaction_table(sim).arrays()["gamma"][0, 1], 0.6)
+    with pytest.raises(ParameterSetError, match=r"wall_surface_energy_J_m2 .* -0.1"):
+        with_extras("xia2025", wall_surface_energy_J_m2=-0.1)

@@ -188,15 +188,20 @@ def _damping_tangential_rolling(G, R, q, dt, dx, dy, dz, d, ri, rj, delta, r_sta
 
 
 @njit(cache=True, inline="always")
-def _hertz_column(G, R, q, dt, std):
-    """Column q of :func:`compute`."""
+def _column_geometry(G, q):
+    """(ri, rj, ri + rj, dx, dy, dz, |d|^2) of column q: the pair's radii and centre offset."""
     ri = G[G_RI * STRIDE + q]
     rj = G[G_RJ * STRIDE + q]
-    rsum = ri + rj
     dx = G[G_DX * STRIDE + q]
     dy = G[G_DY * STRIDE + q]
     dz = G[G_DZ * STRIDE + q]
-    d2 = dx * dx + dy * dy + dz * dz
+    return ri, rj, ri + rj, dx, dy, dz, dx * dx + dy * dy + dz * dz
+
+
+@njit(cache=True, inline="always")
+def _hertz_column(G, R, q, dt, std):
+    """Column q of :func:`compute`."""
+    ri, rj, rsum, dx, dy, dz, d2 = _column_geometry(G, q)
     R[R_APART * STRIDE + q] = 1.0 if d2 >= rsum * rsum else 0.0
     d = math.sqrt(d2)
     delta = rsum - d
@@ -245,13 +250,7 @@ def _newton_step(s, c, inv_r, delta, done, s_root):
 @njit(cache=True, inline="always")
 def _jkr_column(G, R, q, dt, std):
     """Column q of :func:`compute_jkr`."""
-    ri = G[G_RI * STRIDE + q]
-    rj = G[G_RJ * STRIDE + q]
-    rsum = ri + rj
-    dx = G[G_DX * STRIDE + q]
-    dy = G[G_DY * STRIDE + q]
-    dz = G[G_DZ * STRIDE + q]
-    d2 = dx * dx + dy * dy + dz * dz
+    ri, rj, rsum, dx, dy, dz, d2 = _column_geometry(G, q)
     d = math.sqrt(d2)
     delta = rsum - d
     R[R_DELTA * STRIDE + q] = delta
