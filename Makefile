@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test slow verify bench clean
+.PHONY: demo test slow verify bench bench-state clean
 
 $(STAMP): pyproject.toml
 	test -d $(VENV) || $(PYTHON) -m venv $(VENV)
@@ -24,8 +24,16 @@ slow: $(STAMP)
 verify: $(STAMP)
 	$(BIN)/dibble verify --json
 
-bench: $(STAMP)
-	$(BIN)/dibble bench --state ../shared/anchors/bed100ms_10000.txt --steps 2000 --json
+# The anchor state of `make bench`; it comes with the project's shared folder beside the checkout.
+BENCH_STATE ?= ../shared/anchors/bed100ms_10000.txt
+
+bench-state:
+	@test -f '$(BENCH_STATE)' || { echo "make bench: missing $(BENCH_STATE), the anchor state it times;" \
+	  "put the project's shared folder (with anchors/bed100ms_10000.txt) beside the checkout as ../shared," \
+	  "or name the file: make bench BENCH_STATE=path/to/bed100ms_10000.txt" >&2; exit 1; }
+
+bench: bench-state $(STAMP)
+	$(BIN)/dibble bench --state '$(BENCH_STATE)' --steps 2000 --json
 
 clean:
 	rm -rf $(VENV) runs build *.egg-info

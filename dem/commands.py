@@ -2,17 +2,22 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 
 def register(sub):
     p = sub.add_parser("demo", help="a short settling run; writes HDF5 + XDMF (open the .xdmf in ParaView)")
     p.add_argument("--out", default="runs/demo", help="output folder (default runs/demo)")
-    p.add_argument("--particles", type=int, default=1000)
-    p.add_argument("--sim-time-s", type=float, default=0.1)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--particles", type=int, default=1000,
+                   help="substrate particles to settle, an integer in [10, 200000] (default 1000)")
+    p.add_argument("--sim-time-s", type=float, default=0.1,
+                   help="simulated time, in (0, 2] s (default 0.1)")
+    p.add_argument("--seed", type=int, default=0, help="random seed of the particle insertion (default 0)")
+    p.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
     p.set_defaults(func=_demo)
 
     p = sub.add_parser("verify", help="analytic verification suite (Chung & Ooi 2011 and more)")
@@ -24,8 +29,9 @@ def register(sub):
     p.add_argument("--steps", type=int, default=None,
                    help="timed steps (default 20000; with --compare-liggghts: 20000 for the 10k states, "
                         "5000 for the 40k states)")
-    p.add_argument("--warmup", type=int, default=1000)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--warmup", type=int, default=1000,
+                   help="untimed steps first, the compilation included (default 1000)")
+    p.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
     p.add_argument("--pair-pass", choices=("auto", "general"), default="auto",
                    help="general: the contact-by-contact pair pass even where a batched pass (Hertz-Mindlin "
                         "or JKR) applies (to compare the two)")
@@ -35,7 +41,7 @@ def register(sub):
     p.add_argument("--tile", type=int, default=1,
                    help="run the state repeated K x K times side by side (e.g. the 40k bed with --tile 5: "
                         "1,000,000 particles), for the cost per particle-step at large N")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the JSON result")
     p.add_argument("--compare-liggghts", action="store_true",
                    help="also run LIGGGHTS on the same states (1 and 2 cores) and print the side-by-side table")
     p.add_argument("--states", nargs="*", help="with --compare-liggghts: state files (default: the 4 anchors)")
@@ -55,25 +61,70 @@ def _demo(args):
     from .demo import run_settle
     out = Path(args.out) / "settle.h5"
     print(f"settling {args.particles} substrate particles for {args.sim_time_s} s ...", file=sys.stderr)
-    s = run_settle(out, n_particles=args.particles, sim_time_s=args.sim_time_s, seed=args.seed,
-                   threads=args.threads, progress=_bar())
+    with progress_bar() as bar:
+        s = run_settle(out, n_particles=args.particles, sim_time_s=args.sim_time_s, seed=args.seed,
+                       threads=args.threads, progress=bar)
     print(json.dumps(s, indent=2))
     print(f"wrote {s['h5']} and {s['xdmf']} (open the .xdmf in ParaView)", file=sys.stderr)
     return 0
 
 
-def _bar():
+#: Seconds between two redraws of a progress bar: at most 4 a second.
+REFRESH_S = 0.25
+#: How long the first run's compilation takes, as the notice says it.
+COMPILE_TIME = "a few minutes"
+
+
+def kernels_cached() -> bool:
+    """Whether Numba's cache already holds the compiled kernels.
+
+    The rule: the cache index of ``dem.engine.kernel.compute_forces`` (the force pass every run
+    uses; the cache is kept per digest of dem's sources, see :mod:`dem`) loads, fresh, with at
+    least one compiled signature; the other kernels of a first run are compiled alongside it.
+    Anything unexpected counts as not cached.
+    """
+    try:
+        from .engine.kernel import compute_forces
+        return bool(compute_forces._cache._cache_file._load_index())
+    except Exception:
+        return False
+
+
+def compile_notice() -> None:
+    """One line on stderr before a run's bar when the kernels are not compiled yet
+    (:func:`kernels_cached`). Not measured on a cold cache here: the issue's trial saw a bar at
+    0 % for over two minutes, hence "a few minutes"."""
+    if not kernels_cached():
+        print(f"compiling kernels (first run only, {COMPILE_TIME})", file=sys.stderr, flush=True)
+
+
+@contextmanager
+def progress_bar(notice: bool = True):
+    """``update(fraction, stage)`` drawing a tqdm bar on stderr at most every REFRESH_S s
+    (None without tqdm), after :func:`compile_notice` unless ``notice`` is False. On leaving,
+    by an error too, the bar's line is cleared: what is printed next starts on a clean line."""
+    if notice:
+        compile_notice()
     try:
         from tqdm import tqdm
     except ImportError:  # pragma: no cover
-        return None
-    bar = tqdm(total=100, unit="%", file=sys.stderr, leave=False)
+        yield None
+        return
+    bar = tqdm(total=100, unit="%", file=sys.stderr, leave=False, mininterval=REFRESH_S)
+    last = -math.inf
 
     def update(frac, stage):
-        bar.set_description(stage)
+        nonlocal last
+        bar.set_description(stage, refresh=False)
         bar.n = int(100 * frac)
-        bar.refresh()
-    return update
+        now = time.monotonic()
+        if now - last >= REFRESH_S:
+            last = now
+            bar.refresh()
+    try:
+        yield update
+    finally:
+        bar.close()
 
 
 def _verify(args):

@@ -548,8 +548,20 @@ def _xdmf_text(f: h5py.File, h5_name: str) -> str:
     return '<?xml version="1.0" ?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
+def _create_beside(path: Path) -> tuple[int, str]:
+    """A new temporary file beside ``path``, open for writing: ``(fd, name)``. Its mode is
+    0666 less the umask, as h5py creates the .h5 files (``mkstemp`` would make it 0600)."""
+    for _ in range(100):
+        tmp = str(path.with_name(f"{path.name}.{os.urandom(6).hex()}.tmp"))
+        try:
+            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), tmp
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{path}: no free temporary name beside it")
+
+
 def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
+    fd, tmp = _create_beside(path)
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)

@@ -13,14 +13,18 @@ raised as :class:`ServiceError` carrying its status and message.
 from __future__ import annotations
 
 import os
+import re
 import time
 from pathlib import Path
 from typing import Any, Callable
+from urllib.parse import quote
 
 import httpx
 
 DEFAULT_URL = "http://127.0.0.1:8000"
 FINAL_STATES = ("done", "failed", "cancelled")
+#: What a job id looks like: the store's ``uuid.uuid4().hex[:12]`` (see JobStore.submit).
+JOB_ID = re.compile(r"[0-9a-f]{12}")
 
 
 class ServiceError(Exception):
@@ -96,6 +100,24 @@ class DibbleClient:
                                response.status_code)
         return response
 
+    def _job_path(self, job_id: str, tail: str = "") -> str:
+        """``/jobs/<id><tail>``; an id not of the store's form is no job (ServiceError 404), so
+        no id reaches another endpoint (``../health``, ``x/files``)."""
+        if not isinstance(job_id, str) or not JOB_ID.fullmatch(job_id):
+            raise ServiceError(f"no job with id {job_id!r} (a job id is 12 hex digits, as "
+                               "`dibble jobs` lists them)", 404)
+        return f"/jobs/{quote(job_id, safe='')}{tail}"
+
+    def _job_request(self, method: str, job_id: str, tail: str = "") -> httpx.Response:
+        """A request on one job; a 404 says "no job"."""
+        try:
+            return self._request(method, self._job_path(job_id, tail))
+        except ServiceError as exc:
+            if exc.status == 404 and not str(exc).startswith("no job"):
+                raise ServiceError(f"no job with id {job_id!r} at {self.url} (HTTP 404)",
+                                   404) from None
+            raise
+
     # -- endpoints ----------------------------------------------------------------
     def health(self) -> dict:
         return self._request("GET", "/health").json()
@@ -110,16 +132,16 @@ class DibbleClient:
         return self._request("GET", "/jobs", params=params).json()["jobs"]
 
     def job(self, job_id: str) -> dict:
-        return self._request("GET", f"/jobs/{job_id}").json()
+        return self._job_request("GET", job_id).json()
 
     def cancel(self, job_id: str) -> dict:
-        return self._request("POST", f"/jobs/{job_id}/cancel").json()
+        return self._job_request("POST", job_id, "/cancel").json()
 
     def result(self, job_id: str) -> dict:
-        return self._request("GET", f"/jobs/{job_id}/result").json()
+        return self._job_request("GET", job_id, "/result").json()
 
     def files(self, job_id: str) -> list[dict]:
-        return self._request("GET", f"/jobs/{job_id}/files").json()["files"]
+        return self._job_request("GET", job_id, "/files").json()["files"]
 
     def parameter_sets(self) -> Any:
         return self._request("GET", "/parameter-sets").json()
@@ -129,12 +151,13 @@ class DibbleClient:
 
     def download(self, job_id: str, name: str, out_dir: str | os.PathLike) -> Path:
         """Download one file into ``out_dir`` (written to a temporary name, then renamed)."""
+        path = self._job_path(job_id, "/files/" + quote(name, safe=""))
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         target = out / Path(name).name
         partial = target.with_name(f".{target.name}.partial")
         try:
-            with self.http.stream("GET", f"/jobs/{job_id}/files/{name}") as response:
+            with self.http.stream("GET", path) as response:
                 if response.status_code >= 400:
                     response.read()
                     raise ServiceError(f"{_message(response)} (HTTP {response.status_code})",
@@ -145,6 +168,9 @@ class DibbleClient:
         except httpx.TransportError as exc:
             partial.unlink(missing_ok=True)
             raise ServiceError(f"download of {name} from {self.url} failed ({exc})") from None
+        except OSError:  # e.g. a full disk: no .partial left behind
+            partial.unlink(missing_ok=True)
+            raise
         os.replace(partial, target)
         return target
 

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+import errno
 import ipaddress
 import json
 import os
 import signal
+import socket
 import sys
 import threading
 import types
@@ -26,6 +28,8 @@ from service import specs
 #: CLI word -> job kind, where they differ.
 CLI_KINDS = {"calibrate": "calibration", "diagnose": "diagnosis"}
 DEFAULT_DATA = "runs/service"
+PORT_MIN, PORT_MAX = 0, 65535
+JOB_ID_HELP = "job id (12 hex digits, as `dibble jobs` and `dibble submit` print it)"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -34,7 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                   description="Run the Dibble HTTP API with its worker pool.")
     serve.add_argument("--host", default="127.0.0.1",
                        help="address to bind (default 127.0.0.1: this machine only)")
-    serve.add_argument("--port", type=int, default=8000, help="port (default 8000)")
+    serve.add_argument("--port", type=int, default=8000,
+                       help=f"port, {PORT_MIN}-{PORT_MAX} (default 8000; 0: any free port, the one "
+                            "taken is printed); checked free before anything starts")
     serve.add_argument("--workers", type=int, default=None, metavar="N",
                        help="worker processes (default one per core; 0: none, run `dibble "
                             "worker` separately)")
@@ -45,7 +51,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     serve.add_argument("--insecure", action="store_true",
                        help="allow a non-loopback --host without DIBBLE_TOKEN")
     serve.add_argument("--log-level", default="info",
-                       choices=["critical", "error", "warning", "info", "debug"])
+                       choices=["critical", "error", "warning", "info", "debug"],
+                       help="uvicorn's log level (default info)")
     serve.set_defaults(func=cmd_serve)
 
     worker = subparsers.add_parser("worker", help="run job workers without the HTTP service",
@@ -71,25 +78,28 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         sub.set_defaults(func=cmd_submit, kind=kind, model=model)
 
     jobs = subparsers.add_parser("jobs", help="list the service's jobs")
-    jobs.add_argument("--state", choices=["queued", "running", "done", "failed", "cancelled"])
-    jobs.add_argument("--kind")
-    jobs.add_argument("--limit", type=int, default=50)
+    jobs.add_argument("--state", choices=["queued", "running", "done", "failed", "cancelled"],
+                      help="only jobs in this state")
+    jobs.add_argument("--kind", help="only jobs of this kind (" + ", ".join(specs.SPEC_MODELS) + ")")
+    jobs.add_argument("--limit", type=int, default=50, help="newest jobs listed (default 50)")
     _client_options(jobs, json_flag=True)
     jobs.set_defaults(func=cmd_jobs)
 
     status = subparsers.add_parser("status", help="show one job")
-    status.add_argument("id")
+    status.add_argument("id", help=JOB_ID_HELP)
     _client_options(status, json_flag=True)
     status.set_defaults(func=cmd_status)
 
     cancel = subparsers.add_parser("cancel", help="cancel a queued or running job")
-    cancel.add_argument("id")
+    cancel.add_argument("id", help=JOB_ID_HELP)
     _client_options(cancel, json_flag=True)
     cancel.set_defaults(func=cmd_cancel)
 
     fetch = subparsers.add_parser("fetch", help="download a job's files and summary")
-    fetch.add_argument("id")
-    fetch.add_argument("--out", required=True, metavar="DIR", help="destination folder")
+    fetch.add_argument("id", help=JOB_ID_HELP)
+    fetch.add_argument("--out", required=True, metavar="DIR",
+                       help="destination folder: an existing writable one, or one that can be "
+                            "created (checked before anything is downloaded)")
     _client_options(fetch, json_flag=True)
     fetch.set_defaults(func=cmd_fetch)
 
@@ -143,7 +153,7 @@ def _spec_options(parser: argparse.ArgumentParser, model: type) -> None:
         flag = "--" + name.replace("_", "-")
         kind, detail = _plain(info.annotation)
         default = None if info.is_required() else info.get_default(call_default_factory=True)
-        text = info.description or ""
+        text = info.description or f"the job's {name} field"
         if name in ("params", "measured"):
             text += "; or a .json/.csv file"
         if default is not None and kind != "bool":
@@ -238,10 +248,11 @@ def cmd_submit(args: argparse.Namespace) -> int:
 
 
 def _follow(client, job_id: str) -> dict:
-    """Poll a job with a live tqdm progress bar (on stderr) until it ends."""
+    """Poll a job with a live tqdm progress bar (on stderr) until it ends; it redraws once a
+    poll (every 0.5 s)."""
     from tqdm import tqdm
 
-    with tqdm(total=100, unit="%", file=sys.stderr, dynamic_ncols=True,
+    with tqdm(total=100, unit="%", file=sys.stderr, dynamic_ncols=True, mininterval=0.25,
               bar_format="{desc} {percentage:3.0f}%|{bar}| {elapsed}{postfix}") as bar:
         def update(job: dict) -> None:
             bar.n = round(100 * job["progress"], 1)
@@ -319,13 +330,17 @@ def cmd_cancel(args: argparse.Namespace) -> int:
 
 
 def cmd_fetch(args: argparse.Namespace) -> int:
+    from dem.io import check_output_folder
     from service.client import ServiceError
 
+    check_output_folder(args.out, "--out")  # before any request: writable, or can be made
     try:
         with _client(args) as client:
             paths = client.fetch(args.id, args.out)
     except ServiceError as exc:
         return _fail(exc, "fetch")
+    except OSError as exc:  # the folder changed under us, or the disk is full
+        return _fail(f"--out {args.out}: {exc.strerror or exc}", "fetch")
     if args.json:
         _print_json([str(p) for p in paths])
     else:
@@ -344,9 +359,32 @@ def _is_loopback(host: str) -> bool:
         return False
 
 
+def _listen_socket(host: str, port: int) -> socket.socket:
+    """A socket bound to ``host:port`` as uvicorn binds one (SO_REUSEADDR), handed to it, so
+    a port that is taken is found before the service says it serves. ValueError names the
+    option."""
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+    except OSError as exc:
+        sock.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise ValueError(f"--port {port}: port {port} is in use on {host}; stop what "
+                             "listens there or choose another --port") from None
+        if exc.errno == errno.EACCES:
+            raise ValueError(f"--port {port}: not allowed to bind port {port} (ports below "
+                             "1024 need privileges); choose another --port") from None
+        raise ValueError(f"--host {host}: cannot listen on {host}:{port} "
+                         f"({exc.strerror or exc})") from None
+    sock.set_inheritable(True)
+    return sock
+
+
 def cmd_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
+    from dem.io import check_output_folder
     from service.app import ServiceConfig, create_app
     from service.auth import token_from_env
     from worker.executors import make_executor
@@ -357,22 +395,40 @@ def cmd_serve(args: argparse.Namespace) -> int:
                          "(clients then send it) or pass --insecure")
     if args.workers is not None and args.workers < 0:
         raise ValueError("--workers must be >= 0")
-    config = ServiceConfig(data_dir=args.data, workers=args.workers, executor=args.executor,
-                           max_queued=args.max_queued)
-    app = create_app(config)
-    print(f"dibble: serving on http://{args.host}:{args.port} (docs at /docs), data in "
-          f"{Path(args.data).resolve()}", file=sys.stderr)
-    uvicorn.run(app, host=args.host, port=args.port, log_level=args.log_level)
-    return 0
+    if not PORT_MIN <= args.port <= PORT_MAX:
+        raise ValueError(f"--port {args.port} is outside the allowed range {PORT_MIN}-{PORT_MAX} "
+                         "(0: any free port)")
+    check_output_folder(args.data, "--data")  # writable, or can be made: before the port
+    sock = _listen_socket(args.host, args.port)
+    try:
+        config = ServiceConfig(data_dir=args.data, workers=args.workers, executor=args.executor,
+                               max_queued=args.max_queued)
+        app = create_app(config)
+        port = sock.getsockname()[1]
+        server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=port,
+                                               log_level=args.log_level))
+        host = f"[{args.host}]" if ":" in args.host else args.host
+        print(f"dibble: serving on http://{host}:{port} (docs at /docs), data in "
+              f"{Path(args.data).resolve()}", file=sys.stderr, flush=True)
+        try:
+            server.run(sockets=[sock])
+        except KeyboardInterrupt:  # uvicorn shut down on Ctrl-C, then passes it on
+            pass
+    finally:
+        sock.close()
+    return 0 if server.started else 1
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
     from worker.executors import make_executor
     from worker.pool import WorkerConfig, WorkerPool
 
+    from dem.io import check_output_folder
+
     make_executor(args.executor)
     if args.processes < 1:
         raise ValueError("--processes must be >= 1")
+    check_output_folder(args.data, "--data")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

@@ -135,8 +135,10 @@ def test_outputs_and_cli(tmp_path, monkeypatch):
     from dem.io import is_complete, read_group
     assert is_complete(tmp_path / "diag.h5")
     assert json.loads(read_group(tmp_path / "diag.h5", "diagnosis")["json"])["best_effect"] == "rolling_model"
-    assert main(["diagnose", "twin", "--effect", "nope", "--strength", "1", "--simulator", "surrogate",
-                 "--out", "x.csv"]) == 2
+    with pytest.raises(SystemExit) as exit_:  # argparse: --effect takes the registered effects only
+        main(["diagnose", "twin", "--effect", "nope", "--strength", "1", "--simulator", "surrogate",
+              "--out", "x.csv"])
+    assert exit_.value.code == 2
 
 
 def test_service_runner_on_the_surrogate(tmp_path):

@@ -373,3 +373,19 @@ def test_mark_incomplete_flips_a_result_and_leaves_checkpoints_and_other_files(t
     assert not io.mark_incomplete(checkpoint) and io.read_checkpoint(checkpoint)[0]["x"].tolist() == [0, 1, 2]
     assert not io.mark_incomplete(tmp_path / "other.h5") and io.is_complete(tmp_path / "other.h5")
     assert not io.mark_incomplete(tmp_path / "notes.h5") and not io.mark_incomplete(tmp_path / "none.h5")
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_xdmf_sidecar_is_created_as_the_h5_file_is(tmp_path, umask):
+    """Issue 32: the .xdmf was 0600 (mkstemp); it takes 0666 less the umask, as the .h5 does."""
+    old = os.umask(umask)
+    try:
+        path = tmp_path / "run.h5"
+        write_run(path, sizes=(4,))
+        again = io.write_xdmf(path, tmp_path / "again.xdmf")
+    finally:
+        os.umask(old)
+    mode = lambda p: p.stat().st_mode & 0o777
+    assert mode(path) == 0o666 & ~umask
+    assert mode(tmp_path / "run.xdmf") == mode(path) and mode(again) == mode(path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["again.xdmf", "run.h5", "run.xdmf"]

@@ -13,11 +13,13 @@ import json
 import math
 import signal
 import sys
+import time
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from ..commands import REFRESH_S, compile_notice
 from ..experiments.common import to_jsonable
 from .campaign import FIDELITY_PRESETS, SyntheticResponse
 from .factors import FactorSpace, parse_factor_spec, reference_factors
@@ -49,6 +51,8 @@ RESPONSES: dict[str, Callable[[str], Callable[[dict, int], float]]] = {
 if dem_available():
     RESPONSES["aor"] = _aor_response
 
+#: The responses that run the DEM (their first run compiles its kernels).
+DEM_RESPONSES = {"aor"}
 #: Labels shown in --help.
 RESPONSE_LABELS = {"aor": "DEM funnel angle of repose", "synthetic": "analytic test response, not a DEM model"}
 
@@ -341,8 +345,10 @@ def cmd_calibrate(args) -> int:
     response = RESPONSES[response_name](fidelity)
     executor = InProcessExecutor() if args.workers == 0 else PoolExecutor(args.workers)
     bars: dict = {}
+    drawn = {}
 
     def progress(stage, done, total, eta_s):
+        """One bar per stage, redrawn at most every REFRESH_S s (and when the stage ends)."""
         if args.quiet:
             return
         from tqdm import tqdm
@@ -350,17 +356,22 @@ def cmd_calibrate(args) -> int:
         bar = bars.get(stage)
         if bar is None:
             bar = bars[stage] = tqdm(total=total, desc=f"{stage:>10}", unit="run", file=sys.stderr,
-                                     leave=True)
+                                     leave=True, mininterval=REFRESH_S)
         bar.n = done
         if eta_s is not None:
-            bar.set_postfix_str(f"eta {eta_s:.0f} s")
-        bar.refresh()
+            bar.set_postfix_str(f"eta {eta_s:.0f} s", refresh=False)
+        now = time.monotonic()
         if done >= total:
             bar.close()
+        elif now - drawn.get(stage, -math.inf) >= REFRESH_S:
+            drawn[stage] = now
+            bar.refresh()
 
     if args.max_attempts < 1:
         raise ValueError(f"--max-attempts must be >= 1, got {args.max_attempts}")
     out.parent.mkdir(parents=True, exist_ok=True)  # checked above; made once all options are valid
+    if not args.quiet and response_name in DEM_RESPONSES:
+        compile_notice()
     campaign = Campaign(out, config, response, executor, progress, resume=args.resume,
                         max_attempts=args.max_attempts, retry_failed=args.retry_failed,
                         drop_failed=args.drop_failed, steepest_patience=args.steepest_patience)
@@ -606,6 +617,20 @@ def cmd_report(args) -> int:
 
 # --------------------------------------------------------------------------- registration
 
+def _fidelity_cost_help() -> str:
+    """What each --fidelity costs: its runs before any refinement (Box-Behnken on four factors)
+    and, with --response aor, the repose test's cost per run (the DEM presets' ``cost``)."""
+    from ..experiments.fidelity import PRESETS
+    from .campaign import config_for_fidelity
+    from .job import estimated_runs
+
+    runs = {n: sum(estimated_runs(config_for_fidelity(n)).values()) for n in sorted(FIDELITY_PRESETS)}
+    text = ("Runs: " + ", ".join(f"{n} about {k}" for n, k in runs.items())
+            + " (Box-Behnken on four factors, no refinement). Cost per run with --response aor: "
+            + "; ".join(f"{n}: {PRESETS[n].cost}" for n in runs))
+    return text.replace("%", "%%")
+
+
 def register(subparsers) -> None:
     """Add design, analyze, fit, calibrate and report to the `dibble` CLI."""
     factor_help = ("NAME=LOW:HIGH, repeatable; a reference name (A-G) keeps its interaction-"
@@ -631,7 +656,9 @@ def register(subparsers) -> None:
                        help="runs per design point, each with its own seed (default %(default)s)")
         p.add_argument("--seed", type=int, default=0, help="base seed of the replicate seeds")
     bbd.add_argument("--center", type=int, default=5, help="centre points (default 5; >= 0)")
-    steep.add_argument("--mode", choices=["equal-steps", "gradient"], default="equal-steps")
+    steep.add_argument("--mode", choices=["equal-steps", "gradient"], default="equal-steps",
+                       help="equal-steps (default, as in the reference): each range in equal steps "
+                            "in the factor's direction; gradient: along the coded coefficients")
     steep.add_argument("--levels", type=int, default=6, help="levels on the path (default 6; >= 3)")
     steep.add_argument("--effect", action="append",
                        help="NAME=VALUE coded coefficient (gradient mode, or default directions)")
@@ -650,7 +677,7 @@ def register(subparsers) -> None:
         p.add_argument("--response", required=True, help="name of the response column")
         p.add_argument("--factors", help="comma-separated factor columns (default: every column "
                                          "but the response and run/replicate/seed/level)")
-        p.add_argument("--json", action="store_true")
+        p.add_argument("--json", action="store_true", help="print the JSON result")
         p.set_defaults(func=cmd_analyze)
         if name == "pb":
             p.add_argument("--p-threshold", type=float, default=0.1,
@@ -661,18 +688,24 @@ def register(subparsers) -> None:
                            help="keep replicate rows instead of averaging them per run")
 
     fit = subparsers.add_parser("fit", help="MLP surrogate + GA on BBD results from a CSV")
-    fit.add_argument("--csv", required=True)
-    fit.add_argument("--response", required=True)
-    fit.add_argument("--target", type=float, required=True)
-    fit.add_argument("--seed", type=int, default=0)
-    fit.add_argument("--factors")
+    fit.add_argument("--csv", required=True,
+                     help="results, one row per run: a column per factor and the response column "
+                          "(e.g. a Box-Behnken design of `dibble design bbd` with its results)")
+    fit.add_argument("--response", required=True, help="name of the response column")
+    fit.add_argument("--target", type=float, required=True,
+                     help="response value the GA searches parameters for")
+    fit.add_argument("--seed", type=int, default=0,
+                     help="seed of the train/test split, the network fits and the GA (default 0)")
+    fit.add_argument("--factors", help="comma-separated factor columns (default: every column "
+                                       "but the response and run/replicate/seed/level)")
     fit.add_argument("--tolerance", type=float, default=0.1,
                      help="|prediction - target| counted as reaching the target (default 0.1)")
     fit.add_argument("--ensemble", type=_positive_int, default=8, help="ensemble members (default 8)")
-    fit.add_argument("--test-fraction", type=float, default=0.3)
-    fit.add_argument("--population", type=int, default=20)
-    fit.add_argument("--generations", type=int, default=100)
-    fit.add_argument("--json", action="store_true")
+    fit.add_argument("--test-fraction", type=float, default=0.3,
+                     help="share of the rows held out to test the surrogate, in (0, 1) (default 0.3)")
+    fit.add_argument("--population", type=int, default=20, help="GA population, >= 4 (default 20)")
+    fit.add_argument("--generations", type=int, default=100, help="GA generations, >= 1 (default 100)")
+    fit.add_argument("--json", action="store_true", help="print the JSON result")
     fit.set_defaults(func=cmd_fit)
 
     cal = subparsers.add_parser(
@@ -686,7 +719,8 @@ def register(subparsers) -> None:
                      help="target response (default 32.86, the measured angle of repose, deg)")
     cal.add_argument("--fidelity", choices=sorted(FIDELITY_PRESETS), default="standard",
                      help="budget preset, also passed to the response: quick (1 replicate, "
-                          "smoke test) or standard (the reference's replicates and design sizes)")
+                          "smoke test) or standard (the reference's replicates and design sizes). "
+                          + _fidelity_cost_help())
     cal.add_argument("--out", required=True,
                      help="campaign HDF5 file, a name ending in .h5 (a folder or any other name is "
                           "refused), in a folder that is writable or can be created")
@@ -698,7 +732,8 @@ def register(subparsers) -> None:
                          "campaign keeps its own")
     cal.add_argument("--workers", type=int, default=None,
                      help="worker processes (default: CPUs - 1; 0 = run in this process)")
-    cal.add_argument("--seed", type=int, default=0)
+    cal.add_argument("--seed", type=int, default=0,
+                     help="base seed: every run's seed derives from it (default 0)")
     cal.add_argument("--max-refinements", type=int, default=0,
                      help="refinement rounds after the first verification (default 0)")
     cal.add_argument("--max-runs", type=int, default=None, help="run budget of the campaign")
@@ -718,7 +753,7 @@ def register(subparsers) -> None:
                           "the levels beyond are skipped and named in the stage's outputs); "
                           "default 0: every level, as in the reference")
     cal.add_argument("--quiet", action="store_true", help="no progress bar")
-    cal.add_argument("--json", action="store_true")
+    cal.add_argument("--json", action="store_true", help="print the final result as JSON")
     cal.set_defaults(func=cmd_calibrate)
 
     rep = subparsers.add_parser("report", help="summary and plots of a campaign file")
@@ -726,5 +761,5 @@ def register(subparsers) -> None:
     rep.add_argument("--plots", help="folder for the PNGs (default: <campaign>_plots)")
     rep.add_argument("--runs", action="store_true",
                      help="also list every run of every stage (factors, response, status, time)")
-    rep.add_argument("--json", action="store_true")
+    rep.add_argument("--json", action="store_true", help="print the summary as JSON")
     rep.set_defaults(func=cmd_report)

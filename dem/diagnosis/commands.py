@@ -16,18 +16,23 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 
 
 def _add_common(p, out_help, required=True):
+    from ..experiments.commands import fidelity_help
     p.add_argument("--params", default="xia2025", help="baseline parameter set name or JSON file")
-    p.add_argument("--fidelity", default="standard", choices=["quick", "standard", "paper"])
+    p.add_argument("--fidelity", default="standard", choices=["quick", "standard", "paper"],
+                   help="DEM preset of the presses: " + fidelity_help())
     p.add_argument("--simulator", default="dem", choices=["dem", "surrogate"],
                    help="dem (default) or the reduced-order surrogate hole model")
     p.add_argument("--out", required=required, default=None, help=out_help)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=int, default=1, help="Numba threads per DEM run (default 1)")
     p.add_argument("--pool-speeds", type=float, default=None, metavar="MM_S",
                    help="simulate every condition at this press speed and use the profile for all speeds "
                         "of its depth (a third of the runs; only where speed does not move the hole)")
@@ -45,6 +50,7 @@ def _add_beds(p, extra=""):
 
 
 def register(subparsers) -> None:
+    from .effects import effect_names
     p = subparsers.add_parser("diagnose", help="sim-to-real gap diagnosis of the pressing test",
                               description="Sim-to-real gap diagnosis of the pressing test: where the gap "
                                           "lies, which candidate effect explains it, how far it shrinks.")
@@ -55,7 +61,7 @@ def register(subparsers) -> None:
                         "--measured reference)")
     p.add_argument("--effects", default=None, help="comma-separated candidates (default: all)")
     p.add_argument("--holdout", default=None, help="depth=<mm> or speed=<mm/s> (default: each depth in turn)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated beds (default 0)")
     p.add_argument("--heldout-from", default="runs", choices=["runs", "grid"],
                    help="predict held-out conditions by new runs at the fitted values (default) or from "
                         "the candidate's interpolated grid runs (no further runs)")
@@ -65,11 +71,16 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_diagnose)
     sp = p.add_subparsers(dest="diagnose_command", metavar="{twin,validate,remeasure,list-effects}")
     t = sp.add_parser("twin", help="make a synthetic measured data set with a withheld effect")
-    t.add_argument("--effect", required=True)
+    t.add_argument("--effect", required=True, choices=effect_names(), metavar="EFFECT",
+                   help="the withheld effect, one of: " + ", ".join(effect_names())
+                        + " (`dibble diagnose list-effects` describes them)")
     t.add_argument("--strength", type=float, default=None, help="in [0, 1] along the effect's prior")
     t.add_argument("--set", action="append", default=[], metavar="PARAM=VALUE", help="exact parameter values")
-    t.add_argument("--noise-mm", type=float, default=0.1)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--noise-mm", type=float, default=0.1,
+                   help="sd of the Gaussian measurement noise added to every profile point, in [0, 5] mm "
+                        "(default 0.1)")
+    t.add_argument("--seed", type=int, default=0,
+                   help="seed of the noise; the twin's beds use 1000 + seed (default 0)")
     t.add_argument("--loaded", action="store_true", help="also write the loaded-phase profile")
     t.add_argument("--depths", default="5,10,15",
                    help="pressing depths [mm] (default: the paper's grid; fidelity quick allows <= 5 mm)")
@@ -77,16 +88,21 @@ def register(subparsers) -> None:
     _add_common(t, "measured CSV to write")
     t.set_defaults(func=cmd_twin)
     v = sp.add_parser("validate", help="blind diagnosis of twins of every candidate and of none")
-    v.add_argument("--effects", default=None)
-    v.add_argument("--strengths", default="0.5,1")
-    v.add_argument("--noise-mm", default="0.1,0.3")
-    v.add_argument("--seeds", default="1")
-    v.add_argument("--holdout", default=None)
-    v.add_argument("--heldout-from", default="runs", choices=["runs", "grid"])
+    v.add_argument("--effects", default=None,
+                   help="comma-separated candidates to diagnose and make twins of (default: all of "
+                        + ", ".join(effect_names()) + ")")
+    v.add_argument("--strengths", default="0.5,1",
+                   help="comma-separated twin strengths, each in [0, 1] along the effect's prior (default 0.5,1)")
+    v.add_argument("--noise-mm", default="0.1,0.3",
+                   help="comma-separated twin noise levels [mm] (default 0.1,0.3)")
+    v.add_argument("--seeds", default="1", help="comma-separated twin seeds (default 1)")
+    v.add_argument("--holdout", default=None, help="depth=<mm> or speed=<mm/s> (default: each depth in turn)")
+    v.add_argument("--heldout-from", default="runs", choices=["runs", "grid"],
+                   help="predict held-out conditions by new runs (default) or from the grid runs")
     v.add_argument("--depths", default="5,10,15",
                    help="twin pressing depths [mm] (default: the paper's grid; fidelity quick allows <= 5 mm)")
     v.add_argument("--speeds", default="4,6,8", help="twin pressing speeds [mm/s]")
-    v.add_argument("--json", action="store_true")
+    v.add_argument("--json", action="store_true", help="print the JSON summary")
     _add_beds(v, " (the twins stay one bed each)")
     _add_common(v, "validation JSON file")
     v.set_defaults(func=cmd_validate)
@@ -172,8 +188,9 @@ def cmd_diagnose(args) -> int:
     sim = _bed_averaged(_simulator(args, out.parent / (out.stem + "_runs")), args)
     try:
         effects, skipped = _check_dem(sim, effects, args.params, data.keys())
-        result = diagnose(data, sim, args.params, effects, parse_holdout(args.holdout), args.seed,
-                          progress=_progress, heldout_from=args.heldout_from, null_beds=args.null_beds)
+        with _progress_line() as progress:
+            result = diagnose(data, sim, args.params, effects, parse_holdout(args.holdout), args.seed,
+                              progress=progress, heldout_from=args.heldout_from, null_beds=args.null_beds)
         result["skipped_effects"] = skipped
     except SimulatorUnavailable as exc:
         raise ValueError(str(exc)) from None
@@ -192,10 +209,28 @@ def cmd_diagnose(args) -> int:
     return 0
 
 
-def _progress(frac, stage):
-    print(f"\r[{frac:5.0%}] {stage:60s}", end="", file=sys.stderr, flush=True)
-    if frac >= 1.0:
-        print(file=sys.stderr)
+@contextmanager
+def _progress_line():
+    """``progress(fraction, stage)`` as one line on stderr, rewritten at most every REFRESH_S s
+    (and at 100 %); an unfinished line is ended on leaving, by an error too, so what is printed
+    next starts on a line of its own."""
+    from ..commands import REFRESH_S
+    state = {"drawn": -math.inf, "open": False}
+
+    def progress(frac, stage):
+        now = time.monotonic()
+        if frac < 1.0 and now - state["drawn"] < REFRESH_S:
+            return
+        state["drawn"] = now
+        print(f"\r[{frac:5.0%}] {stage:60s}", end="", file=sys.stderr, flush=True)
+        state["open"] = frac < 1.0
+        if frac >= 1.0:
+            print(file=sys.stderr)
+    try:
+        yield progress
+    finally:
+        if state["open"]:
+            print(file=sys.stderr, flush=True)
 
 
 def cmd_twin(args) -> int:
@@ -239,10 +274,11 @@ def cmd_validate(args) -> int:
         if not depths or not speeds:
             raise ValueError("--depths and --speeds need at least one value each")
         effects, skipped = _check_dem(sim, effects, args.params, [(d, v) for d in depths for v in speeds])
-        v = validate(sim, args.params, effects, _floats(args.strengths, "strengths"),
-                     _floats(args.noise_mm, "noise-mm"), [int(s) for s in _floats(args.seeds, "seeds")],
-                     parse_holdout(args.holdout), progress=_progress, depths_mm=depths, speeds_mm_s=speeds,
-                     heldout_from=args.heldout_from, twin_simulate=twin_sim, null_beds=args.null_beds)
+        with _progress_line() as progress:
+            v = validate(sim, args.params, effects, _floats(args.strengths, "strengths"),
+                         _floats(args.noise_mm, "noise-mm"), [int(s) for s in _floats(args.seeds, "seeds")],
+                         parse_holdout(args.holdout), progress=progress, depths_mm=depths, speeds_mm_s=speeds,
+                         heldout_from=args.heldout_from, twin_simulate=twin_sim, null_beds=args.null_beds)
         v["skipped_effects"] = skipped
     except SimulatorUnavailable as exc:
         raise ValueError(str(exc)) from None
@@ -263,7 +299,8 @@ def cmd_validate(args) -> int:
 
 def cmd_remeasure(args) -> int:
     from .simulators import remeasure_store
-    counts = remeasure_store(args.store, progress=_progress)
+    with _progress_line() as progress:
+        counts = remeasure_store(args.store, progress=progress)
     print(json.dumps(counts))
     return 0
 

@@ -7,14 +7,22 @@ Bad input raises ValueError with one line naming the field and its allowed range
 from __future__ import annotations
 
 import json
+from contextlib import nullcontext
 from pathlib import Path
 
 from .fidelity import PRESETS
 
 
+def fidelity_help(default="standard", presets=None):
+    """--fidelity help: the presets and what one run of each costs (their ``cost`` field)."""
+    presets = list(presets or PRESETS)
+    costs = "; ".join(f"{n}: {PRESETS[n].cost}" for n in presets)
+    return f"one of {', '.join(presets)} (default {default}). Cost per run: {costs}".replace("%", "%%")
+
+
 def _common(p, out_default, out_help):
     p.add_argument("--params", default="xia2025", help="parameter-set name or JSON parameter file (default xia2025)")
-    p.add_argument("--fidelity", default="standard", help=f"one of {', '.join(PRESETS)} (default standard)")
+    p.add_argument("--fidelity", default="standard", help=fidelity_help())
     p.add_argument("--seed", type=int, default=0, help="random seed, an integer in [0, 4294967295]")
     p.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
     p.add_argument("--out", default=out_default, help=f"{out_help} (default {out_default})")
@@ -44,9 +52,14 @@ def register(sub):
     p.set_defaults(func=_press)
 
     p = sub.add_parser("press-grid", help="the speed x depth grid of Table 2 with two-way ANOVA")
-    p.add_argument("--depths-mm", type=float, nargs="+", default=[5.0, 10.0, 15.0])
-    p.add_argument("--speeds-mm-s", type=float, nargs="+", default=[4.0, 6.0, 8.0])
-    p.add_argument("--cache-dir", default=None)
+    p.add_argument("--depths-mm", type=float, nargs="+", default=[5.0, 10.0, 15.0], metavar="MM",
+                   help="pressing depths below the surface [mm], one run per depth and speed (default 5 10 15, "
+                        "the paper's; the deepest allowed: " + ", ".join(
+                            f"{n} {min(f.press.max_depth_mm, f.press.cell_depth_m * 1e3):g}"
+                            for n, f in PRESETS.items()) + " mm)")
+    p.add_argument("--speeds-mm-s", type=float, nargs="+", default=[4.0, 6.0, 8.0], metavar="MM_S",
+                   help="head speeds, each in (0, 100] mm/s (default 4 6 8, the paper's)")
+    p.add_argument("--cache-dir", default=None, help="where settled beds are kept (default ~/.cache/dibble)")
     _common(p, "runs/press_grid", "output folder: one press_d<depth>_v<speed>.h5 per run, the profile PNG "
             "and press_grid.json")
     p.set_defaults(func=_press_grid)
@@ -54,7 +67,7 @@ def register(sub):
     p = sub.add_parser("measure", help="re-measure a result file (aor or press) without re-simulating")
     p.add_argument("h5", help="result file written by dibble aor / press")
     p.add_argument("--png", default=None, help="PNG to write (default <file>.remeasured.png)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the JSON result")
     p.set_defaults(func=_measure)
 
 
@@ -78,9 +91,10 @@ def _emit(result, as_json, what):
     return 0
 
 
-def _bar():
-    from ..commands import _bar as bar
-    return bar()
+def _bar(args):
+    """The run's progress bar, after the compile notice on a first run; none with --json."""
+    from ..commands import progress_bar
+    return nullcontext() if args.json else progress_bar()
 
 
 def _aor(args):
@@ -93,8 +107,9 @@ def _aor(args):
     if args.checkpoint_dir is not None:
         check_output_folder(args.checkpoint_dir, "--checkpoint-dir")
         Path(args.checkpoint_dir).mkdir(parents=True, exist_ok=True)
-    r = run_aor(args.params, args.fidelity, args.seed, args.out, progress=None if args.json else _bar(),
-                threads=args.threads, checkpoint_dir=args.checkpoint_dir)
+    with _bar(args) as bar:
+        r = run_aor(args.params, args.fidelity, args.seed, args.out, progress=bar,
+                    threads=args.threads, checkpoint_dir=args.checkpoint_dir)
     return _emit(r, args.json, lambda r: f"angle of repose {r['angle_of_repose_deg']:.2f} deg (mean over 8 views; "
                  f"front view {r['front_view_deg']:.2f}, left {r['left_deg']:.2f}, right {r['right_deg']:.2f}); "
                  f"{r['particles']} particles, "
@@ -109,9 +124,10 @@ def _press(args):
     validate_press_input(args.depth_mm, args.speed_mm_s, get_fidelity(args.fidelity))
     scaled_parameters(args.params, 1.0)
     _check_out(args, f"press_d{args.depth_mm:g}_v{args.speed_mm_s:g}.h5")
-    r = run_press(args.depth_mm, args.speed_mm_s, args.params, args.fidelity, args.seed, args.out,
-                  progress=None if args.json else _bar(), threads=args.threads, cache_dir=args.cache_dir,
-                  head_angle_deg=args.head_angle_deg, head_stl=args.head_stl)
+    with _bar(args) as bar:
+        r = run_press(args.depth_mm, args.speed_mm_s, args.params, args.fidelity, args.seed, args.out,
+                      progress=bar, threads=args.threads, cache_dir=args.cache_dir,
+                      head_angle_deg=args.head_angle_deg, head_stl=args.head_stl)
     return _emit(r, args.json, lambda r: f"Z_S {r['mean_depth_mm']:.3f} mm (centre {r['centre_depth_mm']:.3f} mm"
                  + (f", Z_E {r['measured_mean_depth_mm']:.3f} mm, dZ {r['deviation_mm']:+.3f} mm"
                     if r['measured_mean_depth_mm'] is not None else "")
@@ -125,9 +141,10 @@ def _press_grid(args):
     _check_fidelity(args.fidelity)
     scaled_parameters(args.params, 1.0)
     check_output_folder(args.out, "--out")
-    r = run_press_grid(args.params, args.fidelity, args.seed, args.out, progress=None if args.json else _bar(),
-                       threads=args.threads, cache_dir=args.cache_dir, depths_mm=args.depths_mm,
-                       speeds_mm_s=args.speeds_mm_s)
+    with _bar(args) as bar:
+        r = run_press_grid(args.params, args.fidelity, args.seed, args.out, progress=bar,
+                           threads=args.threads, cache_dir=args.cache_dir, depths_mm=args.depths_mm,
+                           speeds_mm_s=args.speeds_mm_s)
 
     def text(r):
         lines = [f"{x['depth_mm']:>5g} mm {x['speed_mm_s']:>4g} mm/s  Z_S {x['mean_depth_mm']:.3f} mm"
