@@ -20,6 +20,12 @@ Endpoints (interactive docs at ``/docs``):
 ``GET /health``                             liveness; the only endpoint without a token
 ==========================================  =============================================
 
+``/docs`` (Swagger UI) and ``/redoc`` load their scripts from the app itself (the
+``fastapi-offline`` package), so they work without internet access; like
+``/openapi.json`` they need no token. The OpenAPI description states what the server
+checks: a bearer token only when one is configured, the allowed values and ranges of
+every field, and the media type of every answer.
+
 Client mistakes get 4xx answers with a message naming the problem: 401 (token),
 404 (unknown job or file), 409 (wrong state), 413 (body too large), 422 (bad spec:
 names the field and its allowed range; also a body that is not JSON or is nested
@@ -41,10 +47,14 @@ from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, FastAPI, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse
-from pydantic import BaseModel, Field, TypeAdapter, ValidationError
+from fastapi_offline import FastAPIOffline
+from pydantic import BaseModel, Field, ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match
 
 from service import specs
 from service.auth import require_token, token_from_env
@@ -146,6 +156,25 @@ class Health(BaseModel):
 
 class Problem(BaseModel):
     detail: Any
+
+
+class FieldError(BaseModel):
+    field: str = Field(..., description="the field, dotted (e.g. measured.0.ZE_mm), or body")
+    loc: list[str]
+    msg: str = Field(..., description="the problem, with the allowed values")
+    allowed: str | None
+    type: str
+
+
+class Invalid(BaseModel):
+    """A 422 answer: every problem of the request, each naming its field."""
+
+    message: str = Field(..., description="all problems in one line")
+    detail: list[FieldError]
+
+
+class CsvResponse(PlainTextResponse):
+    media_type = "text/csv"
 
 
 def _iso(t: float | None) -> str | None:
@@ -250,17 +279,26 @@ def create_app(config: ServiceConfig | None = None) -> FastAPI:
                 await run_in_threadpool(pool.stop)
             app.state.pool = None
 
-    app = FastAPI(
+    # Swagger UI and ReDoc with their scripts served by the app (no CDN: works offline)
+    app = FastAPIOffline(
         title="Dibble", version=VERSION, lifespan=lifespan,
         description="Calibration service for discrete element models of sowing substrate. "
                     "Submit experiments and calibration campaigns as jobs, follow their "
                     "progress, fetch their HDF5 files and plots.",
+        swagger_ui_parameters={"validatorUrl": None},  # no call to validator.swagger.io
     )
     app.state.config, app.state.store, app.state.pool = config, store, None
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(request: Request, exc: RequestValidationError):
         return _unprocessable(list(exc.errors()))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(request: Request, exc: StarletteHTTPException):
+        if exc.status_code == 405:  # Starlette names only the first route of the path
+            exc.headers = {**(exc.headers or {}),
+                           "Allow": ", ".join(_allowed_methods(routes, request.scope))}
+        return await http_exception_handler(request, exc)
 
     @app.get("/health", response_model=Health, tags=["service"])
     def health() -> dict:
@@ -274,13 +312,29 @@ def create_app(config: ServiceConfig | None = None) -> FastAPI:
             "jobs": store.counts(),
         }
 
-    api = APIRouter(dependencies=[Depends(require_token)],
-                    responses={401: {"model": Problem, "description": "missing or wrong token"}})
+    # the token check, and with it the security scheme and the 401s, only when a token is set
+    guarded = config.token is not None
+    api = APIRouter(
+        dependencies=[Depends(require_token)] if guarded else [],
+        responses={401: {"model": Problem, "description": "missing or wrong token",
+                         "headers": {"WWW-Authenticate": {"schema": {"type": "string"},
+                                                          "description": "Bearer"}}}}
+        if guarded else {})
     _job_routes(api, config, store)
     _data_routes(api, config)
     app.include_router(api)
-    _document_job_body(app)
+    routes = [r for r in app.routes if hasattr(r, "methods")] + list(api.routes)
+    _document(app, config)
     return app
+
+
+def _allowed_methods(routes: list, scope: dict) -> list[str]:
+    """The methods of every route at the request's path (for a 405's ``Allow``)."""
+    methods: set[str] = set()
+    for route in routes:
+        if route.matches(scope)[0] is not Match.NONE:
+            methods |= set(route.methods or ())
+    return sorted(methods)
 
 
 def _get_job(store: JobStore, job_id: str) -> dict:
@@ -310,8 +364,13 @@ def _job_routes(api: APIRouter, config: ServiceConfig, store: JobStore) -> None:
     jobs_404 = {404: {"model": Problem, "description": "unknown job"}}
 
     @api.post("/jobs", status_code=202, response_model=JobView, tags=["jobs"],
-              responses={413: {"model": Problem}, 422: {"model": Problem},
-                         429: {"model": Problem, "description": "too many queued jobs"}})
+              responses={202: {"headers": {"Location": {"schema": {"type": "string"},
+                                                        "description": "the job's URL"}}},
+                         413: {"model": Problem, "description": "body too large"},
+                         422: {"model": Invalid, "description": "invalid job spec"},
+                         429: {"model": Problem, "description": "too many queued jobs",
+                               "headers": {"Retry-After": {"schema": {"type": "string"},
+                                                           "description": "seconds"}}}})
     async def submit_job(request: Request) -> JSONResponse:
         """Queue a job. The body is a job spec with a ``kind``; see the schema below.
 
@@ -355,7 +414,8 @@ def _job_routes(api: APIRouter, config: ServiceConfig, store: JobStore) -> None:
         return JSONResponse(status_code=202, content=job_view(job),
                             headers={"Location": f"/jobs/{job_id}"})
 
-    @api.get("/jobs", response_model=JobList, tags=["jobs"])
+    @api.get("/jobs", response_model=JobList, tags=["jobs"],
+             responses={422: {"model": Invalid, "description": "invalid filter"}})
     def list_jobs(
         state: Literal["queued", "running", "done", "failed", "cancelled"] | None = Query(
             None, description="only jobs in this state"),
@@ -408,8 +468,13 @@ def _job_routes(api: APIRouter, config: ServiceConfig, store: JobStore) -> None:
                               "url": f"/jobs/{job_id}/files/{path.name}"})
         return {"job_id": job_id, "files": files}
 
+    files_200 = {t: {"schema": {} if t == "application/json" else
+                     {"type": "string", "format": "binary"}}
+                 for t in sorted({*MEDIA_TYPES.values(), "application/octet-stream"})}
+
     @api.get("/jobs/{job_id}/files/{name}", tags=["files"], response_class=FileResponse,
-             responses={**jobs_404, 200: {"content": {"application/octet-stream": {}}}})
+             responses={**jobs_404, 200: {"description": "the file, with its media type",
+                                          "content": files_200}})
     def get_file(job_id: str, name: str) -> FileResponse:
         """Download one file of the job; names cannot leave the job's folder."""
         _get_job(store, job_id)
@@ -491,31 +556,42 @@ def _data_routes(api: APIRouter, config: ServiceConfig) -> None:
         """Every measured reference data set: ``{name: {"columns", "rows"}}``."""
         return {"datasets": {name: _read_csv(path) for name, path in csv_files().items()}}
 
-    @api.get("/reference-data/{name}", tags=["data"], response_class=PlainTextResponse,
-             responses={**unavailable, 404: {"model": Problem},
-                        200: {"content": {"text/csv": {}}}})
-    def reference_csv(name: str) -> PlainTextResponse:
+    @api.get("/reference-data/{name}", tags=["data"], response_class=CsvResponse,
+             responses={**unavailable, 404: {"model": Problem, "description": "no such data set"}})
+    def reference_csv(name: str) -> CsvResponse:
         """One reference data set as CSV text."""
         files = csv_files()
         key = name.removesuffix(".csv")
         if key not in files:
             raise HTTPException(404, detail=f"no reference data set {name!r}; "
                                             f"known: {', '.join(files)}")
-        return PlainTextResponse(files[key].read_text(), media_type="text/csv")
+        return CsvResponse(files[key].read_text())
 
 
-def _document_job_body(app: FastAPI) -> None:
-    """Put the job-spec union into the OpenAPI schema of ``POST /jobs``."""
+def _document(app: FastAPI, config: ServiceConfig) -> None:
+    """Make the OpenAPI description say what the server checks and sends.
+
+    The job body and the ``kind`` filter list the kinds registered when the description
+    is built (it is built again when they change); the body's limits are this service's.
+    Every error is JSON, as the server sends it, and every 422 has the shape of
+    :class:`Invalid`.
+    """
+    cache: dict[tuple, dict] = {}
 
     def openapi() -> dict:
-        if app.openapi_schema:
-            return app.openapi_schema
+        key = tuple(specs.SPEC_MODELS)
+        if key in cache:
+            return cache[key]
         schema = get_openapi(title=app.title, version=app.version,
                              description=app.description, routes=app.routes)
-        body = TypeAdapter(specs.JobSpec).json_schema(
-            ref_template="#/components/schemas/{model}")
+        components = schema.setdefault("components", {}).setdefault("schemas", {})
+        body = specs.job_spec_json_schema(ref_template="#/components/schemas/{model}")
         defs = body.pop("$defs", {})
-        schema.setdefault("components", {}).setdefault("schemas", {}).update(defs)
+        _apply_limits(config, defs)
+        components.update(defs)
+        components["Invalid"] = Invalid.model_json_schema(
+            ref_template="#/components/schemas/{model}")
+        components["FieldError"] = components["Invalid"].pop("$defs")["FieldError"]
         post = schema["paths"]["/jobs"]["post"]
         post["requestBody"] = {"required": True, "content": {"application/json": {
             "schema": body,
@@ -526,7 +602,48 @@ def _document_job_body(app: FastAPI) -> None:
                 "settle": {"value": {"kind": "settle", "n_particles": 2000,
                                      "sim_time_s": 0.2}},
             }}}}
-        app.openapi_schema = schema
+        for param in schema["paths"]["/jobs"]["get"]["parameters"]:
+            if param["name"] == "kind":
+                param["schema"] = {"anyOf": [{"type": "string", "enum": list(key)},
+                                             {"type": "null"}],
+                                   "description": param["schema"].get("description", "")}
+        _errors_as_sent(schema)
+        cache.clear()
+        cache[key] = app.openapi_schema = schema
         return schema
 
     app.openapi = openapi  # type: ignore[method-assign]
+
+
+def _apply_limits(config: ServiceConfig, defs: dict) -> None:
+    """This service's particle and simulated-time limits (see :func:`_check_limits`)."""
+    for model in defs.values():
+        for name, limit in (("n_particles", config.max_particles),
+                            ("sim_time_s", config.max_sim_time_s)):
+            field = model.get("properties", {}).get(name)
+            if field is not None and field.get("type") in ("integer", "number"):
+                field["maximum"] = min(field.get("maximum", limit), limit)
+
+
+def _errors_as_sent(schema: dict) -> None:
+    """Every 4xx/5xx answer is JSON; a 422 is an :class:`Invalid`."""
+    invalid = {"$ref": "#/components/schemas/Invalid"}
+    for operations in schema["paths"].values():
+        for operation in operations.values():
+            for code, response in operation.get("responses", {}).items():
+                if not code.isdigit() or int(code) < 400:
+                    continue
+                if code == "422":
+                    if response.get("description") in (None, "", "Validation Error"):
+                        response["description"] = "invalid request"
+                    response["content"] = {"application/json": {"schema": invalid}}
+                    continue
+                content = response.get("content", {})
+                first = next(iter(content.values()), {"schema": {"$ref":
+                                                                 "#/components/schemas/Problem"}})
+                response["content"] = {"application/json": first}
+    components = schema["components"]["schemas"]
+    text = json.dumps(schema["paths"])
+    for name in ("HTTPValidationError", "ValidationError"):
+        if f"/{name}\"" not in text:
+            components.pop(name, None)

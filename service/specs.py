@@ -30,10 +30,12 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
+    GetJsonSchemaHandler,
     TypeAdapter,
     ValidationError,
     field_validator,
 )
+from pydantic_core import CoreSchema
 
 FIDELITIES = ("quick", "standard", "paper")
 FACTORS = ("A", "B", "C", "D", "E", "F", "G")
@@ -198,9 +200,70 @@ def validate_params(value: Any) -> str | dict:
     return value
 
 
+def _number_schema(lo: float, hi: float, lo_inclusive: bool, hi_inclusive: bool) -> dict:
+    schema: dict[str, Any] = {"type": "number"}
+    if math.isfinite(lo):
+        schema["minimum" if lo_inclusive else "exclusiveMinimum"] = lo
+    if math.isfinite(hi):
+        schema["maximum" if hi_inclusive else "exclusiveMaximum"] = hi
+    return schema
+
+
+def _params_object_schema() -> dict:
+    """The JSON schema of a parameter-set object, from the tables its check uses."""
+    try:
+        from dem import parameter_sets as ps
+        from dem.parameter_sets import load_parameters  # noqa: F401  (what validate_params asks)
+    except ImportError:  # validate_params' own check: "factors" with the fallback ranges
+        factors = {name: {**_number_schema(lo, hi, name not in ("C", "F"), True),
+                          "description": text}
+                   for name, (lo, hi, text) in _FACTOR_RANGES.items()}
+        return {"type": "object", "maxProperties": 64,
+                "propertyNames": {"pattern": NAME_PATTERN.pattern},
+                "properties": {"factors": {"type": "object", "properties": factors,
+                                           "additionalProperties": False}}}
+    text = {"type": "string", "maxLength": 256}
+    known = {
+        "factors": {"type": "object", "additionalProperties": False, "properties": {
+            name: {**_number_schema(lo, hi, lo_inclusive, True), "description": meaning}
+            for name, (meaning, lo, hi, lo_inclusive) in ps.FACTOR_INFO.items()}},
+        "name": text, "source": text, "description": text,
+        "contact_model": {"type": "string", "enum": list(ps.CONTACT_MODELS)},
+        "defaulted_factors": {"type": "array", "maxItems": 256,
+                              "items": {"type": "string", "enum": list(ps.FACTORS)}},
+    }
+    properties = {key: known.get(key, {}) for key in ps.META_KEYS}
+    for key, (meaning, _default, lo, hi, lo_inclusive, hi_inclusive) in ps.EXTRA_KEYS.items():
+        if key in ps.NAMED_EXTRAS:
+            properties[key] = {"type": "string", "enum": list(ps.NAMED_EXTRAS[key])}
+        else:
+            properties[key] = _number_schema(lo, hi, lo_inclusive, hi_inclusive)
+        properties[key]["description"] = meaning
+    return {"type": "object", "required": ["factors"], "additionalProperties": False,
+            "properties": properties}
+
+
+def params_json_schema() -> dict:
+    """The JSON schema of ``params``: exactly what :func:`validate_params` accepts."""
+    names = known_parameter_set_names()
+    name = {"type": "string", "enum": sorted(names)} if names is not None else {
+        "type": "string", "pattern": NAME_PATTERN.pattern}
+    return {"anyOf": [name, _params_object_schema()]}
+
+
+class _ParamsSchema:
+    """Describes ``params`` in JSON schemas with :func:`params_json_schema`."""
+
+    @classmethod
+    def __get_pydantic_json_schema__(cls, core_schema: CoreSchema,
+                                     handler: GetJsonSchemaHandler) -> dict:
+        return params_json_schema()
+
+
 Params = Annotated[
     Union[str, dict[str, Any]],
     BeforeValidator(validate_params),
+    _ParamsSchema,
     Field(description="parameter-set name or object: " + ALLOWED["params"]),
 ]
 Fidelity = Annotated[
@@ -305,11 +368,20 @@ class MeasuredPoint(BaseModel):
 EffectName = Annotated[str, Field(pattern=NAME_PATTERN.pattern)]
 
 
+class _RowsSchema:
+    """Puts the 1 to 1000 rows that ``DiagnosisSpec._rows`` checks into the JSON schema."""
+
+    @classmethod
+    def __get_pydantic_json_schema__(cls, core_schema: CoreSchema,
+                                     handler: GetJsonSchemaHandler) -> dict:
+        return {**handler(core_schema), "minItems": 1, "maxItems": 1000}
+
+
 class DiagnosisSpec(_Spec):
     """Sim-to-real gap diagnosis against measured pressing data."""
 
     kind: Literal["diagnosis"] = "diagnosis"
-    measured: Union[Literal["reference"], list[MeasuredPoint]] = Field(
+    measured: Union[Literal["reference"], Annotated[list[MeasuredPoint], _RowsSchema]] = Field(
         "reference", description=ALLOWED["measured"]
     )
     effects: list[EffectName] | None = Field(None, max_length=20, description=ALLOWED["effects"])
@@ -403,6 +475,20 @@ def _spec_adapter() -> TypeAdapter:
         union = Union[models] if len(models) > 1 else models[0]  # type: ignore[valid-type]
         _adapter = TypeAdapter(Annotated[union, Field(discriminator="kind")])
     return _adapter
+
+
+def job_spec_json_schema(ref_template: str = "#/$defs/{model}") -> dict:
+    """The JSON schema of a job body, for every registered kind.
+
+    ``kind`` is required in each kind's schema: the union is told apart by it, so a body
+    without it is refused even where the field has a default.
+    """
+    schema = _spec_adapter().json_schema(ref_template=ref_template)
+    for model in SPEC_MODELS.values():
+        branch = schema.get("$defs", {}).get(model.__name__, schema)
+        required = [name for name in branch.get("required", []) if name != "kind"]
+        branch["required"] = ["kind", *required]
+    return schema
 
 
 def parse_spec(data: Any) -> BaseModel:

@@ -25,7 +25,7 @@ PLUGIN = "dibble_testkit"
 class CountSpec(BaseModel):
     """Count to ``steps``, sleeping ``delay_s`` per step."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
 
     kind: Literal["count"] = "count"
     steps: int = Field(10, ge=1, le=10_000, description="an integer in [1, 10000]")
@@ -63,14 +63,14 @@ register_runner("count", run_count)
 class GhostSpec(BaseModel):
     """A kind whose runner module does not exist."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     kind: Literal["ghost"] = "ghost"
 
 
 class FanSpec(BaseModel):
     """Fan ``values`` out over the job's executor, squaring each."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     kind: Literal["fan"] = "fan"
     values: list[float] = Field([1.0, 2.0, 3.0], max_length=50)
 
@@ -99,7 +99,7 @@ register_runner("fan", run_fan)
 class WriteSpec(BaseModel):
     """Write a complete HDF5 result first, then wait for a stop request or fail."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", strict=True)
     kind: Literal["write"] = "write"
     then: Literal["raise_cancelled", "return", "fail"] = "raise_cancelled"
 

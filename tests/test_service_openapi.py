@@ -1,0 +1,176 @@
+"""The OpenAPI description is the server (schemathesis against the live ASGI app), and
+/docs and /redoc work offline."""
+import re
+import tempfile
+from pathlib import Path
+
+import pytest
+import schemathesis
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, settings
+
+import dibble_testkit as kit
+from service import specs
+from service.app import ServiceConfig, create_app
+
+TOKEN = "s3cret"
+BEARER = {"Authorization": f"Bearer {TOKEN}"}
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+# schemathesis's fixture loader (schemathesis.pytest.from_fixture) fails on pytest 9.2
+# ('Function' object has no attribute '_nodeid'), so the fuzzed apps are built at import,
+# each in a temporary data folder that is removed when the process ends.
+_DATA = tempfile.TemporaryDirectory(prefix="dibble-openapi-")
+APPS = {}
+
+
+def make_app(data_dir, token, **overrides):
+    """An app without workers: submitted jobs stay queued, nothing runs."""
+    return create_app(ServiceConfig(data_dir=data_dir, workers=0, token=token, **kit.FAST,
+                                    **overrides))
+
+
+def load(app, token):
+    """The app's description as schemathesis loads it: every check, no stateful phase."""
+    config = {"seed": 32, "generation": {"mode": "all", "database": "none"},
+              "phases": {"stateful": {"enabled": False}}}
+    if token is not None:
+        config["auth"] = {"openapi": {"HTTPBearer": {"bearer": token}}}
+    return schemathesis.openapi.from_asgi("/openapi.json", app,
+                                          config=schemathesis.Config.from_dict(config))
+
+
+def fuzzed(token):
+    APPS[token] = app = make_app(Path(_DATA.name) / ("token" if token else "open"), token)
+    return load(app, token)
+
+
+@schemathesis.pytest.parametrize(open=fuzzed(None), token=fuzzed(TOKEN))
+@settings(max_examples=6, deadline=None, database=None, suppress_health_check=list(HealthCheck))
+def test_the_server_matches_its_description(case):
+    """Examples, coverage and fuzzing phases, positive and negative data, all checks."""
+    case.call_and_validate()
+
+
+@pytest.mark.parametrize("token", [None, TOKEN])
+def test_the_fuzzed_jobs_did_not_run(token):
+    store = APPS[token].state.store
+    jobs = store.list_jobs(limit=1000)
+    assert all(j["state"] in ("queued", "cancelled") and j["started_at"] is None
+               for j in jobs), [(j["kind"], j["state"]) for j in jobs]
+
+
+@pytest.mark.parametrize("token", [None, TOKEN])
+def test_answers_about_an_existing_job_match_the_description(tmp_path, token):
+    """What fuzzing cannot reach (it does not know a job id): files, results, conflicts."""
+    app = make_app(tmp_path / "data", token)
+    schema = load(app, token)
+    headers = BEARER if token else {}
+    store = app.state.store
+    spec = {"kind": "count", "steps": 3, "delay_s": 0.0, "fail_at": None, "ignore_stop": False}
+    done, queued = store.submit("count", spec), store.submit("count", spec)
+    assert store.claim("test-worker", 30.0)["id"] == done
+    folder = store.job_dir(done)
+    folder.mkdir(parents=True, exist_ok=True)
+    for name, data in [("count.json", b'{"count": 3}'), ("notes.txt", b"counted\n"),
+                       ("run.h5", b"\x89HDF\r\n\x1a\n"), ("run.xdmf", b"<Xdmf/>"),
+                       ("plot.png", b"\x89PNG\r\n\x1a\n"), ("table.csv", b"a,b\n1,2\n"),
+                       ("raw.bin", b"\x00\x01")]:
+        (folder / name).write_bytes(data)
+    assert store.finish(done, "test-worker", {"count": 3, "files": ["count.json"]})
+
+    def check(path, method="GET", status=200, **params):
+        case = schema[path][method].Case(path_parameters=params, headers=headers)
+        response = case.call_and_validate()
+        assert response.status_code == status, (path, params, response.text)
+        return response
+
+    listed = check("/jobs/{job_id}/files", job_id=done).json()["files"]
+    assert len(listed) == 7
+    for item in listed:
+        r = check("/jobs/{job_id}/files/{name}", job_id=done, name=item["name"])
+        assert r.headers["content-type"][0].split(";")[0] == item["media_type"]
+    check("/jobs/{job_id}/files/{name}", status=404, job_id=done, name="missing.h5")
+    check("/jobs/{job_id}/files", status=200, job_id=queued)
+    check("/jobs/{job_id}", job_id=done)
+    check("/jobs/{job_id}/result", job_id=done)
+    check("/jobs/{job_id}/result", status=409, job_id=queued)
+    check("/jobs/{job_id}/cancel", "POST", status=409, job_id=done)
+    check("/jobs/{job_id}/cancel", "POST", status=200, job_id=queued)
+    check("/reference-data/{name}", name="pressing_measured.csv")
+    check("/reference-data/{name}", status=404, name="nope")
+
+
+def test_the_description_has_a_token_only_where_the_server_wants_one(tmp_path):
+    with TestClient(make_app(tmp_path / "open", None)) as c:
+        open_schema = c.get("/openapi.json").json()
+    with TestClient(make_app(tmp_path / "token", TOKEN)) as c:
+        guarded = c.get("/openapi.json").json()
+    assert "securitySchemes" not in open_schema.get("components", {})
+    assert guarded["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"
+    for schema, secured in [(open_schema, False), (guarded, True)]:
+        for path, operations in schema["paths"].items():
+            for method, op in operations.items():
+                wants = secured and path != "/health"
+                assert ("security" in op) == wants, (method, path)
+                assert ("401" in op["responses"]) == wants, (method, path)
+
+
+def test_the_description_lists_the_checked_values(tmp_path):
+    app = make_app(tmp_path / "data", None, max_particles=5000, max_sim_time_s=0.5)
+    with TestClient(app) as c:
+        schema = c.get("/openapi.json").json()
+        (kind,) = [p for p in schema["paths"]["/jobs"]["get"]["parameters"]
+                   if p["name"] == "kind"]
+        assert kind["schema"]["anyOf"][0]["enum"] == list(specs.SPEC_MODELS)
+        assert "count" in specs.SPEC_MODELS  # a kind registered at run time is listed
+        assert c.get("/jobs", params={"kind": "count"}).status_code == 200
+        assert c.get("/jobs", params={"kind": "nope"}).status_code == 422
+    parts = schema["components"]["schemas"]
+    diagnosis = parts["DiagnosisSpec"]
+    assert diagnosis["required"][0] == "kind"
+    name, obj = diagnosis["properties"]["params"]["anyOf"]
+    assert set(name["enum"]) == specs.known_parameter_set_names()
+    assert obj["required"] == ["factors"] and obj["additionalProperties"] is False
+    assert obj["properties"]["factors"]["properties"]["C"]["exclusiveMinimum"] == 0
+    rows = diagnosis["properties"]["measured"]["anyOf"][1]
+    assert (rows["minItems"], rows["maxItems"]) == (1, 1000)
+    settle = parts["SettleSpec"]["properties"]
+    assert settle["n_particles"]["maximum"] == 5000 and settle["sim_time_s"]["maximum"] == 0.5
+    errors = schema["paths"]["/reference-data/{name}"]["get"]["responses"]
+    assert list(errors["404"]["content"]) == ["application/json"]
+    assert list(errors["200"]["content"]) == ["text/csv"]
+
+
+def test_405_names_every_method_of_the_path(tmp_path):
+    with TestClient(make_app(tmp_path / "data", None)) as c:
+        r = c.request("OPTIONS", "/jobs")
+        assert r.status_code == 405 and r.headers["allow"] == "GET, POST"
+        r = c.delete("/jobs/abc")
+        assert r.status_code == 405 and r.headers["allow"] == "GET"
+
+
+LOCAL_TYPES = {".js": ("text/javascript", "application/javascript"), ".css": ("text/css",),
+               ".png": ("image/png",), ".json": ("application/json",)}
+
+
+@pytest.mark.parametrize("token", [None, TOKEN])
+@pytest.mark.parametrize("page", ["/docs", "/redoc"])
+def test_docs_pages_load_only_local_assets(tmp_path, token, page):
+    """No CDN: every script, style and icon, and the description, come from the app.
+    Like /openapi.json, the pages and their assets need no token."""
+    with TestClient(make_app(tmp_path / "data", token)) as c:
+        r = c.get(page)
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/html")
+        urls = re.findall(r'(?:src|href|spec-url)="([^"]+)"|url: \'([^\']+)\'', r.text)
+        urls = [a or b for a, b in urls]
+        assert len(urls) >= 3, r.text
+        assert not re.search(r"https?://|//cdn|googleapis", r.text), r.text
+        for url in urls:
+            assert url.startswith("/") and not url.startswith("//"), url
+            asset = c.get(url)
+            assert asset.status_code == 200, url
+            media = asset.headers["content-type"].split(";")[0]
+            assert media in LOCAL_TYPES[Path(url).suffix], (url, media)
+            assert len(asset.content) > 1000, url
+        if page == "/docs":
+            assert c.get("/docs/oauth2-redirect").status_code == 200
