@@ -1,7 +1,7 @@
 """The settling demo: substrate rained into a steel box comes to rest.
 
 ``run_settle`` writes an HDF5 result with an XDMF sidecar (open the .xdmf in
-ParaView).  ``run_settle_job`` is the service's ``settle`` job runner: it
+ParaView).  With a ``checkpoint_dir`` (the service's ``settle`` job gives one) it
 checkpoints every output interval and resumes from the last checkpoint when a
 killed job is re-queued; frames already computed are kept on disk beside the
 checkpoint and go into the final file, so nothing computed is lost.  A run ended
@@ -10,7 +10,6 @@ runner turns that into ``Cancelled``): a result file is a finished run.
 """
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
@@ -111,18 +110,3 @@ def run_settle(out, n_particles=1000, sim_time_s=0.1, seed=0, params="xia2025", 
 def _ensure_particles(sim, state):
     """Give a freshly built simulation the particle count of a checkpoint."""
     # restore_state replaces every per-particle array, so nothing to insert here
-
-
-def run_settle_job(spec: dict, job_dir: Path, progress, should_stop, *, checkpoint_dir: Path = None) -> dict:
-    """Service runner for the ``settle`` job kind."""
-    from .experiments.common import Stopped
-
-    out = Path(job_dir) / "settle.h5"
-    try:
-        return run_settle(out, n_particles=int(spec.get("n_particles", 1000)),
-                          sim_time_s=float(spec.get("sim_time_s", 0.1)), seed=int(spec.get("seed", 0)),
-                          params=spec.get("params", "xia2025"), threads=int(spec.get("threads", 1)),
-                          progress=progress, should_stop=should_stop, checkpoint_dir=checkpoint_dir)
-    except Stopped:
-        from worker.tasks import Cancelled
-        raise Cancelled() from None

@@ -58,7 +58,7 @@ from starlette.routing import Match
 
 from service import specs
 from service.auth import require_token, token_from_env
-from service.store import STATES, JobNotFound, JobStore
+from worker.store import STATES, JobNotFound, JobStore
 
 log = logging.getLogger("dibble.service")
 

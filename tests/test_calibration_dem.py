@@ -13,9 +13,9 @@ import pytest
 from dem.calibration import commands
 from dem.calibration.campaign import (BudgetExceeded, Campaign, CampaignRunError,
                                       InProcessExecutor,
-                                      SyntheticResponse, config_for_fidelity, execute_run,
-                                      run_calibration_job)
-from dem.calibration.job import estimated_runs, job_config
+                                      SyntheticResponse, config_for_fidelity, estimated_runs,
+                                      execute_run)
+from worker.runners.calibration import job_config, run_calibration_job
 from dem.calibration.responses import AorResponse, dem_available, run_file_name, runs_dir_for
 from dem.parameter_sets import get_parameter_set
 from worker.tasks import Cancelled, call_runner
@@ -287,7 +287,7 @@ def test_calibration_job_fans_runs_out_over_the_service_pool(tmp_path):
 
 def test_calibration_job_in_a_service_worker(tmp_path):
     """A worker claims a calibration job, runs it through the registry and keeps its files."""
-    from service.store import JobStore
+    from worker.store import JobStore
     from worker.pool import JobWorker, WorkerConfig
 
     store = JobStore(tmp_path / "data")

@@ -142,7 +142,7 @@ def test_outputs_and_cli(tmp_path, monkeypatch):
 
 
 def test_service_runner_on_the_surrogate(tmp_path):
-    from dem.diagnosis import run_diagnosis_job
+    from worker.runners.diagnosis import run_diagnosis_job
     seen = []
     out = run_diagnosis_job({"measured": "reference", "params": "xia2025", "fidelity": "quick", "seed": 0,
                              "effects": ["material_stiffness", "rolling_model"], "holdout_depth_mm": 15,

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from dem.experiments.angle_of_repose import AOR_FIELDS, run_aor, run_aor_job
+from dem.experiments.angle_of_repose import AOR_FIELDS, run_aor
+from worker.runners.aor import run_aor_job
 from dem.experiments.fidelity import PRESETS, get_fidelity
 from dem.experiments.pressing import PRESS_FIELDS, cell_walls, run_press, run_press_grid
 from dem.io import read_group, read_series

@@ -91,12 +91,12 @@ def test_missing_runner_module_fails_clearly(client):
 
 def test_builtin_kinds_point_at_the_agreed_modules():
     assert BUILTIN_RUNNERS == {
-        "aor": "dem.experiments.angle_of_repose:run_aor_job",
-        "press": "dem.experiments.pressing:run_press_job",
-        "press-grid": "dem.experiments.pressing:run_press_grid_job",
-        "calibration": "dem.calibration.campaign:run_calibration_job",
-        "diagnosis": "dem.diagnosis:run_diagnosis_job",
-        "settle": "dem.demo:run_settle_job",
+        "aor": "worker.runners.aor:run_aor_job",
+        "press": "worker.runners.press:run_press_job",
+        "press-grid": "worker.runners.press:run_press_grid_job",
+        "calibration": "worker.runners.calibration:run_calibration_job",
+        "diagnosis": "worker.runners.diagnosis:run_diagnosis_job",
+        "settle": "worker.runners.settle:run_settle_job",
     }
 
 

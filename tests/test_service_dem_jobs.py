@@ -30,7 +30,7 @@ def test_settle_job_runs_the_engine_and_serves_its_files(tmp_path):
 
 
 def test_a_settle_run_stopped_early_writes_no_complete_result(tmp_path):
-    from dem.demo import run_settle_job
+    from worker.runners.settle import run_settle_job
     from dem.io import is_complete
     from worker.tasks import Cancelled
 

@@ -114,7 +114,7 @@ def test_submit_options_are_generated_from_the_specs():
 
 
 def test_calibration_budget_fields_reach_the_campaign_config():
-    from dem.calibration.job import job_config
+    from worker.runners.calibration import job_config
     spec = specs.parse_spec({"kind": "calibration", "fidelity": "quick", "response": "synthetic",
                              "max_runs": 40, "max_refinements": 2}).model_dump()
     config = job_config(spec, spec["response"])

@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from service.store import JobNotFound, JobStore
+from worker.store import JobNotFound, JobStore
 
 
 @pytest.fixture

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from service.store import JobStore
+from worker.store import JobStore
 from worker.executors import make_executor
 from worker.tasks import Cancelled, RunnerUnavailable, call_runner, load_plugins, resolve_runner
 

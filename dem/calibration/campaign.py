@@ -26,8 +26,7 @@ production; :class:`SyntheticResponse` in tests). Two optional hooks: a response
 ``for_campaign(path)`` method is replaced by what that returns (e.g. bound to a folder
 beside the campaign file for its run files).
 
-The service runner of the ``calibration`` job kind, :func:`run_calibration_job`, lives in
-:mod:`dem.calibration.job`.
+The service runner of the ``calibration`` job kind lives in :mod:`worker.runners.calibration`.
 """
 from __future__ import annotations
 
@@ -48,7 +47,7 @@ from typing import Callable, Iterator, Mapping, Protocol
 import numpy as np
 
 from ..experiments.common import Stopped, to_jsonable
-from .designs import Design, box_behnken, derive_seed, plackett_burman, replicate_runs, \
+from .designs import Design, bbd_edge_runs, box_behnken, derive_seed, plackett_burman, replicate_runs, \
     path_moved_away, select_next_range, steepest_ascent, STEEPEST_MODES
 from .factors import FactorSpace, reference_factors
 
@@ -1141,12 +1140,11 @@ def load_summary(path) -> dict:
     return summary
 
 
-# --------------------------------------------------------------------------- service runner
-
-def run_calibration_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_dir=None,
-                        executor=None) -> dict:
-    """The ``calibration`` job kind's runner (see :func:`dem.calibration.job.run_calibration_job`)."""
-    from .job import run_calibration_job as run
-
-    return run(spec, job_dir, progress, should_stop, checkpoint_dir=checkpoint_dir,
-               executor=executor)
+def estimated_runs(config: CampaignConfig) -> dict[str, int]:
+    """Runs per stage before the stages are built (Box-Behnken on ``max(min_factors, 4)``
+    factors, the reference's four, until screening says how many)."""
+    k = max(int(config.min_factors), 4)
+    return {"pb": 12 * config.pb_replicates,
+            "steepest": config.steepest_levels * config.steepest_replicates,
+            "bbd": (bbd_edge_runs(k) + config.bbd_center) * config.bbd_replicates,
+            "verify": config.verify_replicates}

@@ -428,7 +428,7 @@ def remaining_estimate(summary: dict) -> dict | None:
 
     from .campaign import CampaignConfig
     from .designs import bbd_edge_runs
-    from .job import estimated_runs
+    from .campaign import estimated_runs
 
     if summary["status"] == "complete":
         return None
@@ -622,7 +622,7 @@ def _fidelity_cost_help() -> str:
     and, with --response aor, the repose test's cost per run (the DEM presets' ``cost``)."""
     from ..experiments.fidelity import PRESETS
     from .campaign import config_for_fidelity
-    from .job import estimated_runs
+    from .campaign import estimated_runs
 
     runs = {n: sum(estimated_runs(config_for_fidelity(n)).values()) for n in sorted(FIDELITY_PRESETS)}
     text = ("Runs: " + ", ".join(f"{n} about {k}" for n, k in runs.items())

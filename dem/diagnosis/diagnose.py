@@ -315,7 +315,7 @@ class _Context:
     def profiles(self, effect, values, keys=None, seed=None):
         ps, _ = self.constrained.params_for(effect, values)
         if self.should_stop and self.should_stop():
-            from .job import Stopped
+            from ..stopping import Stopped
             raise Stopped()
         seed = self.seed if seed is None else seed
         return {k: self.simulate(k, ps, effect, values, seed) for k in (keys or self.keys)}

@@ -96,7 +96,7 @@ def validate(simulate, params="xia2025", effects=None, strengths=(0.5, 1.0), noi
     results, twin_faults = [], []
     for i, (truth, s, noise, seed) in enumerate(cases):
         if should_stop and should_stop():
-            from .job import Stopped
+            from ..stopping import Stopped
             raise Stopped()
         if progress:
             progress(i / len(cases), f"twin {truth} strength {s:g} noise {noise:g} mm")

@@ -39,12 +39,12 @@ from ..engine.simulation import Simulation
 from ..factory import CylinderRegion, Factory
 from ..geometry.walls import ConeFrustum, Plane
 from ..io import ResultWriter, read_group, read_metadata, read_snapshot
-from .common import (Collector, Stopped, load_checkpoint, particle_count, run_stage, save_checkpoint,
+from .common import (Collector, load_checkpoint, particle_count, run_stage, save_checkpoint,
                      scaled_parameters, to_jsonable)
 from .fidelity import get_fidelity
 from .repose_measure import measure_repose, plot_repose, simulated_angle
 
-__all__ = ["build_funnel", "run_aor", "run_aor_job", "measure_aor_file", "AOR_FIELDS", "NoPile"]
+__all__ = ["build_funnel", "run_aor", "measure_aor_file", "AOR_FIELDS", "NoPile"]
 
 AOR_FIELDS = ("angle_of_repose_deg", "front_view_deg", "left_deg", "right_deg", "views_sd_deg", "particles",
               "sim_time_s",
@@ -260,21 +260,3 @@ def measure_aor_file(path, png=None) -> dict:
     out.update(angle_of_repose_deg=simulated_angle(res), front_view_deg=res.angle_deg, left_deg=res.left_deg,
                right_deg=res.right_deg, views_sd_deg=res.angle_sd_over_views_deg, png=str(png))
     return to_jsonable(out)
-
-
-def run_aor_job(spec: dict, job_dir: Path, progress, should_stop, *, checkpoint_dir: Path = None) -> dict:
-    """Service runner of the ``aor`` kind (spec fields params, fidelity, seed).  A run without a
-    pile is a finished job: its result has ``angle_of_repose_deg`` null and the reason in
-    ``no_pile``, and its aor.h5 can be fetched."""
-    out = Path(job_dir) / "aor.h5"
-    try:
-        return run_aor(spec.get("params", "xia2025"), spec.get("fidelity", "standard"),
-                       int(spec.get("seed", 0)), out, progress=progress,
-                       should_stop=should_stop, checkpoint_dir=checkpoint_dir,
-                       threads=int(spec.get("threads", 1)))
-    except Stopped:
-        from worker.tasks import Cancelled
-        raise Cancelled() from None
-    except NoPile as exc:
-        summary = json.loads(read_group(out, "summary")["json"])
-        return to_jsonable({**{k: summary.get(k) for k in AOR_FIELDS}, "no_pile": str(exc)})

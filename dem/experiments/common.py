@@ -19,13 +19,10 @@ import numpy as np
 
 from ..io import read_checkpoint, write_checkpoint
 from ..parameter_sets import load_parameters
+from ..stopping import Stopped  # the library's one stop signal, re-exported
 
 __all__ = ["Stopped", "scaled_parameters", "Collector", "run_stage", "rms_speed", "particle_count",
            "cache_key", "default_cache_dir", "to_jsonable"]
-
-
-class Stopped(RuntimeError):
-    """The caller's should_stop() turned true; the run ended early."""
 
 
 def scaled_parameters(params, size_scale: float, cohesion_scaling: str = "linear"):

@@ -72,15 +72,15 @@ from ..geometry.motion import VelocityProfile
 from ..geometry.stl import cone_head_triangles, read_stl
 from ..geometry.walls import Plane, TriangleMesh
 from ..io import ResultWriter, is_complete, read_checkpoint, read_group, read_metadata, read_snapshot
-from .common import (Collector, Stopped, cache_key, default_cache_dir, load_checkpoint, particle_count,
+from .common import (Collector, cache_key, default_cache_dir, load_checkpoint, particle_count,
                      run_stage, save_checkpoint, scaled_parameters, to_jsonable, translational_rms_speed)
 from .fidelity import get_fidelity
 from .angle_of_repose import _seed
 from .hole_measure import (DEFAULT_HEAD_ANGLE_DEG, measure_hole, plot_force_displacement,
                            plot_hole_profiles, slab_surface_height, surface_height, two_way_anova)
 
-__all__ = ["PyramidRegion", "cell_walls", "settled_bed", "run_press", "run_press_grid", "run_press_job",
-           "run_press_grid_job", "measure_press_file", "PRESS_FIELDS", "validate_press_input"]
+__all__ = ["PyramidRegion", "cell_walls", "settled_bed", "run_press", "run_press_grid", "measure_press_file",
+           "PRESS_FIELDS", "validate_press_input"]
 
 PRESS_FIELDS = ("sample_x_mm", "sample_depth_mm", "mean_depth_mm", "centre_depth_mm",
                 "measured_mean_depth_mm", "deviation_mm", "probe_radius_mm", "contour_sample_depth_mm",
@@ -566,39 +566,3 @@ def run_press_grid(params="xia2025", fidelity="standard", seed: int = 0, out_dir
     summary = {"results": results, "anova": anova, "png": str(png), "wall_time_s": time.perf_counter() - t0}
     (out_dir / "press_grid.json").write_text(json.dumps(to_jsonable(summary), indent=2))
     return to_jsonable(summary)
-
-
-def _cancel():
-    from worker.tasks import Cancelled
-    return Cancelled()
-
-
-def run_press_job(spec: dict, job_dir: Path, progress, should_stop, *, checkpoint_dir: Path = None) -> dict:
-    """Service runner of the ``press`` kind (spec: depth_mm, speed_mm_s, params, fidelity, seed)."""
-    try:
-        return run_press(float(spec["depth_mm"]), float(spec["speed_mm_s"]), spec.get("params", "xia2025"),
-                         spec.get("fidelity", "standard"), int(spec.get("seed", 0)), Path(job_dir) / "press.h5",
-                         progress=progress, should_stop=should_stop, checkpoint_dir=checkpoint_dir,
-                         threads=int(spec.get("threads", 1)))
-    except Stopped:
-        raise _cancel() from None
-
-
-def run_press_grid_job(spec: dict, job_dir: Path, progress, should_stop, *, checkpoint_dir: Path = None) -> dict:
-    """Service runner of the ``press-grid`` kind; finished runs are kept in ``checkpoint_dir``."""
-    work = Path(checkpoint_dir) / "grid" if checkpoint_dir else Path(job_dir)
-    try:
-        s = run_press_grid(spec.get("params", "xia2025"), spec.get("fidelity", "standard"),
-                           int(spec.get("seed", 0)), work, progress=progress, should_stop=should_stop,
-                           threads=int(spec.get("threads", 1)),
-                           depths_mm=spec.get("depths_mm", GRID_DEPTHS_MM),
-                           speeds_mm_s=spec.get("speeds_mm_s", GRID_SPEEDS_MM_S))
-    except Stopped:
-        raise _cancel() from None
-    if work != Path(job_dir):
-        import shutil
-        for f in work.iterdir():
-            if f.is_file():
-                shutil.copy2(f, Path(job_dir) / f.name)
-        s = json.loads(json.dumps(s).replace(str(work), str(job_dir)))
-    return s

@@ -40,10 +40,11 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from ..experiments.common import to_jsonable
-from .campaign import (FIDELITY_PRESETS, Campaign, CampaignConfig, CampaignRunError,
-                       InProcessExecutor, RunsGaveUp, load_summary)
-from .designs import bbd_edge_runs
+from dem.calibration.campaign import (FIDELITY_PRESETS, Campaign, CampaignConfig, CampaignRunError,
+                                     InProcessExecutor, RunsGaveUp, estimated_runs, load_summary)
+from dem.experiments.common import to_jsonable
+from worker.executors import InlineExecutor
+from worker.tasks import Cancelled
 
 CAMPAIGN_FILE = "campaign.h5"
 SUMMARY_FILE = "summary.json"
@@ -68,16 +69,6 @@ def job_config(spec: dict, response_name: str) -> CampaignConfig:
                           fidelity=fidelity, response_name=response_name, **settings)
 
 
-def estimated_runs(config: CampaignConfig) -> dict[str, int]:
-    """Runs per stage before the stages are built (Box-Behnken on ``max(min_factors, 4)``
-    factors, the reference's four, until screening says how many)."""
-    k = max(int(config.min_factors), 4)
-    return {"pb": 12 * config.pb_replicates,
-            "steepest": config.steepest_levels * config.steepest_replicates,
-            "bbd": (bbd_edge_runs(k) + config.bbd_center) * config.bbd_replicates,
-            "verify": config.verify_replicates}
-
-
 class JobProgress:
     """Turns the campaign's ``(stage, done, total, eta_s)`` into ``progress(fraction, text)``
     and raises :class:`worker.tasks.Cancelled` once ``should_stop()`` is true."""
@@ -93,8 +84,6 @@ class JobProgress:
 
     def check(self) -> None:
         if self.should_stop():
-            from worker.tasks import Cancelled
-
             raise Cancelled()
 
     def fraction(self) -> float:
@@ -118,13 +107,7 @@ class JobProgress:
 
 
 def _in_process(executor) -> bool:
-    if isinstance(executor, InProcessExecutor):
-        return True
-    try:
-        from worker.executors import InlineExecutor
-    except ImportError:  # pragma: no cover - the worker package is part of this repository
-        return False
-    return isinstance(executor, InlineExecutor)
+    return isinstance(executor, (InProcessExecutor, InlineExecutor))
 
 
 def _atomic_copy(src: Path, dst: Path) -> None:
