@@ -108,6 +108,11 @@ class Interaction:
     tangential_stiff_multiplier: float | None = None
 
     def __post_init__(self):
+        # What the contact law can run, not what a calibration may try: the factor ranges of
+        # a parameter set are the one table dem.parameter_sets.FACTOR_INFO (e.g. A <= 2,
+        # G <= 50 J/m2). An Interaction is the simulated pair after coarse-graining (its
+        # surface_energy is G x s) and after a diagnosis effect's changes, so these bounds are
+        # wider on purpose and say only where the law stops being meaningful.
         _check_range("sliding_friction", self.sliding_friction, 0.0, 10.0)
         _check_range("rolling_friction", self.rolling_friction, 0.0, 1.0)
         _check_range("restitution", self.restitution, 0.0, 1.0, lo_open=True)

@@ -38,7 +38,6 @@ from pydantic import (
 from pydantic_core import CoreSchema
 
 FIDELITIES = ("quick", "standard", "paper")
-FACTORS = ("A", "B", "C", "D", "E", "F", "G")
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 #: Human-readable allowed values per field, quoted in every validation error.
@@ -69,18 +68,6 @@ ALLOWED: dict[str, str] = {
     "max_attempts": "an integer in [1, 10]",
     "steepest_patience": "an integer in [0, 20]",
 }
-
-# Factor ranges of a parameter-set object (A..G of the reference method).
-_FACTOR_RANGES = {
-    "A": (0.0, 10.0, "pp static friction in [0, 10]"),
-    "B": (0.0, 10.0, "pp rolling friction in [0, 10]"),
-    "C": (0.0, 1.0, "pp restitution in (0, 1]"),
-    "D": (0.0, 10.0, "particle-steel static friction in [0, 10]"),
-    "E": (0.0, 10.0, "particle-steel rolling friction in [0, 10]"),
-    "F": (0.0, 1.0, "particle-steel restitution in (0, 1]"),
-    "G": (0.0, 1000.0, "JKR surface energy in [0, 1000] J/m2"),
-}
-
 
 def known_parameter_set_names() -> set[str] | None:
     """Names of the parameter sets this installation knows, or None if unknown.
@@ -122,14 +109,6 @@ def _names_of(listed: Any) -> set[str]:
         elif hasattr(item, "name"):
             names.add(str(item.name))
     return names
-
-
-def _in_range(value: float, lo: float, hi: float, lo_open: bool, hi_open: bool) -> bool:
-    if not math.isfinite(value):
-        return False
-    above = value > lo if lo_open else value >= lo
-    below = value < hi if hi_open else value <= hi
-    return above and below
 
 
 def _check_json_value(value: Any, depth: int = 0) -> None:
@@ -175,28 +154,12 @@ def validate_params(value: Any) -> str | dict:
     if not isinstance(value, dict):
         raise ValueError("must be a set name (string) or a parameter-set object")
     _check_json_value(value)
-    try:  # the library's own check, when installed, knows every key and range
-        from dem.parameter_sets import load_parameters
-    except ImportError:
-        load_parameters = None
-    if load_parameters is not None:
-        try:
-            load_parameters(value)
-        except Exception as exc:
-            raise ValueError(str(exc).removeprefix("params: ")) from None
-        return value
-    factors = value.get("factors", {})
-    if not isinstance(factors, dict):
-        raise ValueError('"factors" must be an object {"A".."G": number}')
-    for name, number in factors.items():
-        if name not in _FACTOR_RANGES:
-            raise ValueError(f'factor {name!r} is not one of {", ".join(FACTORS)}')
-        lo, hi, text = _FACTOR_RANGES[name]
-        lo_open = name in ("C", "F")
-        if isinstance(number, bool) or not isinstance(number, (int, float)) or not _in_range(
-            float(number), lo, hi, lo_open, False
-        ):
-            raise ValueError(f"factor {name} must be {text}, got {number!r}")
+    from dem.parameter_sets import load_parameters  # the one table of keys and factor ranges
+
+    try:
+        load_parameters(value)
+    except Exception as exc:
+        raise ValueError(str(exc).removeprefix("params: ")) from None
     return value
 
 
@@ -210,18 +173,10 @@ def _number_schema(lo: float, hi: float, lo_inclusive: bool, hi_inclusive: bool)
 
 
 def _params_object_schema() -> dict:
-    """The JSON schema of a parameter-set object, from the tables its check uses."""
-    try:
-        from dem import parameter_sets as ps
-        from dem.parameter_sets import load_parameters  # noqa: F401  (what validate_params asks)
-    except ImportError:  # validate_params' own check: "factors" with the fallback ranges
-        factors = {name: {**_number_schema(lo, hi, name not in ("C", "F"), True),
-                          "description": text}
-                   for name, (lo, hi, text) in _FACTOR_RANGES.items()}
-        return {"type": "object", "maxProperties": 64,
-                "propertyNames": {"pattern": NAME_PATTERN.pattern},
-                "properties": {"factors": {"type": "object", "properties": factors,
-                                           "additionalProperties": False}}}
+    """The JSON schema of a parameter-set object, from the tables its check uses
+    (:data:`dem.parameter_sets.FACTOR_INFO`, ``EXTRA_KEYS``, ``META_KEYS``)."""
+    from dem import parameter_sets as ps
+
     text = {"type": "string", "maxLength": 256}
     known = {
         "factors": {"type": "object", "additionalProperties": False, "properties": {

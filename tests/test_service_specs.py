@@ -156,3 +156,16 @@ def test_measured_rows_are_strict_too():
     for bad in (True, "2.4"):
         fields = [e["field"] for e in errors_of({"kind": "diagnosis", "measured": [{**row, "ZE_mm": bad}]})]
         assert "measured.0.ZE_mm" in fields, fields
+
+
+def test_factor_ranges_are_the_librarys_one_table():
+    from dem.parameter_sets import FACTOR_INFO
+    schema = specs.params_json_schema()["anyOf"][1]["properties"]["factors"]["properties"]
+    assert set(schema) == set(FACTOR_INFO)
+    for name, (_meaning, lo, hi, lo_inclusive) in FACTOR_INFO.items():
+        assert schema[name]["maximum"] == hi
+        assert schema[name]["minimum" if lo_inclusive else "exclusiveMinimum"] == lo
+        specs.parse_spec({"kind": "aor", "params": {"factors": {name: hi}}})
+        (error,) = errors_of({"kind": "aor", "params": {"factors": {name: hi * 1.5}}})
+        assert error["field"] == "params" and f"factors.{name}" in error["msg"]
+        assert f"{'[' if lo_inclusive else '('}{lo:g}, {hi:g}]" in error["msg"], error["msg"]
