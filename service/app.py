@@ -596,7 +596,7 @@ def _document(app: FastAPI, config: ServiceConfig) -> None:
         post["requestBody"] = {"required": True, "content": {"application/json": {
             "schema": body,
             "examples": {
-                "press": {"value": {"kind": "press", "depth_mm": 10, "speed_mm_s": 6,
+                "press": {"value": {"kind": "press", "depth_mm": 5, "speed_mm_s": 6,
                                     "params": "xia2025", "fidelity": "quick", "seed": 0}},
                 "aor": {"value": {"kind": "aor", "params": "xia2025", "fidelity": "quick"}},
                 "settle": {"value": {"kind": "settle", "n_particles": 2000,

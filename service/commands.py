@@ -1,7 +1,8 @@
 """Service sub-commands of ``dibble``: serve, worker, submit, jobs, status, cancel, fetch.
 
 The ``submit`` options are generated from the job specs of :mod:`service.specs`
-(``depth_mm`` -> ``--depth-mm``), so the CLI and the API cannot drift apart.
+(``depth_mm`` -> ``--depth-mm``, :func:`dem.specs.add_spec_options`, as for the direct
+``dibble aor``/``press``/``press-grid``), so the CLI and the API cannot drift apart.
 Client commands find the server from ``--url`` / ``DIBBLE_URL`` (default
 http://127.0.0.1:8000) and the token from ``DIBBLE_TOKEN``; read commands take
 ``--json``.
@@ -9,7 +10,6 @@ http://127.0.0.1:8000) and the token from ``DIBBLE_TOKEN``; read commands take
 from __future__ import annotations
 
 import argparse
-import csv
 import errno
 import ipaddress
 import json
@@ -18,11 +18,10 @@ import signal
 import socket
 import sys
 import threading
-import types
-import typing
 from pathlib import Path
 from typing import Any
 
+from dem.specs import add_spec_options, spec_values
 from service import specs
 
 #: CLI word -> job kind, where they differ.
@@ -71,7 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         word = next((w for w, k in CLI_KINDS.items() if k == kind), kind)
         doc = (model.__doc__ or kind).strip().splitlines()[0]
         sub = kinds.add_parser(word, help=doc, description=doc)
-        _spec_options(sub, model)
+        add_spec_options(sub, model)
         sub.add_argument("--wait", action="store_true",
                          help="follow the job with a progress bar and print its summary")
         _client_options(sub, json_flag=True)
@@ -123,76 +122,6 @@ def _client_options(parser: argparse.ArgumentParser, json_flag: bool) -> None:
         parser.add_argument("--json", action="store_true", help="print JSON")
 
 
-def _plain(annotation: Any) -> tuple[str, Any]:
-    """Classify a field annotation: ('bool'|'int'|'float'|'choice'|'list'|'str', detail)."""
-    args = [a for a in typing.get_args(annotation) if a is not type(None)]
-    origin = typing.get_origin(annotation)
-    if origin is typing.Annotated:
-        return _plain(args[0])
-    if origin in (typing.Union, types.UnionType):
-        if len(args) == 1:
-            return _plain(args[0])
-        return "str", None  # e.g. a set name or a parameter object: parsed by _cli_value
-    if origin is typing.Literal:
-        return "choice", list(typing.get_args(annotation))
-    if origin is list:
-        inner = _plain(args[0])[0] if args else "str"
-        return "list", {"int": int, "float": float}.get(inner, str)
-    if annotation is bool:
-        return "bool", None
-    if annotation in (int, float):
-        return annotation.__name__, annotation
-    return "str", None
-
-
-def _spec_options(parser: argparse.ArgumentParser, model: type) -> None:
-    """One option per spec field; omitted options keep the spec's default."""
-    for name, info in model.model_fields.items():
-        if name == "kind":
-            continue
-        flag = "--" + name.replace("_", "-")
-        kind, detail = _plain(info.annotation)
-        default = None if info.is_required() else info.get_default(call_default_factory=True)
-        text = info.description or f"the job's {name} field"
-        if name in ("params", "measured"):
-            text += "; or a .json/.csv file"
-        if default is not None and kind != "bool":
-            text += f" (default {default})"
-        elif info.is_required():
-            text += " (required)"
-        common = {"dest": name, "default": argparse.SUPPRESS, "help": text}
-        if kind == "bool":
-            parser.add_argument(flag, action="store_true", **common)
-        elif kind == "choice":
-            parser.add_argument(flag, choices=[str(c) for c in detail], **common)
-        elif kind == "list":
-            parser.add_argument(flag, nargs="+", type=detail, **common)
-        elif kind in ("int", "float"):
-            parser.add_argument(flag, type=detail, **common)
-        else:
-            parser.add_argument(flag, type=str, **common)
-
-
-def _cli_value(value: Any) -> Any:
-    """A string option naming a .json or .csv file becomes its content."""
-    if not isinstance(value, str) or not value.endswith((".json", ".csv")):
-        return value
-    path = Path(value)
-    if not path.is_file():
-        raise FileNotFoundError(f"no such file: {value}")
-    if path.suffix == ".json":
-        return json.loads(path.read_text())
-    with open(path, newline="") as fh:
-        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
-
-
-def _number(text: str) -> Any:
-    try:
-        return float(text)
-    except (TypeError, ValueError):
-        return text
-
-
 def _client(args: argparse.Namespace):
     from service.client import DibbleClient
 
@@ -213,10 +142,7 @@ def cmd_submit(args: argparse.Namespace) -> int:
     from service.client import ServiceError
 
     job = None
-    spec = {"kind": args.kind}
-    for name in args.model.model_fields:
-        if name != "kind" and hasattr(args, name):
-            spec[name] = _cli_value(getattr(args, name))
+    spec = spec_values(args.model, args)  # the server validates it and fills the defaults
     try:
         with _client(args) as client:
             job = client.submit(spec)

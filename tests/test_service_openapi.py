@@ -174,3 +174,13 @@ def test_docs_pages_load_only_local_assets(tmp_path, token, page):
             assert len(asset.content) > 1000, url
         if page == "/docs":
             assert c.get("/docs/oauth2-redirect").status_code == 200
+
+
+def test_every_example_job_of_the_description_is_one_the_server_accepts(tmp_path):
+    with TestClient(make_app(tmp_path / "data", None)) as c:
+        body = c.get("/openapi.json").json()["paths"]["/jobs"]["post"]["requestBody"]
+        examples = body["content"]["application/json"]["examples"]
+        assert {"press", "aor", "settle"} <= set(examples)
+        for name, example in examples.items():
+            r = c.post("/jobs", json=example["value"])
+            assert r.status_code == 202, (name, r.text)

@@ -15,15 +15,16 @@ def errors_of(body):
 @pytest.fixture(autouse=True)
 def known_sets(monkeypatch):
     """Pin the known set names so the tests do not depend on dem's list."""
-    monkeypatch.setattr(specs, "known_parameter_set_names", lambda: {"xia2025", "wang"})
+    import dem.specs
+    monkeypatch.setattr(dem.specs, "known_parameter_set_names", lambda: {"xia2025", "wang"})
 
 
 def test_press_example_round_trips():
-    body = {"kind": "press", "depth_mm": 10, "speed_mm_s": 6, "params": "xia2025",
+    body = {"kind": "press", "depth_mm": 5, "speed_mm_s": 6, "params": "xia2025",
             "fidelity": "quick", "seed": 0}
     spec = specs.parse_spec(body)
     assert isinstance(spec, specs.PressSpec)
-    assert spec.model_dump(mode="json") == {**body, "depth_mm": 10.0, "speed_mm_s": 6.0}
+    assert spec.model_dump(mode="json") == {**body, "depth_mm": 5.0, "speed_mm_s": 6.0}
 
 
 @pytest.mark.parametrize("kind", ["aor", "press-grid", "calibration", "diagnosis", "settle"])
@@ -33,13 +34,13 @@ def test_every_kind_has_usable_defaults(kind):
 
 
 @pytest.mark.parametrize("body, field, allowed", [
-    ({"kind": "press", "depth_mm": 0, "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
-    ({"kind": "press", "depth_mm": 40.5, "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
-    ({"kind": "press", "depth_mm": "deep", "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
-    ({"kind": "press", "depth_mm": float("nan"), "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
+    ({"kind": "press", "depth_mm": 0, "speed_mm_s": 6}, "depth_mm", "(0, 20] mm"),
+    ({"kind": "press", "depth_mm": 40, "speed_mm_s": 6}, "depth_mm", "standard (0, 16]"),
+    ({"kind": "press", "depth_mm": "deep", "speed_mm_s": 6}, "depth_mm", "(0, 20] mm"),
+    ({"kind": "press", "depth_mm": float("nan"), "speed_mm_s": 6}, "depth_mm", "(0, 20] mm"),
     ({"kind": "press", "depth_mm": 5, "speed_mm_s": 0}, "speed_mm_s", "(0, 100] mm/s"),
     ({"kind": "press", "depth_mm": 5, "speed_mm_s": 101}, "speed_mm_s", "(0, 100] mm/s"),
-    ({"kind": "press", "speed_mm_s": 6}, "depth_mm", "(0, 40] mm"),
+    ({"kind": "press", "speed_mm_s": 6}, "depth_mm", "(0, 20] mm"),
     ({"kind": "aor", "fidelity": "fast"}, "fidelity", "quick, standard, paper"),
     ({"kind": "aor", "seed": -1}, "seed", "[0, 4294967295]"),
     ({"kind": "aor", "params": "nope"}, "params", "parameter-set"),
@@ -50,7 +51,7 @@ def test_every_kind_has_usable_defaults(kind):
     ({"kind": "settle", "n_particles": 300_000}, "n_particles", "[10, 200000]"),
     ({"kind": "settle", "sim_time_s": 0}, "sim_time_s", "(0, 2] s"),
     ({"kind": "settle", "sim_time_s": 2.5}, "sim_time_s", "(0, 2] s"),
-    ({"kind": "press-grid", "depths_mm": [5, 50]}, "depths_mm.1", "(0, 40] mm"),
+    ({"kind": "press-grid", "depths_mm": [5, 50]}, "depths_mm.1", "(0, 20] mm"),
     ({"kind": "calibration", "target": 95}, "target", "(0, 90) deg"),
     ({"kind": "calibration", "max_runs": 0}, "max_runs", "[1, 10000]"),
     ({"kind": "calibration", "max_refinements": 21}, "max_refinements", "[0, 20]"),
@@ -73,6 +74,43 @@ def test_invalid_field_is_named_with_its_range(body, field, allowed):
     assert hit[0]["msg"].startswith(field + ":")
     if allowed is not None:
         assert allowed in hit[0]["msg"]
+
+
+@pytest.mark.parametrize("fidelity, deepest", [("quick", 5), ("standard", 16), ("paper", 20)])
+def test_a_press_deeper_than_its_presets_cell_is_refused_with_the_librarys_message(fidelity, deepest):
+    from dem.experiments.fidelity import PRESETS
+    from dem.experiments.pressing import validate_press_input
+    assert PRESETS[fidelity].press.depth_limit_mm == deepest
+    specs.parse_spec({"kind": "press", "depth_mm": deepest, "speed_mm_s": 6, "fidelity": fidelity})
+    body = {"kind": "press", "depth_mm": deepest + 0.5, "speed_mm_s": 6, "fidelity": fidelity}
+    errors = errors_of(body)
+    with pytest.raises(ValueError) as library:
+        validate_press_input(deepest + 0.5, 6, PRESETS[fidelity])
+    from dem.specs import DEEPEST_HOLE_MM
+    if deepest + 0.5 <= DEEPEST_HOLE_MM:   # within the bound of every preset
+        (error,) = errors
+        assert error["type"] == "preset_limit"
+        assert error["msg"] == f"depth_mm: {library.value}"
+        assert f"(0, {deepest:g}] mm for fidelity {fidelity}" in error["msg"]
+    else:   # deeper than any preset presses: refused by the field's own bound
+        (error,) = errors
+        assert error["field"] == "depth_mm" and f"{fidelity} (0, {deepest:g}]" in error["msg"]
+
+
+def test_a_10_mm_press_at_quick_is_refused_naming_depth_mm_and_quicks_range():
+    (error,) = errors_of({"kind": "press", "depth_mm": 10, "speed_mm_s": 6, "fidelity": "quick"})
+    assert error["field"] == "depth_mm" and error["loc"] == ["depth_mm"]
+    assert "(0, 5] mm for fidelity quick" in error["msg"]
+
+
+def test_press_grid_depths_are_checked_against_the_preset_each_at_its_index():
+    errors = errors_of({"kind": "press-grid", "fidelity": "quick", "depths_mm": [5, 10, 4, 15]})
+    assert [e["field"] for e in errors] == ["depths_mm.1", "depths_mm.3"]
+    assert all("(0, 5] mm for fidelity quick" in e["msg"] for e in errors)
+    # the default grid (5, 10, 15 mm) is the paper's: standard presses it, quick's cell cannot
+    assert specs.parse_spec({"kind": "press-grid"}).depths_mm == [5.0, 10.0, 15.0]
+    assert [e["field"] for e in errors_of({"kind": "press-grid", "fidelity": "quick"})] == \
+        ["depths_mm.1", "depths_mm.2"]
 
 
 def test_unknown_set_names_the_known_ones():
@@ -124,8 +162,8 @@ def test_calibration_budget_fields_reach_the_campaign_config():
 
 
 def _numeric(info):
-    from service.commands import _plain  # the CLI's reading of a field's type
-    kind, detail = _plain(info.annotation)
+    from dem.specs import field_kind  # the CLI's reading of a field's type
+    kind, detail = field_kind(info.annotation)
     return kind in ("int", "float") or (kind == "list" and detail in (int, float))
 
 
@@ -169,3 +207,17 @@ def test_factor_ranges_are_the_librarys_one_table():
         (error,) = errors_of({"kind": "aor", "params": {"factors": {name: hi * 1.5}}})
         assert error["field"] == "params" and f"factors.{name}" in error["msg"]
         assert f"{'[' if lo_inclusive else '('}{lo:g}, {hi:g}]" in error["msg"], error["msg"]
+
+
+def test_the_schema_states_each_presets_deepest_hole():
+    from dem.experiments.fidelity import PRESETS
+    for model, field in ((specs.PressSpec, "depth_mm"), (specs.PressGridSpec, "depths_mm")):
+        branches = {b["properties"]["fidelity"]["const"]: b for b in model.model_json_schema()["anyOf"]}
+        assert set(branches) == set(PRESETS)
+        for name, branch in branches.items():
+            bound = branch["properties"][field]
+            bound = bound["items"] if field == "depths_mm" else bound
+            assert bound["maximum"] == PRESETS[name].press.depth_limit_mm
+        assert "required" not in branches["standard"]  # the default: a body may leave it out
+        assert branches["quick"]["required"] == (["fidelity", "depths_mm"] if field == "depths_mm"
+                                                 else ["fidelity"])  # quick cannot press 10, 15

@@ -30,7 +30,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-__all__ = ["AorPreset", "PressPreset", "Fidelity", "PRESETS", "get_fidelity", "presets_table"]
+__all__ = ["AorPreset", "PressPreset", "Fidelity", "PRESETS", "get_fidelity", "presets_table", "costs_text",
+           "depth_limits_text"]
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,12 @@ class PressPreset:
     rest_speed_m_s: float
     settle_max_s: float          # bed: max time of raining + settling
     rest_max_s: float            # after the head has left: max time to rest
+
+    @property
+    def depth_limit_mm(self) -> float:
+        """The deepest hole this preset presses [mm]: ``max_depth_mm``, and never below the
+        cell's floor (the rule :func:`dem.experiments.pressing.validate_press_input` applies)."""
+        return min(self.max_depth_mm, self.cell_depth_m * 1e3)
 
 
 @dataclass(frozen=True)
@@ -142,6 +149,17 @@ def get_fidelity(name) -> Fidelity:
     if name not in PRESETS:
         raise ValueError(f"fidelity = {name!r} is unknown; allowed: {', '.join(PRESETS)}")
     return PRESETS[name]
+
+
+def costs_text(presets=None) -> str:
+    """What one run of each preset costs (their ``cost`` field), for help texts and the API."""
+    names = list(presets or PRESETS)
+    return "Cost per run: " + "; ".join(f"{n}: {PRESETS[n].cost}" for n in names)
+
+
+def depth_limits_text() -> str:
+    """The deepest hole of each preset, e.g. ``quick (0, 5], standard (0, 16], paper (0, 20] mm``."""
+    return ", ".join(f"{n} (0, {f.press.depth_limit_mm:g}]" for n, f in PRESETS.items()) + " mm"
 
 
 def presets_table() -> str:

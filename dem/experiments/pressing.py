@@ -183,7 +183,7 @@ def validate_press_input(depth_mm, speed_mm_s, fid):
     """One-line ValueErrors naming the field and its allowed range."""
     p = fid.press
     cell_mm = p.cell_depth_m * 1e3
-    lim = min(p.max_depth_mm, cell_mm)
+    lim = p.depth_limit_mm
     if not (isinstance(depth_mm, (int, float)) and math.isfinite(depth_mm) and 0 < depth_mm <= lim):
         raise ValueError(f"depth_mm = {depth_mm!r} is outside the allowed range (0, {lim:g}] mm for fidelity "
                          f"{fid.name} (its cell is {p.cell_top_m * 1e3:g} mm wide, {cell_mm:g} mm deep)")
