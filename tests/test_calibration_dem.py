@@ -138,12 +138,13 @@ class CountingResponse:
 
 
 @pytest.fixture
-def counting_response():
+def counting_response(monkeypatch):
+    """The ``synthetic`` response, counting its calls (a job's response is a name its spec
+    allows: the runner validates the spec with CalibrationSpec)."""
     CountingResponse.calls = []
     CountingResponse.kill_after = None
-    commands.register_response("counting-test", lambda fidelity: CountingResponse())
+    monkeypatch.setitem(commands.RESPONSES, "synthetic", lambda fidelity: CountingResponse())
     yield CountingResponse
-    commands.RESPONSES.pop("counting-test", None)
 
 
 SPEC = {"kind": "calibration", "target": 32.86, "fidelity": "quick", "seed": 1}
@@ -182,7 +183,7 @@ def test_calibration_job_through_the_runner_contract(tmp_path):
 
 
 def test_calibration_job_resumes_after_a_kill_without_recomputing(tmp_path, counting_response):
-    spec = dict(SPEC, response="counting-test")
+    spec = dict(SPEC, response="synthetic")
     job_dir, ck = tmp_path / "job", tmp_path / "job" / "checkpoint"
     counting_response.kill_after = 15  # dies mid-way through the steepest-ascent stage
     with pytest.raises(SystemExit):
@@ -204,7 +205,7 @@ def test_calibration_job_resumes_after_a_kill_without_recomputing(tmp_path, coun
 def test_calibration_job_cancel_between_runs_and_resume(tmp_path, counting_response):
     from worker.executors import InlineExecutor
 
-    spec = dict(SPEC, response="counting-test")
+    spec = dict(SPEC, response="synthetic")
     job_dir = tmp_path / "job"
     stop = {"now": False}
 
@@ -226,9 +227,10 @@ def test_calibration_job_cancel_between_runs_and_resume(tmp_path, counting_respo
 
 
 def test_calibration_job_rejects_an_unknown_response(tmp_path):
-    with pytest.raises(ValueError, match="response must be one of"):
+    with pytest.raises(ValueError, match="response\n  Input should be 'aor' or 'synthetic'"):
         run_calibration_job(dict(SPEC, response="nope"), tmp_path, lambda f, s: None,
                             lambda: False)
+    assert not any(tmp_path.iterdir())  # refused before anything is written
 
 
 # ---------------------------------------------------------------- DEM campaigns (slow)
@@ -318,17 +320,17 @@ class FailsOneRun:
 
 
 @pytest.fixture
-def failing_response():
+def failing_response(monkeypatch):
+    """The ``synthetic`` response, failing one run (see ``counting_response``)."""
     FailsOneRun.calls = []
-    commands.register_response("fails-one-test", lambda fidelity: FailsOneRun())
+    monkeypatch.setitem(commands.RESPONSES, "synthetic", lambda fidelity: FailsOneRun())
     yield FailsOneRun
-    commands.RESPONSES.pop("fails-one-test", None)
 
 
 def test_calibration_job_retries_a_failed_run_then_names_it(tmp_path, failing_response):
     from dem.calibration.campaign import RunsGaveUp
 
-    spec = dict(SPEC, response="fails-one-test", max_attempts=3)
+    spec = dict(SPEC, response="synthetic", max_attempts=3)
     with pytest.raises(RunsGaveUp, match="pb:004-r0: RuntimeError: overlap beyond half a radius"):
         run_calibration_job(spec, tmp_path / "job", lambda f, s: None, lambda: False)
     assert failing_response.calls.count("pb:004-r0") == 3
@@ -338,7 +340,7 @@ def test_calibration_job_retries_a_failed_run_then_names_it(tmp_path, failing_re
 def test_calibration_job_can_go_on_without_a_run_that_gave_up(tmp_path, failing_response):
     failing_response.run_id = "bbd:010-r0"
     try:
-        spec = dict(SPEC, response="fails-one-test", drop_failed=True)
+        spec = dict(SPEC, response="synthetic", drop_failed=True)
         result = run_calibration_job(spec, tmp_path / "job", lambda f, s: None, lambda: False)
     finally:
         failing_response.run_id = "pb:004-r0"

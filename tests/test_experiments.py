@@ -268,10 +268,12 @@ def test_the_outlet_scales_with_the_coarse_graining():
         assert p.outlet_radius_m == pytest.approx(PAPER_OUTLET_RADIUS_M * p.size_scale)
 
 
-def test_a_service_aor_job_without_a_pile_finishes_with_the_reason(tmp_path):
+def test_a_service_aor_job_without_a_pile_finishes_with_the_reason(tmp_path, monkeypatch):
     import dataclasses
+    from dem.experiments.fidelity import PRESETS
     fid = get_fidelity("quick")
     fid = dataclasses.replace(fid, aor=dataclasses.replace(fid.aor, n_particles=60, max_sim_s=0.03))
-    r = run_aor_job({"params": "xia2025", "fidelity": fid, "seed": 0}, tmp_path, lambda f, s: None, lambda: False)
+    monkeypatch.setitem(PRESETS, "quick", fid)  # a job names its preset; this one too short for a pile
+    r = run_aor_job({"params": "xia2025", "fidelity": "quick", "seed": 0}, tmp_path, lambda f, s: None, lambda: False)
     assert r["angle_of_repose_deg"] is None and "still in the funnel" in r["no_pile"]
     assert set(AOR_FIELDS) <= set(r) and (tmp_path / "aor.h5").exists()

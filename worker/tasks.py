@@ -7,7 +7,9 @@ A runner is a plain function::
             should_stop: Callable[[], bool],
             *, checkpoint_dir: Path = None, executor: Executor = None) -> dict
 
-- ``spec`` is the validated job spec (see :mod:`service.specs`) as a dict.
+- ``spec`` is the validated job spec as the store keeps it, a dict. A built-in runner
+  validates it with its kind's model of :mod:`dem.specs` (``PressSpec.model_validate``) and
+  reads the fields, defaults included, from the model only; a caller may pass the model.
 - ``job_dir`` receives the result files (HDF5, XDMF, PNG, ...). Write each one
   to a temporary name and rename it when complete (:func:`atomic_path` does
   this); names ending in ``.partial`` or starting with ``.`` are never served.

@@ -8,20 +8,21 @@ from pathlib import Path
 from dem.experiments.angle_of_repose import AOR_FIELDS, NoPile, run_aor
 from dem.experiments.common import to_jsonable
 from dem.io import read_group
+from dem.specs import AorSpec
 from dem.stopping import Stopped
 from worker.tasks import Cancelled
 
 
-def run_aor_job(spec: dict, job_dir: Path, progress, should_stop, *, checkpoint_dir: Path = None) -> dict:
-    """Service runner of the ``aor`` kind (spec fields params, fidelity, seed).  A run without a
-    pile is a finished job: its result has ``angle_of_repose_deg`` null and the reason in
-    ``no_pile``, and its aor.h5 can be fetched."""
+def run_aor_job(spec: dict | AorSpec, job_dir: Path, progress, should_stop, *,
+                checkpoint_dir: Path = None) -> dict:
+    """Service runner of the ``aor`` kind (:class:`dem.specs.AorSpec`: params, fidelity, seed).
+    A run without a pile is a finished job: its result has ``angle_of_repose_deg`` null and the
+    reason in ``no_pile``, and its aor.h5 can be fetched."""
+    s = AorSpec.model_validate(spec)
     out = Path(job_dir) / "aor.h5"
     try:
-        return run_aor(spec.get("params", "xia2025"), spec.get("fidelity", "standard"),
-                       int(spec.get("seed", 0)), out, progress=progress,
-                       should_stop=should_stop, checkpoint_dir=checkpoint_dir,
-                       threads=int(spec.get("threads", 1)))
+        return run_aor(s.params, s.fidelity, s.seed, out, progress=progress,
+                       should_stop=should_stop, checkpoint_dir=checkpoint_dir, threads=1)
     except Stopped:
         raise Cancelled() from None
     except NoPile as exc:

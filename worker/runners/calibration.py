@@ -24,11 +24,10 @@ runs (or resumes) one calibration campaign:
   ``surrogate_fit.png``, ``ga_convergence.png``, ``parameters.png``) and the DEM run files
   in ``job_dir/campaign.runs/``.
 
-Spec fields (:class:`service.specs.CalibrationSpec`): ``target``, ``fidelity``, ``seed``;
-optional, for server-side callers and tests: ``response`` (a name in
-:data:`dem.calibration.commands.RESPONSES`; default ``aor`` when the DEM is installed),
-``max_runs``, ``max_refinements``, ``max_attempts`` (default 2), ``drop_failed``,
-``steepest_patience`` (default 0: every level).
+Spec fields (:class:`dem.specs.CalibrationSpec`, which the runner validates the spec with and
+whose defaults it takes): ``target``, ``fidelity``, ``seed``, ``response`` (``aor`` or
+``synthetic``, run as :data:`dem.calibration.commands.RESPONSES` names them), ``max_runs``,
+``max_refinements``, ``max_attempts``, ``drop_failed``, ``steepest_patience``.
 """
 from __future__ import annotations
 
@@ -43,6 +42,7 @@ from typing import Callable
 from dem.calibration.campaign import (FIDELITY_PRESETS, Campaign, CampaignConfig, CampaignRunError,
                                      InProcessExecutor, RunsGaveUp, estimated_runs, load_summary)
 from dem.experiments.common import to_jsonable
+from dem.specs import CalibrationSpec
 from worker.executors import InlineExecutor
 from worker.tasks import Cancelled
 
@@ -54,19 +54,19 @@ RUNS_FOLDER = "campaign.runs"
 _RUN_STAGES = ("pb", "steepest", "bbd", "verify")
 
 
-def job_config(spec: dict, response_name: str) -> CampaignConfig:
+def job_config(spec: dict | CalibrationSpec, response_name: str) -> CampaignConfig:
     """The campaign configuration of a job spec.
 
     The budget preset is the spec's fidelity where the campaign has one (quick, standard),
     the standard preset otherwise (paper); the response runs at the spec's fidelity.
     """
-    fidelity = str(spec.get("fidelity", "standard"))
-    settings = dict(FIDELITY_PRESETS.get(fidelity, FIDELITY_PRESETS["standard"]))
+    s = CalibrationSpec.model_validate(spec)
+    settings = dict(FIDELITY_PRESETS.get(s.fidelity, FIDELITY_PRESETS["standard"]))
     for key in ("max_runs", "max_refinements"):
-        if spec.get(key) is not None:
-            settings[key] = int(spec[key])
-    return CampaignConfig(target=float(spec.get("target", 32.86)), seed=int(spec.get("seed", 0)),
-                          fidelity=fidelity, response_name=response_name, **settings)
+        if getattr(s, key) is not None:
+            settings[key] = getattr(s, key)
+    return CampaignConfig(target=s.target, seed=s.seed, fidelity=s.fidelity,
+                          response_name=response_name, **settings)
 
 
 class JobProgress:
@@ -145,7 +145,7 @@ def _publish_runs(src: Path, dst: Path) -> None:
 
 
 def _plots(summary: dict, job_dir: Path) -> list[str]:
-    from .plots import write_campaign_plots
+    from dem.calibration.plots import write_campaign_plots
 
     staging = Path(tempfile.mkdtemp(prefix=".plots-", dir=job_dir))
     try:
@@ -187,10 +187,12 @@ def job_summary(final: dict, summary: dict, response_name: str, job_wall_s: floa
     })
 
 
-def run_calibration_job(spec: dict, job_dir, progress, should_stop, *, checkpoint_dir=None,
-                        executor=None) -> dict:
+def run_calibration_job(spec: dict | CalibrationSpec, job_dir, progress, should_stop, *,
+                        checkpoint_dir=None, executor=None) -> dict:
     """Run or resume the calibration campaign of ``spec`` (module docstring)."""
-    from .commands import RESPONSES, default_response
+    from dem.calibration.commands import RESPONSES
+
+    s = CalibrationSpec.model_validate(spec)
 
     started = time.perf_counter()
     job_dir = Path(job_dir)
@@ -199,10 +201,11 @@ def run_calibration_job(spec: dict, job_dir, progress, should_stop, *, checkpoin
     work.mkdir(parents=True, exist_ok=True)
     path = work / CAMPAIGN_FILE
 
-    response_name = str(spec.get("response") or default_response())
-    if response_name not in RESPONSES:
-        raise ValueError(f"response must be one of {', '.join(RESPONSES)}, got {response_name!r}")
-    config = job_config(spec, response_name)
+    response_name = s.response
+    if response_name not in RESPONSES:  # aor without the DEM's dependencies
+        raise ValueError(f"response {response_name!r} is not available in this installation "
+                         f"(available: {', '.join(RESPONSES)})")
+    config = job_config(s, response_name)
     resume = path.exists()
     response = RESPONSES[response_name](config.fidelity)
     # worker.executors.InlineExecutor runs every submitted call at once, before the first
@@ -216,9 +219,9 @@ def run_calibration_job(spec: dict, job_dir, progress, should_stop, *, checkpoin
     tracker.check()
     progress(0.0, "resuming" if resume else "starting")  # the tracker's first report follows
     # A resumed job keeps the stored configuration (the spec of a job never changes).
-    max_attempts = int(spec.get("max_attempts") or 2)
-    options = dict(max_attempts=max_attempts, drop_failed=bool(spec.get("drop_failed", False)),
-                   steepest_patience=int(spec.get("steepest_patience") or 0))
+    max_attempts = s.max_attempts
+    options = dict(max_attempts=max_attempts, drop_failed=s.drop_failed,
+                   steepest_patience=s.steepest_patience)
     campaign = Campaign(path, None if resume else config, response, executor, tracker,
                         resume=resume, **options)
     # A failed run is retried at once, as a resume would, until it finishes or gives up
