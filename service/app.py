@@ -97,6 +97,7 @@ class ServiceConfig:
     cancel_grace_s: float = 5.0
     plugins: tuple[str, ...] = ()
     reference_dir: str | Path | None = None
+    threads_per_job: int = 1  # engine threads of each job (worker.pool.WorkerConfig)
 
     def __post_init__(self) -> None:
         if self.token is _UNSET:
@@ -269,7 +270,7 @@ def create_app(config: ServiceConfig | None = None) -> FastAPI:
                 data_dir=str(store.data_dir), lease_s=config.lease_s,
                 heartbeat_s=config.heartbeat_s, poll_s=config.poll_s,
                 cancel_grace_s=config.cancel_grace_s, executor=config.executor,
-                plugins=tuple(config.plugins))
+                plugins=tuple(config.plugins), threads_per_job=config.threads_per_job)
             pool = WorkerPool(wconf, n=config.workers, mode=config.worker_mode).start()
         app.state.pool = pool
         try:

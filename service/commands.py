@@ -45,6 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                             "worker` separately)")
     _data_option(serve)
     _executor_option(serve)
+    _threads_option(serve)
     serve.add_argument("--max-queued", type=int, default=100, metavar="N",
                        help="queued jobs accepted before answering 429 (default 100)")
     serve.add_argument("--insecure", action="store_true",
@@ -59,6 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                                "shared with `dibble serve --workers 0`.")
     _data_option(worker)
     _executor_option(worker)
+    _threads_option(worker)
     worker.add_argument("--processes", type=int, default=1, metavar="N",
                         help="worker processes (default 1)")
     worker.set_defaults(func=cmd_worker)
@@ -113,6 +115,16 @@ def _data_option(parser: argparse.ArgumentParser) -> None:
 def _executor_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--executor", default="local", metavar="local|dask://HOST:PORT",
                         help="where a job fans out its DEM runs (default local: a process pool)")
+
+
+def _threads_option(parser: argparse.ArgumentParser) -> None:
+    from worker.pool import max_threads_per_job
+
+    parser.add_argument("--threads-per-job", type=int, default=1, metavar="N",
+                        help="engine (Numba) threads each job runs on, an integer in [1, "
+                             f"{max_threads_per_job()}] (the cores of this machine; default 1); "
+                             "a job's spec has no thread count, every job of these workers runs "
+                             "on N threads, so workers x N should not exceed the cores")
 
 
 def _client_options(parser: argparse.ArgumentParser, json_flag: bool) -> None:
@@ -314,6 +326,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     from service.app import ServiceConfig, create_app
     from service.auth import token_from_env
     from worker.executors import make_executor
+    from worker.pool import check_threads_per_job
 
     make_executor(args.executor)  # raises ValueError on a malformed --executor
     if not _is_loopback(args.host) and token_from_env() is None and not args.insecure:
@@ -321,6 +334,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
                          "(clients then send it) or pass --insecure")
     if args.workers is not None and args.workers < 0:
         raise ValueError("--workers must be >= 0")
+    check_threads_per_job(args.threads_per_job, "--threads-per-job")
     if not PORT_MIN <= args.port <= PORT_MAX:
         raise ValueError(f"--port {args.port} is outside the allowed range {PORT_MIN}-{PORT_MAX} "
                          "(0: any free port)")
@@ -328,7 +342,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     sock = _listen_socket(args.host, args.port)
     try:
         config = ServiceConfig(data_dir=args.data, workers=args.workers, executor=args.executor,
-                               max_queued=args.max_queued)
+                               max_queued=args.max_queued, threads_per_job=args.threads_per_job)
         app = create_app(config)
         port = sock.getsockname()[1]
         server = uvicorn.Server(uvicorn.Config(app, host=args.host, port=port,
@@ -347,18 +361,20 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
 def cmd_worker(args: argparse.Namespace) -> int:
     from worker.executors import make_executor
-    from worker.pool import WorkerConfig, WorkerPool
+    from worker.pool import WorkerConfig, WorkerPool, check_threads_per_job
 
     from dem.io import check_output_folder
 
     make_executor(args.executor)
     if args.processes < 1:
         raise ValueError("--processes must be >= 1")
+    check_threads_per_job(args.threads_per_job, "--threads-per-job")
     check_output_folder(args.data, "--data")
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    pool = WorkerPool(WorkerConfig(data_dir=args.data, executor=args.executor),
+    pool = WorkerPool(WorkerConfig(data_dir=args.data, executor=args.executor,
+                                   threads_per_job=args.threads_per_job),
                       n=args.processes, mode="process").start()
     print(f"dibble worker: {args.processes} process(es) on {Path(args.data).resolve()}; "
           "Ctrl-C stops (running jobs go back to the queue)", file=sys.stderr)

@@ -67,3 +67,91 @@ def test_a_runner_takes_the_model_itself(calls, tmp_path):
     run(aor.run_aor_job, AorSpec(fidelity="quick", seed=7), tmp_path)
     ((_, args, _),) = calls
     assert args[:3] == ("xia2025", "quick", 7)
+
+
+# -- threads: the worker's threads per job, never a spec field ------------------------------
+def test_threads_per_job_is_an_integer_up_to_the_cores():
+    from worker.pool import WorkerConfig, max_threads_per_job
+    top = max_threads_per_job()
+    assert WorkerConfig(data_dir="x").threads_per_job == 1
+    assert WorkerConfig(data_dir="x", threads_per_job=top).threads_per_job == top
+    for bad in (0, -1, top + 1, True, 1.5, "2"):
+        with pytest.raises(ValueError) as info:
+            WorkerConfig(data_dir="x", threads_per_job=bad)
+        assert f"threads_per_job = {bad!r} is outside the allowed range [1, {top}]" in str(info.value)
+
+
+def test_a_runner_that_names_threads_gets_the_workers_threads_per_job(tmp_path):
+    from worker.pool import JobWorker, WorkerConfig, max_threads_per_job
+    from worker.tasks import register_runner, unregister_runner
+
+    def probe(spec, job_dir, progress, should_stop, *, threads):
+        return {"threads": threads}
+
+    def blind(spec, job_dir, progress, should_stop):  # names no extra: gets none
+        return {"ok": True}
+
+    n = min(2, max_threads_per_job())
+    register_runner("threads-probe", probe)
+    register_runner("threads-blind", blind)
+    try:
+        worker = JobWorker(WorkerConfig(data_dir=str(tmp_path), executor="inline", threads_per_job=n))
+        probed = worker.store.submit("threads-probe", {})
+        blinded = worker.store.submit("threads-blind", {})
+        assert worker.run_one() and worker.run_one()
+        assert worker.store.get(probed)["state"] == "done"
+        assert worker.store.get(probed)["result"] == {"threads": n}
+        assert worker.store.get(blinded)["result"] == {"ok": True}
+    finally:
+        unregister_runner("threads-probe")
+        unregister_runner("threads-blind")
+
+
+@pytest.mark.parametrize("runner, spec, name", [
+    (press.run_press_job, {"depth_mm": 5, "speed_mm_s": 6}, "press"),
+    (press.run_press_grid_job, {}, "press-grid"),
+    (aor.run_aor_job, {}, "aor"),
+    (settle.run_settle_job, {}, "settle"),
+])
+def test_the_built_in_runners_run_on_the_threads_they_are_given(calls, tmp_path, runner, spec, name):
+    run(runner, spec, tmp_path, threads=2)
+    ((called, _, kwargs),) = calls
+    assert called == name and kwargs["threads"] == 2
+
+
+@pytest.mark.parametrize("command", ["serve", "worker"])
+def test_serve_and_worker_refuse_threads_per_job_out_of_range(command, tmp_path, capsys):
+    from service.cli import main
+    from worker.pool import max_threads_per_job
+    top = max_threads_per_job()
+    assert main([command, "--data", str(tmp_path), "--threads-per-job", str(top + 1)]) == 2
+    err = capsys.readouterr().err
+    assert f"--threads-per-job {top + 1} is outside the allowed range [1, {top}]" in err
+    assert "serving on" not in err and "process(es)" not in err
+
+
+def test_the_service_hands_its_threads_per_job_to_its_workers(tmp_path, monkeypatch):
+    from fastapi.testclient import TestClient
+
+    import service.app
+    from service.cli import main
+    from worker.pool import max_threads_per_job
+
+    n = min(2, max_threads_per_job())
+    app = service.app.create_app(service.app.ServiceConfig(
+        data_dir=tmp_path / "a", workers=1, worker_mode="thread", threads_per_job=n))
+    with TestClient(app):
+        assert app.state.pool.config.threads_per_job == n
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def create_app(config):
+        seen.append(config)
+        raise Stop()
+
+    monkeypatch.setattr(service.app, "create_app", create_app)
+    with pytest.raises(Stop):
+        main(["serve", "--port", "0", "--data", str(tmp_path / "b"), "--threads-per-job", str(n)])
+    assert seen[0].threads_per_job == n

@@ -44,6 +44,22 @@ log = logging.getLogger("dibble.worker")
 EXIT_RUNNER_STOPPED = 75
 
 
+def max_threads_per_job() -> int:
+    """The most threads a job may run on: the cores of this machine."""
+    return os.cpu_count() or 1
+
+
+def check_threads_per_job(value, name: str = "threads_per_job") -> int:
+    """``value`` if it is an integer in [1, the cores of this machine]; a ValueError naming
+    ``name`` and the allowed range otherwise."""
+    top = max_threads_per_job()
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
+        shown = f"{name} {value!r}" if name.startswith("--") else f"{name} = {value!r}"
+        raise ValueError(f"{shown} is outside the allowed range [1, {top}] "
+                         f"(an integer, at most the {top} cores of this machine)")
+    return value
+
+
 @dataclass
 class WorkerConfig:
     """Settings shared by every worker of a pool (picklable, for spawned processes)."""
@@ -57,6 +73,10 @@ class WorkerConfig:
     executor_workers: int | None = None
     plugins: tuple[str, ...] = ()  # modules that register extra runners
     max_attempts: int = 3
+    threads_per_job: int = 1       # engine (Numba) threads of each job; not a field of its spec
+
+    def __post_init__(self) -> None:
+        check_threads_per_job(self.threads_per_job)
 
 
 class _Run:
@@ -156,7 +176,8 @@ class JobWorker:
             executor = make_executor(self.config.executor, self.config.executor_workers)
             runner = resolve_runner(job["kind"])
             result = call_runner(runner, job["spec"], job_dir, progress, lambda: run.stop,
-                                 checkpoint_dir=checkpoint_dir, executor=executor)
+                                 checkpoint_dir=checkpoint_dir, executor=executor,
+                                 threads=self.config.threads_per_job)
             outcome, payload = "done", result
         except RunnerUnavailable as exc:
             outcome, payload = "failed", str(exc)

@@ -5,7 +5,8 @@ A runner is a plain function::
     def run(spec: dict, job_dir: Path,
             progress: Callable[[float, str], None],
             should_stop: Callable[[], bool],
-            *, checkpoint_dir: Path = None, executor: Executor = None) -> dict
+            *, checkpoint_dir: Path = None, executor: Executor = None,
+            threads: int = 1) -> dict
 
 - ``spec`` is the validated job spec as the store keeps it, a dict. A built-in runner
   validates it with its kind's model of :mod:`dem.specs` (``PressSpec.model_validate``) and
@@ -20,8 +21,11 @@ A runner is a plain function::
   does not is terminated with its worker process.
 - Optional keyword arguments, passed only when the runner's signature names
   them: ``checkpoint_dir`` (a folder that survives a worker crash, so a re-queued
-  job resumes from what is there; removed when the job succeeds) and
-  ``executor`` (a :class:`worker.executors.Executor` to fan DEM runs out over).
+  job resumes from what is there; removed when the job succeeds),
+  ``executor`` (a :class:`worker.executors.Executor` to fan DEM runs out over) and
+  ``threads`` (the engine threads the job runs on: the worker's
+  :attr:`worker.pool.WorkerConfig.threads_per_job`, ``dibble serve/worker
+  --threads-per-job``; never a field of the spec).
 - The return value is the JSON summary (numpy values are converted; NaN
   becomes null). An exception fails the job with its message.
 

@@ -14,15 +14,15 @@ from worker.tasks import Cancelled
 
 
 def run_aor_job(spec: dict | AorSpec, job_dir: Path, progress, should_stop, *,
-                checkpoint_dir: Path = None) -> dict:
+                checkpoint_dir: Path = None, threads: int = 1) -> dict:
     """Service runner of the ``aor`` kind (:class:`dem.specs.AorSpec`: params, fidelity, seed).
-    A run without a pile is a finished job: its result has ``angle_of_repose_deg`` null and the
+    ``threads``: the worker's threads per job.  A run without a pile is a finished job: its result has ``angle_of_repose_deg`` null and the
     reason in ``no_pile``, and its aor.h5 can be fetched."""
     s = AorSpec.model_validate(spec)
     out = Path(job_dir) / "aor.h5"
     try:
         return run_aor(s.params, s.fidelity, s.seed, out, progress=progress,
-                       should_stop=should_stop, checkpoint_dir=checkpoint_dir, threads=1)
+                       should_stop=should_stop, checkpoint_dir=checkpoint_dir, threads=threads)
     except Stopped:
         raise Cancelled() from None
     except NoPile as exc:

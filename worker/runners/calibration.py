@@ -1,7 +1,7 @@
 """The service runner of the ``calibration`` job kind (contract: :mod:`worker.tasks`).
 
-``run_calibration_job(spec, job_dir, progress, should_stop, *, checkpoint_dir, executor)``
-runs (or resumes) one calibration campaign:
+``run_calibration_job(spec, job_dir, progress, should_stop, *, checkpoint_dir, executor,
+threads)`` runs (or resumes) one calibration campaign:
 
 - the campaign file is ``campaign.h5`` in ``checkpoint_dir`` (a folder that survives a
   worker crash; without one, the hidden ``job_dir/.campaign``), with every DEM run's
@@ -188,8 +188,10 @@ def job_summary(final: dict, summary: dict, response_name: str, job_wall_s: floa
 
 
 def run_calibration_job(spec: dict | CalibrationSpec, job_dir, progress, should_stop, *,
-                        checkpoint_dir=None, executor=None) -> dict:
-    """Run or resume the calibration campaign of ``spec`` (module docstring)."""
+                        checkpoint_dir=None, executor=None, threads: int = 1) -> dict:
+    """Run or resume the calibration campaign of ``spec`` (module docstring); runs in this
+    process use ``threads`` (the worker's threads per job), runs fanned out over an executor
+    one each."""
     from dem.calibration.commands import RESPONSES
 
     s = CalibrationSpec.model_validate(spec)
@@ -215,6 +217,8 @@ def run_calibration_job(spec: dict | CalibrationSpec, job_dir, progress, should_
         executor = InProcessExecutor()
         if hasattr(response, "should_stop"):
             response.should_stop = should_stop  # lets a running DEM run stop within seconds
+        if hasattr(response, "threads"):
+            response.threads = threads
     tracker = JobProgress(config, progress, should_stop)
     tracker.check()
     progress(0.0, "resuming" if resume else "starting")  # the tracker's first report follows

@@ -15,14 +15,15 @@ from worker.tasks import Cancelled
 
 
 def run_diagnosis_job(spec: dict | DiagnosisSpec, job_dir, progress, should_stop, *,
-                      checkpoint_dir=None) -> dict:
+                      checkpoint_dir=None, threads: int = 1) -> dict:
     """Service runner of the ``diagnosis`` kind (:class:`dem.specs.DiagnosisSpec`).
 
     spec: ``measured`` ("reference" or rows {depth_mm, speed_mm_s, ZE_mm}), ``params``,
     ``fidelity``, ``seed``, ``effects`` (None = all), ``holdout_depth_mm`` (None = each depth in
     turn), ``simulator`` ("dem" or "surrogate"), ``beds`` (profiles averaged over that many
     beds), ``null_beds`` (beds of the bed-replicate null test), ``pool_speeds_mm_s`` and
-    ``heldout_from`` (as ``dibble diagnose``).
+    ``heldout_from`` (as ``dibble diagnose``).  The DEM runs on ``threads``, the worker's
+    threads per job.
     Writes ``diagnosis.h5``, its PNGs and ``diagnosis.json`` in ``job_dir``; returns the JSON
     summary.  Each finished DEM
     run is kept in ``checkpoint_dir``/results, so a re-queued job reuses it instead of
@@ -33,7 +34,7 @@ def run_diagnosis_job(spec: dict | DiagnosisSpec, job_dir, progress, should_stop
     data = reference_measured() if s.measured == "reference" else \
         from_rows([row.model_dump() for row in s.measured])
     dem = s.simulator == "dem"
-    kw = {"work_dir": job_dir / "runs", "threads": 1, "should_stop": should_stop} if dem else {}
+    kw = {"work_dir": job_dir / "runs", "threads": threads, "should_stop": should_stop} if dem else {}
     store = Path(checkpoint_dir) / "results" if (checkpoint_dir and dem) else None
     sim = wrap_simulator(CachedSimulator(make_simulator(s.simulator, s.fidelity, **kw), store=store),
                          s.pool_speeds_mm_s, s.beds)

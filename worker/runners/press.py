@@ -13,27 +13,27 @@ from worker.tasks import Cancelled
 
 
 def run_press_job(spec: dict | PressSpec, job_dir: Path, progress, should_stop, *,
-                  checkpoint_dir: Path = None) -> dict:
+                  checkpoint_dir: Path = None, threads: int = 1) -> dict:
     """Service runner of the ``press`` kind (:class:`dem.specs.PressSpec`: depth_mm, speed_mm_s,
-    params, fidelity, seed)."""
+    params, fidelity, seed), on the worker's ``threads`` per job."""
     s = PressSpec.model_validate(spec)
     try:
         return run_press(s.depth_mm, s.speed_mm_s, s.params, s.fidelity, s.seed, Path(job_dir) / "press.h5",
                          progress=progress, should_stop=should_stop, checkpoint_dir=checkpoint_dir,
-                         threads=1)
+                         threads=threads)
     except Stopped:
         raise Cancelled() from None
 
 
 def run_press_grid_job(spec: dict | PressGridSpec, job_dir: Path, progress, should_stop, *,
-                       checkpoint_dir: Path = None) -> dict:
-    """Service runner of the ``press-grid`` kind (:class:`dem.specs.PressGridSpec`); finished
-    runs are kept in ``checkpoint_dir``."""
+                       checkpoint_dir: Path = None, threads: int = 1) -> dict:
+    """Service runner of the ``press-grid`` kind (:class:`dem.specs.PressGridSpec`), on the
+    worker's ``threads`` per job; finished runs are kept in ``checkpoint_dir``."""
     s = PressGridSpec.model_validate(spec)
     work = Path(checkpoint_dir) / "grid" if checkpoint_dir else Path(job_dir)
     try:
         summary = run_press_grid(s.params, s.fidelity, s.seed, work, progress=progress,
-                                 should_stop=should_stop, threads=1,
+                                 should_stop=should_stop, threads=threads,
                                  depths_mm=s.depths_mm, speeds_mm_s=s.speeds_mm_s)
     except Stopped:
         raise Cancelled() from None
