@@ -58,6 +58,7 @@ from starlette.routing import Match
 
 from service import specs
 from service.auth import require_token, token_from_env
+from service.web import web_router
 from worker.store import STATES, JobNotFound, JobStore
 
 log = logging.getLogger("dibble.service")
@@ -324,6 +325,7 @@ def create_app(config: ServiceConfig | None = None) -> FastAPI:
     _job_routes(api, config, store)
     _data_routes(api, config)
     app.include_router(api)
+    app.include_router(web_router(config, store))  # the browser UI (service/web)
     routes = [r for r in app.routes if hasattr(r, "methods")] + list(api.routes)
     _document(app, config)
     return app
