@@ -308,10 +308,13 @@ class PressGridSpec(_Spec):
 
     kind: Literal["press-grid"] = "press-grid"
     depths_mm: list[Depth] = Field(
-        [5.0, 10.0, 15.0], min_length=1, max_length=10, description=ALLOWED["depths_mm"]
+        [5.0, 10.0, 15.0], min_length=1, max_length=10,
+        description="pressing depths below the surface, one run per depth and speed (the "
+        "default is the paper's grid), " + ALLOWED["depths_mm"]
     )
     speeds_mm_s: list[Speed] = Field(
-        [4.0, 6.0, 8.0], min_length=1, max_length=10, description=ALLOWED["speeds_mm_s"]
+        [4.0, 6.0, 8.0], min_length=1, max_length=10,
+        description="head speeds (the default is the paper's), " + ALLOWED["speeds_mm_s"]
     )
     params: Params = "xia2025"
     fidelity: Fidelity = "standard"
@@ -528,10 +531,16 @@ def field_kind(annotation: Any) -> tuple[str, Any]:
     return "str", None
 
 
+#: Fields whose option may name a file, read by :func:`cli_value`.
+_FILE_OPTIONS = {"params": "; or a .json parameter file",
+                 "measured": "; or a .csv or .json file of the rows"}
+
+
 def add_spec_options(parser: argparse.ArgumentParser, model: type[BaseModel]) -> None:
     """One option per field of ``model`` (``depth_mm`` -> ``--depth-mm``), its help the field's
-    description and default; an omitted option is left out of the parsed arguments, so the
-    model's default applies (:func:`spec_values`)."""
+    description and default; a field without a default is a required option, an omitted
+    option is left out of the parsed arguments, so the model's default applies
+    (:func:`spec_values`)."""
     for name, info in model.model_fields.items():
         if name == "kind":
             continue
@@ -539,17 +548,18 @@ def add_spec_options(parser: argparse.ArgumentParser, model: type[BaseModel]) ->
         kind, detail = field_kind(info.annotation)
         default = None if info.is_required() else info.get_default(call_default_factory=True)
         text = info.description or f"the {name} field"
-        if name in ("params", "measured"):
-            text += "; or a .json/.csv file"
+        if name in _FILE_OPTIONS:
+            text += _FILE_OPTIONS[name]
         if default is not None and kind != "bool":
             text += f" (default {' '.join(map(str, default)) if kind == 'list' else default})"
         elif info.is_required():
             text += " (required)"
-        common = {"dest": name, "default": argparse.SUPPRESS, "help": text.replace("%", "%%")}
+        common = {"dest": name, "default": argparse.SUPPRESS, "help": text.replace("%", "%%"),
+                  **({"required": True} if info.is_required() else {})}
         if kind == "bool":
             parser.add_argument(flag, action="store_true", **common)
-        elif kind == "choice":
-            parser.add_argument(flag, choices=[str(c) for c in detail], **common)
+        elif kind == "choice":  # checked by the model, so a wrong one is a one-line error too
+            parser.add_argument(flag, metavar="{" + ",".join(str(c) for c in detail) + "}", **common)
         elif kind == "list":
             parser.add_argument(flag, nargs="+", type=detail, **common)
         elif kind in ("int", "float"):
@@ -558,15 +568,24 @@ def add_spec_options(parser: argparse.ArgumentParser, model: type[BaseModel]) ->
             parser.add_argument(flag, type=str, **common)
 
 
-def cli_value(value: Any) -> Any:
-    """A string option naming a .json or .csv file becomes its content (a .csv file: its rows)."""
+def cli_value(value: Any, field: str | None = None) -> Any:
+    """A string option naming a .json or .csv file becomes its content (a .csv file: its rows);
+    a parameter file (``field`` params) is read by :func:`dem.parameter_sets.load_parameters`
+    first, so a file that is not a parameter set is refused with the library's message."""
     if not isinstance(value, str) or not value.endswith((".json", ".csv")):
         return value
     path = Path(value)
     if not path.is_file():
         raise FileNotFoundError(f"no such file: {value}")
+    if field == "params" and path.suffix == ".json":
+        from dem.parameter_sets import load_parameters
+
+        load_parameters(value)
     if path.suffix == ".json":
-        return json.loads(path.read_text())
+        try:
+            return json.loads(path.read_text())
+        except ValueError as exc:
+            raise ValueError(f"{value}: not a JSON file ({exc})") from None
     with open(path, newline="") as fh:
         return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(fh)]
 
@@ -583,7 +602,7 @@ def spec_values(model: type[BaseModel], args: argparse.Namespace) -> dict:
     values = {"kind": _kind_of(model)}
     for name in model.model_fields:
         if name != "kind" and hasattr(args, name):
-            values[name] = cli_value(getattr(args, name))
+            values[name] = cli_value(getattr(args, name), name)
     return values
 
 

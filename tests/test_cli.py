@@ -440,3 +440,51 @@ def test_the_diagnosis_progress_line_is_throttled_and_ended_before_an_error(caps
     err = capsys.readouterr().err
     assert err.count("\r") <= 4, err.count("\r")
     assert _screen(err)[-2:] == ["dibble diagnose: error: boom", ""]
+
+
+# -- one contract: the direct experiments take the options of their job specs ---------------
+def _spec_actions(parser_argv):
+    parser = build_parser(parser_argv[0])
+    action = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    for word in parser_argv:
+        parser = action.choices[word]
+        action = next((a for a in parser._actions if isinstance(a, argparse._SubParsersAction)), None)
+    return {a.dest: a for a in parser._actions if a.option_strings}
+
+
+@pytest.mark.parametrize("command, model", [("aor", "AorSpec"), ("press", "PressSpec"),
+                                            ("press-grid", "PressGridSpec")])
+def test_the_direct_experiment_takes_the_options_of_its_job_spec(command, model):
+    from dem import specs
+
+    fields = [name for name in getattr(specs, model).model_fields if name != "kind"]
+    direct, submit = _spec_actions([command]), _spec_actions(["submit", command])
+    for name in fields:
+        assert direct[name].option_strings == submit[name].option_strings == ["--" + name.replace("_", "-")]
+        assert direct[name].help == submit[name].help and direct[name].required == submit[name].required
+        assert direct[name].choices == submit[name].choices and direct[name].type == submit[name].type
+    assert {"threads", "out", "json"} <= set(direct) - set(fields)  # the run's own options stay
+
+
+def test_a_press_deeper_than_the_presets_cell_is_refused_before_the_run(capsys, no_simulation):
+    rc = main(["press", "--depth-mm", "10", "--speed-mm-s", "6", "--fidelity", "quick", "--json"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and no_simulation == []
+    assert err.startswith("dibble press: error: depth_mm: ") and err.count("\n") == 0
+    assert "(0, 5] mm for fidelity quick" in err
+
+
+def test_a_press_reads_its_spec_from_the_model_and_a_parameter_file_stays_a_path(
+        tmp_path, capsys, no_simulation):
+    import json
+    good, bad = tmp_path / "mine.json", tmp_path / "bad.json"
+    good.write_text(json.dumps({"factors": {"A": 0.7}}))
+    bad.write_text(json.dumps({"factors": {"A": 5}}))
+    assert main(["press", "--depth-mm", "5", "--speed-mm-s", "6", "--params", str(good),
+                 "--out", str(tmp_path / "p.h5"), "--json"]) == 0, capsys.readouterr().err
+    ((_, args, kwargs),) = no_simulation
+    assert args[:5] == (5.0, 6.0, str(good), "standard", 0) and kwargs["threads"] == 1
+    rc = main(["press", "--depth-mm", "5", "--speed-mm-s", "6", "--params", str(bad), "--json"])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"params file {bad}: factors.A" in err and "[0, 2]" in err
+    assert len(no_simulation) == 1  # nothing ran for the bad file

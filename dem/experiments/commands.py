@@ -1,6 +1,11 @@
 """CLI sub-commands of the virtual experiments (Xia et al. 2025, Agronomy 15:971):
 ``aor``, ``press``, ``press-grid`` and ``measure``.
 
+The options of an experiment's inputs are generated from its spec model in :mod:`dem.specs`
+(``AorSpec``, ``PressSpec``, ``PressGridSpec``), the same models ``dibble submit`` and the
+service's jobs use, so a direct run and a job take the same fields with the same ranges; the
+options of a run on this machine (``--threads``, ``--out``, ``--json``, ...) are added here.
+
 Bad input raises ValueError with one line naming the field and its allowed range; the
 ``dibble`` entry point prints it and exits with status 2.
 """
@@ -10,23 +15,27 @@ import json
 from contextlib import nullcontext
 from pathlib import Path
 
-from .fidelity import PRESETS
+from ..specs import AorSpec, PressGridSpec, PressSpec, add_spec_options, spec_from_args
+from .fidelity import PRESETS, costs_text
 
 
 def fidelity_help(default="standard", presets=None):
     """--fidelity help: the presets and what one run of each costs (their ``cost`` field)."""
     presets = list(presets or PRESETS)
-    costs = "; ".join(f"{n}: {PRESETS[n].cost}" for n in presets)
-    return f"one of {', '.join(presets)} (default {default}). Cost per run: {costs}".replace("%", "%%")
+    return f"one of {', '.join(presets)} (default {default}). {costs_text(presets)}".replace("%", "%%")
 
 
-def _common(p, out_default, out_help):
-    p.add_argument("--params", default="xia2025", help="parameter-set name or JSON parameter file (default xia2025)")
-    p.add_argument("--fidelity", default="standard", help=fidelity_help())
-    p.add_argument("--seed", type=int, default=0, help="random seed, an integer in [0, 4294967295]")
+def _run_options(p, out_default, out_help):
+    """The options of a run on this machine, beside the spec's fields."""
     p.add_argument("--threads", type=int, default=1, help="Numba threads (default 1)")
     p.add_argument("--out", default=out_default, help=f"{out_help} (default {out_default})")
     p.add_argument("--json", action="store_true", help="print the JSON result")
+
+
+def _params(args, spec):
+    """The run's params: as given (a set name or the JSON file's path, which names the set
+    after the file), after the spec has validated them."""
+    return getattr(args, "params", spec.params)
 
 
 def _result_help(name):
@@ -36,32 +45,26 @@ def _result_help(name):
 
 def register(sub):
     p = sub.add_parser("aor", help="angle of repose by the funnel method (HDF5 + XDMF + PNG)")
+    add_spec_options(p, AorSpec)
     p.add_argument("--checkpoint-dir", default=None,
                    help="keep a checkpoint here (every minute of wall time) and resume from it if one is "
                         "there: a long run (the paper preset, ~8-11 h) goes on where it stopped")
-    _common(p, "runs/aor.h5", _result_help("aor.h5"))
+    _run_options(p, "runs/aor.h5", _result_help("aor.h5"))
     p.set_defaults(func=_aor)
 
     p = sub.add_parser("press", help="press one hole in the plug-tray cell (HDF5 + XDMF + PNGs)")
-    p.add_argument("--depth-mm", type=float, required=True, help="pressing depth below the surface [mm]")
-    p.add_argument("--speed-mm-s", type=float, required=True, help="head speed, in (0, 100] mm/s")
+    add_spec_options(p, PressSpec)
     p.add_argument("--head-angle-deg", type=float, default=100.0, help="cone included angle (default 100)")
     p.add_argument("--head-stl", default=None, help="STL file of the head (metres), tip down")
     p.add_argument("--cache-dir", default=None, help="where settled beds are kept (default ~/.cache/dibble)")
-    _common(p, "runs/press.h5", _result_help("press_d<depth>_v<speed>.h5, e.g. press_d10_v6.h5"))
+    _run_options(p, "runs/press.h5", _result_help("press_d<depth>_v<speed>.h5, e.g. press_d10_v6.h5"))
     p.set_defaults(func=_press)
 
     p = sub.add_parser("press-grid", help="the speed x depth grid of Table 2 with two-way ANOVA")
-    p.add_argument("--depths-mm", type=float, nargs="+", default=[5.0, 10.0, 15.0], metavar="MM",
-                   help="pressing depths below the surface [mm], one run per depth and speed (default 5 10 15, "
-                        "the paper's; the deepest allowed: " + ", ".join(
-                            f"{n} {min(f.press.max_depth_mm, f.press.cell_depth_m * 1e3):g}"
-                            for n, f in PRESETS.items()) + " mm)")
-    p.add_argument("--speeds-mm-s", type=float, nargs="+", default=[4.0, 6.0, 8.0], metavar="MM_S",
-                   help="head speeds, each in (0, 100] mm/s (default 4 6 8, the paper's)")
+    add_spec_options(p, PressGridSpec)
     p.add_argument("--cache-dir", default=None, help="where settled beds are kept (default ~/.cache/dibble)")
-    _common(p, "runs/press_grid", "output folder: one press_d<depth>_v<speed>.h5 per run, the profile PNG "
-            "and press_grid.json")
+    _run_options(p, "runs/press_grid", "output folder: one press_d<depth>_v<speed>.h5 per run, the profile "
+                 "PNG and press_grid.json")
     p.set_defaults(func=_press_grid)
 
     p = sub.add_parser("measure", help="re-measure a result file (aor or press) without re-simulating")
@@ -69,11 +72,6 @@ def register(sub):
     p.add_argument("--png", default=None, help="PNG to write (default <file>.remeasured.png)")
     p.add_argument("--json", action="store_true", help="print the JSON result")
     p.set_defaults(func=_measure)
-
-
-def _check_fidelity(name):
-    if name not in PRESETS:
-        raise ValueError(f"fidelity = {name!r} is unknown; allowed: {', '.join(PRESETS)}")
 
 
 def _check_out(args, folder_name):
@@ -101,14 +99,14 @@ def _aor(args):
     from .angle_of_repose import run_aor
     from .common import scaled_parameters
     from ..io import check_output_folder
-    _check_fidelity(args.fidelity)
-    scaled_parameters(args.params, 1.0)  # validate the set before any work
+    spec = spec_from_args(AorSpec, args)
+    scaled_parameters(_params(args, spec), 1.0)  # a set the engine cannot run is refused now
     _check_out(args, "aor.h5")
     if args.checkpoint_dir is not None:
         check_output_folder(args.checkpoint_dir, "--checkpoint-dir")
         Path(args.checkpoint_dir).mkdir(parents=True, exist_ok=True)
     with _bar(args) as bar:
-        r = run_aor(args.params, args.fidelity, args.seed, args.out, progress=bar,
+        r = run_aor(_params(args, spec), spec.fidelity, spec.seed, args.out, progress=bar,
                     threads=args.threads, checkpoint_dir=args.checkpoint_dir)
     return _emit(r, args.json, lambda r: f"angle of repose {r['angle_of_repose_deg']:.2f} deg (mean over 8 views; "
                  f"front view {r['front_view_deg']:.2f}, left {r['left_deg']:.2f}, right {r['right_deg']:.2f}); "
@@ -117,15 +115,13 @@ def _aor(args):
 
 
 def _press(args):
-    from .fidelity import get_fidelity
-    from .pressing import run_press, validate_press_input
+    from .pressing import run_press
     from .common import scaled_parameters
-    _check_fidelity(args.fidelity)
-    validate_press_input(args.depth_mm, args.speed_mm_s, get_fidelity(args.fidelity))
-    scaled_parameters(args.params, 1.0)
-    _check_out(args, f"press_d{args.depth_mm:g}_v{args.speed_mm_s:g}.h5")
+    spec = spec_from_args(PressSpec, args)  # the depth within the preset's cell, too
+    scaled_parameters(_params(args, spec), 1.0)
+    _check_out(args, f"press_d{spec.depth_mm:g}_v{spec.speed_mm_s:g}.h5")
     with _bar(args) as bar:
-        r = run_press(args.depth_mm, args.speed_mm_s, args.params, args.fidelity, args.seed, args.out,
+        r = run_press(spec.depth_mm, spec.speed_mm_s, _params(args, spec), spec.fidelity, spec.seed, args.out,
                       progress=bar, threads=args.threads, cache_dir=args.cache_dir,
                       head_angle_deg=args.head_angle_deg, head_stl=args.head_stl)
     return _emit(r, args.json, lambda r: f"Z_S {r['mean_depth_mm']:.3f} mm (centre {r['centre_depth_mm']:.3f} mm"
@@ -138,13 +134,13 @@ def _press_grid(args):
     from ..io import check_output_folder
     from .pressing import run_press_grid
     from .common import scaled_parameters
-    _check_fidelity(args.fidelity)
-    scaled_parameters(args.params, 1.0)
+    spec = spec_from_args(PressGridSpec, args)
+    scaled_parameters(_params(args, spec), 1.0)
     check_output_folder(args.out, "--out")
     with _bar(args) as bar:
-        r = run_press_grid(args.params, args.fidelity, args.seed, args.out, progress=bar,
-                           threads=args.threads, cache_dir=args.cache_dir, depths_mm=args.depths_mm,
-                           speeds_mm_s=args.speeds_mm_s)
+        r = run_press_grid(_params(args, spec), spec.fidelity, spec.seed, args.out, progress=bar,
+                           threads=args.threads, cache_dir=args.cache_dir, depths_mm=spec.depths_mm,
+                           speeds_mm_s=spec.speeds_mm_s)
 
     def text(r):
         lines = [f"{x['depth_mm']:>5g} mm {x['speed_mm_s']:>4g} mm/s  Z_S {x['mean_depth_mm']:.3f} mm"
