@@ -80,7 +80,8 @@ start("", async (main) => {
         el("td", { class: "num" }, fileSize(f.size)), el("td", { class: "muted" }, f.media_type)))));
     const figures = pngs.map((f) => {
       const img = el("img", { alt: f.name, dataset: { name: f.name } });
-      blobUrl(f.url).then((u) => { img.src = u; }).catch((e) => img.replaceWith(errorBanner(e.message)));
+      img.addEventListener("load", () => { img.dataset.loaded = "1"; });
+      blobUrl(f.url).then((u) => { img.src = u; }).catch((e) => img.replaceWith(errorBanner(`${f.name}: ${e.message}`)));
       return el("figure", { class: "png" }, img, el("figcaption", {}, f.name));
     });
     clear(filesBox, table, figures.length ? el("h3", {}, "Plots") : null, el("div", { class: "grid2" }, figures));
