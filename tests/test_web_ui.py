@@ -126,6 +126,10 @@ def test_a_job_submitted_through_the_form_runs_to_done(live, page):
     assert "done" in page.inner_text("#stage-history")
     spec = dict(r.split("\t") for r in page.locator("#job-spec tr").all_inner_texts())
     assert spec["steps"] == "12" and spec["kind"] == "count"
+    page.click("text=submit again…")                      # the form, filled with this spec
+    page.wait_for_selector("#f-count-steps")
+    assert page.input_value("#f-count-steps") == "12"
+    assert page.input_value("#f-count-delay_s") == "0.05"
 
 
 def test_the_form_is_the_schema_of_the_kind(live, page):

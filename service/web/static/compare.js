@@ -16,7 +16,7 @@ start("/compare", async (main) => {
   const boxes = done.map((j) => {
     const box = el("input", { type: "checkbox", value: j.id, id: "pick-" + j.id, checked: chosen.has(j.id) });
     const s = j.spec;
-    const what = j.kind === "press" ? `${s.depth_mm} mm at ${s.speed_mm_s} mm/s` : `grid ${s.depths_mm} mm × ${s.speeds_mm_s} mm/s`;
+    const what = j.kind === "press" ? `${s.depth_mm} mm at ${s.speed_mm_s} mm/s` : `grid ${s.depths_mm.join(", ")} mm × ${s.speeds_mm_s.join(", ")} mm/s`;
     return el("tr", {}, el("td", {}, box), el("td", {}, el("label", { for: box.id, class: "mono" }, j.id)), el("td", {}, j.kind),
               el("td", {}, what), el("td", {}, String(typeof s.params === "string" ? s.params : "custom")), el("td", {}, s.fidelity),
               el("td", { class: "num" }, String(s.seed)), el("td", {}, when(j.timings.finished_at)));

@@ -32,8 +32,9 @@ start("/", async (main) => {
               el("a", { href: "/submit" }, "+ submit a job"), el("span", { style: "flex:1" }), summary),
            message, table));
 
-  // kinds: the ones the API lists as its kind filter (no token needed for the description)
-  fetch("/openapi.json").then((r) => r.json()).then((schema) => {
+  // kinds: the ones the API lists as its kind filter (no token needed for the description);
+  // asked once the table is drawn (the service builds its description on the first request)
+  const loadKinds = () => fetch("/openapi.json").then((r) => r.json()).then((schema) => {
     const param = (schema.paths["/jobs"].get.parameters || []).find((p) => p.name === "kind");
     const kinds = ((param && param.schema.anyOf) || []).flatMap((s) => s.enum || []);
     if (filter.kind && !kinds.includes(filter.kind)) kinds.push(filter.kind);
@@ -127,6 +128,7 @@ start("/", async (main) => {
         first = false;
         table.dataset.ready = "1";
         performance.mark("jobs-table-rendered");
+        loadKinds();
       }
     } catch (e) {
       clear(message, errorBanner("listing the jobs failed: " + e.message));
