@@ -2,7 +2,7 @@
 
 Nothing is simulated: the simulator refuses to run, so every profile comes from the stored
 records (keyed by fidelity, parameters, effect values, condition, seed, bed recipe and hole
-measurement).  This is the README's result, reproduced by the code of this checkout.  The presses were made
+measurement).  This is the result README and docs/diagnosis.md state, reproduced by the code of this checkout.  The presses were made
 with LIGGGHTS' CDT rolling friction and the Thornton–Yin JKR form (the engine's law before the
 sub-models were chosen by name; their keys name it since ``scripts/migrate_store_law.py``), so
 the set is xia2025 with those forms.
