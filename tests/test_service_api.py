@@ -9,7 +9,7 @@ from fastapi.testclient import TestClient
 
 import dibble_testkit as kit
 from service.app import ServiceConfig, create_app
-from worker.tasks import BUILTIN_RUNNERS
+from worker.tasks import BUILTIN_RUNNERS, resolve_runner
 
 FINAL = ("done", "failed", "cancelled")
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -89,15 +89,15 @@ def test_missing_runner_module_fails_clearly(client):
     assert job["error"].startswith("kind ghost is not available in this installation")
 
 
-def test_builtin_kinds_point_at_the_agreed_modules():
-    assert BUILTIN_RUNNERS == {
-        "aor": "worker.runners.aor:run_aor_job",
-        "press": "worker.runners.press:run_press_job",
-        "press-grid": "worker.runners.press:run_press_grid_job",
-        "calibration": "worker.runners.calibration:run_calibration_job",
-        "diagnosis": "worker.runners.diagnosis:run_diagnosis_job",
-        "settle": "worker.runners.settle:run_settle_job",
-    }
+def test_builtin_kinds_run_from_the_worker_runners():
+    """Each built-in kind has its runner in worker/runners/, named after the kind, and it imports."""
+    assert set(BUILTIN_RUNNERS) == {"aor", "press", "press-grid", "calibration", "diagnosis", "settle"}
+    for kind, target in BUILTIN_RUNNERS.items():
+        module, _, function = target.partition(":")
+        assert module.startswith("worker.runners."), target
+        assert function == f"run_{kind.replace('-', '_')}_job", target
+        runner = resolve_runner(kind)
+        assert callable(runner) and runner.__module__ == module, (kind, runner)
 
 
 def test_runner_gets_the_executor(tmp_path):
