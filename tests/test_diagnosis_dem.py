@@ -8,7 +8,7 @@ import pytest
 
 from dem import substrate
 from dem.diagnosis.effects import get_effect
-from dem.diagnosis.options import ENGINE_FEATURES, engine_options
+from dem.experiments.options import ENGINE_FEATURES, engine_options
 from dem.diagnosis.simulators import DemSimulator
 from dem.experiments import pressing
 from dem.experiments.common import cache_key, scaled_parameters

@@ -6,7 +6,7 @@ import pytest
 
 from dem import substrate
 from dem.diagnosis.effects import UnknownEffectError, effect_names, get_effect, list_effects
-from dem.diagnosis.options import interaction_table, peat_clump, templates, unsupported_by_engine, wall_material
+from dem.experiments.options import interaction_table, peat_clump, templates, unsupported_by_engine, wall_material
 
 ISSUE_EFFECTS = ["material_stiffness", "elastoplastic_adhesion", "bonded_particles", "rolling_model",
                  "wall_friction", "particle_shape", "none"]

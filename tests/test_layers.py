@@ -27,9 +27,17 @@ def imported_modules(path: Path) -> set[str]:
 def test_relative_imports_resolve_to_the_package_they_name():
     names = imported_modules(ROOT / "dem" / "experiments" / "pressing.py")
     assert "dem.engine.simulation" in names and "dem.experiments.common" in names
-    assert "dem.diagnosis.options" in names          # ``from ..diagnosis.options import ...``
+    assert "dem.experiments.options" in names        # ``from .options import ...`` in a function
     names = imported_modules(ROOT / "dem" / "diagnosis" / "__init__.py")
     assert "dem.diagnosis.diagnose" in names          # ``from .diagnose import ...`` in a package
+
+
+def test_the_experiments_do_not_reach_up_into_the_diagnosis():
+    """The diagnosis runs the experiments, never the other way round."""
+    wrong = [f"{path.relative_to(ROOT)} imports {name}"
+             for path in sorted((ROOT / "dem" / "experiments").rglob("*.py"))
+             for name in imported_modules(path) if name.startswith("dem.diagnosis")]
+    assert not wrong, "\n".join(wrong)
 
 
 @pytest.mark.parametrize("package", sorted(ALLOWED))

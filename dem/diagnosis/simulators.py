@@ -6,9 +6,9 @@ effect_params, seed) -> profile dict``.
 * :class:`DemSimulator` — the DEM pressing experiment (:func:`dem.experiments.pressing.run_press`),
   imported lazily.  Every run gets the effect's :class:`SimulationOptions` as
   ``simulation_options=``: per-template materials, tray walls and clumped peat are built into
-  the simulation (:mod:`dem.diagnosis.options`), the EEPA contact law runs on the particle
+  the simulation (:mod:`dem.experiments.options`), the EEPA contact law runs on the particle
   pairs and bonds are formed in the settled bed; EPSD rolling travels in the parameter set.
-  Options the kernel cannot run (:func:`dem.diagnosis.options.unsupported_by_engine`, empty for
+  Options the kernel cannot run (:func:`dem.experiments.options.unsupported_by_engine`, empty for
   the seven effects today) raise :class:`SimulatorUnavailable` naming what is missing, before
   anything runs.  Nothing else is simulated in their place.
 * :class:`CachedSimulator` — memoises any simulator by (condition, parameters, effect, values,
@@ -50,7 +50,7 @@ from ..parameter_sets import load_parameters
 from . import surrogate
 from .data import Condition
 from .effects import get_effect
-from .options import unsupported_by_engine
+from ..experiments.options import unsupported_by_engine
 
 __all__ = ["SimulatorUnavailable", "RunFault", "SurrogateSimulator", "DemSimulator", "CachedSimulator",
            "SpeedPooledSimulator", "BedAveragedSimulator", "wrap_simulator", "make_simulator", "remeasure_store", "dem_profile", "SIMULATORS", "MAX_BEDS"]

@@ -42,12 +42,12 @@ the coarse-grained bed's gaps are as coarse as its grains (at ``standard`` the r
 level; the probed level is higher by the few tenths of a millimetre the disc bridges on the
 flat surface, and both hole and surface are read with the same probe.
 
-Simulation options (``simulation_options=``, a :class:`dem.diagnosis.effects.SimulationOptions`
+Simulation options (``simulation_options=``, a :class:`dem.experiments.options.SimulationOptions`
 or a dict of its fields, e.g. from a candidate effect of the gap diagnosis): the run is built
-with :func:`dem.diagnosis.options.interaction_table` (one material per template: "peat",
+with :func:`dem.experiments.options.interaction_table` (one material per template: "peat",
 "perlite", "vermiculite"; "steel" for the head; "tray" for the cell walls),
-:func:`dem.diagnosis.options.templates` (per-template materials, clumped peat) and
-:func:`dem.diagnosis.options.wall_material`, from the same coarse-grained parameter set as the
+:func:`dem.experiments.options.templates` (per-template materials, clumped peat) and
+:func:`dem.experiments.options.wall_material`, from the same coarse-grained parameter set as the
 default run.  The options that change the bed (materials, tray walls, shape, EEPA contact law)
 are part of the bed's cache key; ``bonds`` are formed between the touching particles of the
 settled bed just before the head moves (their values are not part of the bed's key).
@@ -144,16 +144,16 @@ def _form_bonds(sim, opts, size_scale) -> int:
     """Parallel bonds between the touching particles of the settled bed (``opts.bonds``)."""
     if opts is None:
         return 0
-    from ..diagnosis.options import bond_law
+    from .options import bond_law
     law = bond_law(opts, size_scale)
     return sim.form_bonds(law) if law is not None else 0
 
 
 def _engine_options(simulation_options, ps):
-    """None (default run) or the checked options (:func:`dem.diagnosis.options.engine_options`)."""
+    """None (default run) or the checked options (:func:`dem.experiments.options.engine_options`)."""
     if simulation_options is None:
         return None
-    from ..diagnosis.options import engine_options
+    from .options import engine_options
     return engine_options(simulation_options, ps)
 
 
@@ -163,7 +163,7 @@ def _new_sim(sim_ps, p, threads, opts=None):
     if opts is None:
         table = substrate.interaction_table(sim_ps)
     else:
-        from ..diagnosis.options import interaction_table, wall_material
+        from .options import interaction_table, wall_material
         table = interaction_table(opts, sim_ps)
         for w in walls:
             w.material = wall_material(w.name)
@@ -175,7 +175,7 @@ def _new_sim(sim_ps, p, threads, opts=None):
 def _bed_templates(p, opts=None):
     if opts is None:
         return substrate.templates("mass", size_scale=p.size_scale)
-    from ..diagnosis.options import templates
+    from .options import templates
     return templates(opts, "mass", size_scale=p.size_scale)
 
 
@@ -213,7 +213,7 @@ def bed_key(fid, sim_ps, seed, opts=None) -> str:
     bed = {k: getattr(fid.press, k) for k in BED_FIELDS}
     if opts is None:
         return cache_key(BED_VERSION, bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed))
-    from ..diagnosis.options import bed_options
+    from .options import bed_options
     return cache_key(BED_VERSION, bed, fid.cohesion_scaling, sim_ps.to_dict(), int(seed),
                      {"simulation_options": bed_options(opts)})
 
@@ -293,7 +293,7 @@ def settled_bed(params="xia2025", fidelity="standard", seed: int = 0, cache_dir=
             "surface_relief_mm": surface_relief_mm(pos, rad, p, surf),
             "params": ps.name, "fidelity": fid.name, "seed": int(seed)}
     if opts is not None:
-        from ..diagnosis.options import bed_options
+        from .options import bed_options
         info["simulation_options"] = bed_options(opts)
     if surf > p.cell_depth_m:
         raise RuntimeError(f"bed: surface {surf * 1e3:.1f} mm is above the cell rim "

@@ -21,11 +21,12 @@ from __future__ import annotations
 import importlib
 import math
 import pkgutil
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
 
+from ...experiments.options import SimulationOptions  # noqa: F401  (the options an effect gives)
 from ...parameter_sets import ParameterSet, load_parameters
 
 __all__ = ["EffectParameter", "Effect", "SimulationOptions", "list_effects", "get_effect",
@@ -77,56 +78,6 @@ class EffectParameter:
         if self.scale == "log":
             return self.value(u) * math.log(self.strongest / self.baseline)
         return self.strongest - self.baseline
-
-
-@dataclass
-class SimulationOptions:
-    """What a simulator receives for one (parameter set, effect, effect parameters).
-
-    ``parameters``: the modified parameter set as a dict loadable by
-    :func:`dem.parameter_sets.load_parameters` (unchanged for effects that need more).
-    Options beyond a parameter set (None / empty when the effect does not use them):
-
-    * ``template_materials``: template name -> {"shear_modulus_Pa", "poisson_ratio",
-      "density_kg_m3"}: a separate material per substrate template (peat, perlite,
-      vermiculite) instead of the shared "substrate" material;
-    * ``tray_wall``: {"sliding_friction", "rolling_friction", "restitution"}: the cell walls get
-      their own material "tray" with this particle–wall interaction (the head stays steel);
-    * ``contact_law``: {"model": "eepa", "contact_plasticity_ratio", "slope_exp",
-      "pull_off_force_N", "adhesive_stiffness_N_m", "tensile_exp",
-      "tangential_stiff_multiplier"} (:mod:`dem.contact.eepa`);
-    * ``bonds``: {"normal_stiffness_N_m3", "shear_stiffness_N_m3", "critical_normal_stress_Pa",
-      "critical_shear_stress_Pa", "radius_multiplier"} (:mod:`dem.contact.bonds`), bonds formed
-      between touching neighbours in the settled bed before pressing;
-    * ``peat_shape``: {"clump": "peat_clump", "aspect_ratio"} — peat as a clump
-      (:func:`dem.diagnosis.options.peat_clump`) instead of one sphere.
-
-    :func:`dem.diagnosis.options.interaction_table` and :func:`dem.diagnosis.options.templates`
-    turn these into the engine's InteractionTable and particle templates.
-    """
-
-    parameters: dict
-    effect: str = "none"
-    effect_parameters: dict = field(default_factory=dict)
-    template_materials: dict = field(default_factory=dict)
-    tray_wall: dict | None = None
-    contact_law: dict | None = None
-    bonds: dict | None = None
-    peat_shape: dict | None = None
-
-    def requires(self) -> list[str]:
-        """Names of the options beyond a parameter set that are in use."""
-        out = []
-        for key in ("template_materials", "tray_wall", "contact_law", "bonds", "peat_shape"):
-            if getattr(self, key):
-                out.append(key)
-        return out
-
-    def parameter_set(self) -> ParameterSet:
-        return load_parameters(self.parameters)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def _parameter_dict(params) -> dict:

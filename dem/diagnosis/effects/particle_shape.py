@@ -1,7 +1,7 @@
 """Clumped (non-spherical) peat instead of single spheres.
 
 Peat becomes a rigid clump of three overlapping spheres in a row
-(:func:`dem.diagnosis.options.peat_clump`) with the given length/width aspect ratio and the
+(:func:`dem.experiments.options.peat_clump`) with the given length/width aspect ratio and the
 volume of the reference 0.8 mm sphere; the size scaling rule is kept.  Prior: aspect ratio 1
 (a sphere, the baseline) to 2.
 """

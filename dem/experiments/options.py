@@ -1,4 +1,5 @@
-"""How a DEM simulator receives an effect's :class:`SimulationOptions`.
+"""What a press run can take beyond a parameter set (:class:`SimulationOptions`: the diagnosis'
+effects produce them) and how the engine receives it.
 
 * :func:`interaction_table` — the engine's :class:`dem.materials.InteractionTable` with one
   material per substrate template ("peat", "perlite", "vermiculite"), "steel" for the head and
@@ -29,7 +30,7 @@ the kernel's rolling model 2 (:data:`dem.materials.ROLLING_MODELS`).
 from __future__ import annotations
 
 import math
-from dataclasses import fields
+from dataclasses import asdict, dataclass, field, fields
 from functools import lru_cache
 from typing import Mapping
 
@@ -40,7 +41,56 @@ from ..parameter_sets import ParameterSet, load_parameters
 from ..particles import ClumpTemplate
 from ..substrate import contact_forms, particle_interaction
 from ..substrate import templates as substrate_templates
-from .effects import SimulationOptions
+
+
+@dataclass
+class SimulationOptions:
+    """What a simulator receives for one (parameter set, effect, effect parameters).
+
+    ``parameters``: the modified parameter set as a dict loadable by
+    :func:`dem.parameter_sets.load_parameters` (unchanged for effects that need more).
+    Options beyond a parameter set (None / empty when the effect does not use them):
+
+    * ``template_materials``: template name -> {"shear_modulus_Pa", "poisson_ratio",
+      "density_kg_m3"}: a separate material per substrate template (peat, perlite,
+      vermiculite) instead of the shared "substrate" material;
+    * ``tray_wall``: {"sliding_friction", "rolling_friction", "restitution"}: the cell walls get
+      their own material "tray" with this particle–wall interaction (the head stays steel);
+    * ``contact_law``: {"model": "eepa", "contact_plasticity_ratio", "slope_exp",
+      "pull_off_force_N", "adhesive_stiffness_N_m", "tensile_exp",
+      "tangential_stiff_multiplier"} (:mod:`dem.contact.eepa`);
+    * ``bonds``: {"normal_stiffness_N_m3", "shear_stiffness_N_m3", "critical_normal_stress_Pa",
+      "critical_shear_stress_Pa", "radius_multiplier"} (:mod:`dem.contact.bonds`), bonds formed
+      between touching neighbours in the settled bed before pressing;
+    * ``peat_shape``: {"clump": "peat_clump", "aspect_ratio"} — peat as a clump
+      (:func:`dem.experiments.options.peat_clump`) instead of one sphere.
+
+    (:func:`dem.experiments.options.interaction_table` and (:func:`dem.experiments.options.templates`
+    turn these into the engine's InteractionTable and particle templates.
+    """
+
+    parameters: dict
+    effect: str = "none"
+    effect_parameters: dict = field(default_factory=dict)
+    template_materials: dict = field(default_factory=dict)
+    tray_wall: dict | None = None
+    contact_law: dict | None = None
+    bonds: dict | None = None
+    peat_shape: dict | None = None
+
+    def requires(self) -> list[str]:
+        """Names of the options beyond a parameter set that are in use."""
+        out = []
+        for key in ("template_materials", "tray_wall", "contact_law", "bonds", "peat_shape"):
+            if getattr(self, key):
+                out.append(key)
+        return out
+
+    def parameter_set(self) -> ParameterSet:
+        return load_parameters(self.parameters)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
 
 TEMPLATE_NAMES = ("peat", "perlite", "vermiculite")
 #: what the DEM kernel runs: the options of SimulationOptions.requires() it supports, plus EPSD
