@@ -51,6 +51,7 @@ __all__ = [
     "read_group",
     "read_metadata",
     "is_complete",
+    "open_result",
     "mark_incomplete",
     "check_result_path",
     "check_output_folder",
@@ -203,8 +204,8 @@ def check_output_folder(path: str | os.PathLike, option: str = "--out") -> Path:
     return out
 
 
-def _open_h5(path: str | os.PathLike, mode: str = "r") -> h5py.File:
-    """Open for reading without HDF5 file locking, so a running writer's flushed
+def open_result(path: str | os.PathLike, mode: str = "r") -> h5py.File:
+    """Open a result file for reading without HDF5 file locking, so a running writer's flushed
     data can be inspected (h5py ``locking`` option, HDF5 >= 1.12.1 / 1.10.7)."""
     try:
         return h5py.File(path, mode, locking=False)
@@ -506,7 +507,7 @@ def write_xdmf(h5_path: str | os.PathLike, xdmf_path: str | os.PathLike | None =
     """
     h5_path = Path(h5_path)
     xdmf_path = Path(xdmf_path) if xdmf_path is not None else xdmf_path_for(h5_path)
-    with _open_h5(h5_path) as f:
+    with open_result(h5_path) as f:
         text = _xdmf_text(f, h5_name or h5_path.name)
     _atomic_write_text(xdmf_path, text)
     return xdmf_path
@@ -578,7 +579,7 @@ def _atomic_write_text(path: Path, text: str) -> None:
 def is_complete(path: str | os.PathLike) -> bool:
     """True if ``path`` is a result file closed cleanly (root attribute complete=True)."""
     try:
-        with _open_h5(path) as f:
+        with open_result(path) as f:
             return bool(f.attrs.get("complete", False))
     except (FileNotFoundError, OSError):
         return False
@@ -589,7 +590,7 @@ def mark_incomplete(path: str | os.PathLike) -> bool:
     files and files that are not Dibble result files are left alone. True if it was
     marked complete before."""
     try:
-        with _open_h5(path, "r+") as f:
+        with open_result(path, "r+") as f:
             if "dibble_format" not in f.attrs or f.attrs.get("kind") == _CHECKPOINT_KIND:
                 return False
             was = bool(f.attrs.get("complete", False))
@@ -602,13 +603,13 @@ def mark_incomplete(path: str | os.PathLike) -> bool:
 
 def read_metadata(path: str | os.PathLike) -> dict[str, Any]:
     """Root attributes of a result file, JSON values decoded (``complete`` excluded)."""
-    with _open_h5(path) as f:
+    with open_result(path) as f:
         return _read_attrs(f, skip={"complete"})
 
 
 def list_snapshots(path: str | os.PathLike) -> list[tuple[float, int, int]]:
     """``[(time_s, step, n_particles), ...]`` in the order written."""
-    with _open_h5(path) as f:
+    with open_result(path) as f:
         out = []
         for k in _snapshot_names(f):
             a = f["snapshots"][k].attrs
@@ -618,7 +619,7 @@ def list_snapshots(path: str | os.PathLike) -> list[tuple[float, int, int]]:
 
 def read_snapshot(path: str | os.PathLike, index: int = -1) -> tuple[float, int, dict[str, np.ndarray]]:
     """``(time_s, step, {name: array})`` of snapshot ``index`` (negative counts from the end)."""
-    with _open_h5(path) as f:
+    with open_result(path) as f:
         names = _snapshot_names(f)
         if not names:
             raise IndexError(f"{os.fspath(path)}: no snapshots")
@@ -632,13 +633,13 @@ def read_snapshot(path: str | os.PathLike, index: int = -1) -> tuple[float, int,
 
 
 def list_series(path: str | os.PathLike) -> list[str]:
-    with _open_h5(path) as f:
+    with open_result(path) as f:
         return list(f["series"].keys()) if "series" in f else []
 
 
 def read_series(path: str | os.PathLike, name: str) -> dict[str, np.ndarray]:
     """All columns of the time series ``name`` as arrays with one row per entry."""
-    with _open_h5(path) as f:
+    with open_result(path) as f:
         key = f"series/{name}"
         if key not in f:
             raise KeyError(f"{os.fspath(path)}: no series {name!r}")
@@ -647,7 +648,7 @@ def read_series(path: str | os.PathLike, name: str) -> dict[str, np.ndarray]:
 
 def read_group(path: str | os.PathLike, name: str) -> dict[str, Any]:
     """A group written by ``ResultWriter.set_group``: datasets, subgroups and attributes."""
-    with _open_h5(path) as f:
+    with open_result(path) as f:
         if name not in f:
             raise KeyError(f"{os.fspath(path)}: no group {name!r}")
         return _read_tree(f[name])
@@ -704,7 +705,7 @@ def write_checkpoint(path: str | os.PathLike, state: Mapping[str, np.ndarray],
 
 def read_checkpoint(path: str | os.PathLike) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """``(state, scalars)`` exactly as given to ``write_checkpoint``."""
-    with _open_h5(path) as f:
+    with open_result(path) as f:
         if f.attrs.get("kind") != _CHECKPOINT_KIND or not f.attrs.get("complete", False):
             raise ValueError(f"{os.fspath(path)}: not a complete Dibble checkpoint")
         state: dict[str, np.ndarray] = {}

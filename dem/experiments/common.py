@@ -85,6 +85,8 @@ def to_jsonable(v):
         return to_jsonable(v.tolist())
     if isinstance(v, np.generic):
         v = v.item()
+    if isinstance(v, bytes):              # HDF5 string attributes and datasets
+        return v.decode("utf-8", "replace")
     if isinstance(v, float) and not math.isfinite(v):
         return None
     return v

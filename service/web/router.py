@@ -23,7 +23,6 @@ campaign file), read-only, never following a link.
 from __future__ import annotations
 
 import json
-import math
 import re
 from pathlib import Path
 from typing import Any, Literal
@@ -32,6 +31,8 @@ from fastapi import APIRouter, Depends, HTTPException
 from fastapi.responses import FileResponse
 from pydantic import BaseModel, Field
 
+from dem.experiments.common import to_jsonable
+from dem.io import open_result
 from service.auth import require_token
 
 STATIC = Path(__file__).parent / "static"
@@ -122,21 +123,6 @@ class CampaignView(BaseModel):
 
 
 # -- helpers ----------------------------------------------------------------------------
-def _plain(value: Any) -> Any:
-    """JSON data from numpy values and arrays; non-finite numbers become null."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if hasattr(value, "tolist"):
-        return _plain(value.tolist())
-    if isinstance(value, bytes):
-        return value.decode("utf-8", "replace")
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def _readable(path: Path, folder: Path) -> bool:
     """A regular file directly inside ``folder``, not a link, not being written."""
     return (path.is_file() and not path.is_symlink() and path.resolve().parent == folder
@@ -147,39 +133,26 @@ def _text(value: Any) -> str:
     return value.decode("utf-8") if isinstance(value, bytes) else str(value)
 
 
-def _open(path: Path):
-    """Read-only, without HDF5 file locking (as dem.io reads result files); a file this
-    process already holds open with locking is opened the same way."""
-    import h5py
-
-    try:
-        return h5py.File(path, "r", locking=False)
-    except OSError as exc:
-        if "locking" not in str(exc):
-            raise
-        return h5py.File(path, "r")
-
-
 def _read_profiles(path: Path) -> tuple[list[dict], list[dict], str | None]:
     """Holes (a ``measurement`` group) and diagnosis observations of one HDF5 file."""
     import h5py
 
     holes, observations, best = [], [], None
-    with _open(path) as f:
+    with open_result(path) as f:
         complete = bool(f.attrs.get("complete", False))
         if "measurement" in f and "json" in f["measurement"].attrs:
-            hole = _plain(json.loads(_text(f["measurement"].attrs["json"])))
+            hole = to_jsonable(json.loads(_text(f["measurement"].attrs["json"])))
             keep = {k: hole.get(k) for k in HoleProfile.model_fields if k in hole}
             holes.append({**keep, "file": path.name, "complete": complete,
                           "label": str(hole.get("label") or path.stem)})
         if "observations" in f:
             obs = f["observations"]
             best = _text(f.attrs["best_effect"]) if "best_effect" in f.attrs else None
-            column = {k: _plain(obs[k][()]) for k in obs if isinstance(obs[k], h5py.Dataset)}
+            column = {k: to_jsonable(obs[k][()]) for k in obs if isinstance(obs[k], h5py.Dataset)}
             n = len(column.get("measured_mm", []))
             best_pred = None
             if best and f"candidates/{best}/heldout_prediction_mm" in f:
-                best_pred = _plain(f[f"candidates/{best}/heldout_prediction_mm"][()])
+                best_pred = to_jsonable(f[f"candidates/{best}/heldout_prediction_mm"][()])
             for i in range(n):
                 def at(name, cast=float):
                     values = column.get(name)
@@ -295,11 +268,11 @@ def web_router(config, store) -> APIRouter:
                                             f"read now: {type(exc).__name__}: {exc}") from None
         stages = []
         for name, entry in summary["stages"].items():
-            stages.append(_plain({"name": name, **{k: entry.get(k) for k in (
+            stages.append(to_jsonable({"name": name, **{k: entry.get(k) for k in (
                 "kind", "complete", "outputs", "arrays", "runs", "runs_done", "runs_total",
                 "runs_failed")}}))
             stages[-1]["arrays"] = stages[-1]["arrays"] or {}
-        return _plain({"job_id": job_id, "source": source, "status": summary["status"],
+        return to_jsonable({"job_id": job_id, "source": source, "status": summary["status"],
                        "config": summary["config"], "final": summary["final"],
                        "runs_done": summary["runs_done"], "runs_total": summary["runs_total"],
                        "wall_time_s": summary["wall_time_s"],
