@@ -182,7 +182,7 @@ def test_a_service_with_a_token_asks_for_it(tmp_path, page):
         page.on("request", lambda r: sent.append((r.url, r.headers.get("authorization")))
                 if urlsplit(r.url).path.startswith("/jobs") else None)
         page.goto(url + "/")
-        assert page.locator("#token-bar.shown").is_visible()
+        expect(page.locator("#token-bar.shown")).to_be_visible()   # waits for the page's /health check
         assert "needs a token" in page.inner_text("#token-bar")
         assert page.locator("#needs-token").is_visible() and page.locator("#jobs").count() == 0
         assert sent == []                                 # nothing asked without a token
