@@ -105,6 +105,8 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
     "wall_density_kg_m3": ("steel wall density", 7850.0, 0.0, 25000.0, False, True),
     "wall_surface_energy_J_m2": ("JKR surface energy of the particle-steel pair (none when not given)", None, 0.0,
                                  100.0, True, True),
+    "table_surface_energy_J_m2": ("JKR surface energy of the particle-table pair of the funnel test (the "
+                                  "table is the particle-steel pair otherwise)", None, 0.0, 100.0, True, True),
     "rolling_model": ("rolling resistance model ('standard', 'cdt', 'epsd' or 'none')", "standard", 0, 0,
                       True, True),
     "jkr_form": ("JKR stiffness, damping and friction form ('edem' or 'thornton_yin')", "edem", 0, 0, True, True),

@@ -10,11 +10,16 @@ walls are stainless steel.
 """
 from __future__ import annotations
 
+import dataclasses
+
 from .contact.law import EDEM_FORMS
 from .factory import Template
 from .materials import Interaction, InteractionTable, Material
 from .parameter_sets import ParameterSet, load_parameters
 from .particles import perlite_flake
+
+#: the wall material of the funnel test's table when it differs from the funnel's steel
+TABLE_MATERIAL = "table"
 
 #: the paper's particle counts for the repose test (peat, perlite, vermiculite)
 PAPER_COUNTS = {"peat": 75_000, "perlite": 2_500, "vermiculite": 12_500}
@@ -75,12 +80,17 @@ def interaction_table(params) -> InteractionTable:
     ps.require_supported()
     f = ps.factors
     particle, steel = materials_from(ps)
-    table = InteractionTable([particle, steel])
+    table_gamma = ps.extras.get("table_surface_energy_J_m2")
+    extra = [dataclasses.replace(steel, name=TABLE_MATERIAL)] if table_gamma is not None else []
+    table = InteractionTable([particle, steel, *extra])
     table.set("substrate", "substrate", particle_interaction(ps))
     # the paper gives one surface energy (G) and does not say whether its walls were cohesive:
     # by default they are not; ``wall_surface_energy_J_m2`` makes the particle-steel pair JKR
     wall_gamma = ps.extras.get("wall_surface_energy_J_m2") or 0.0
     table.set("substrate", "steel", Interaction(f["D"], f["E"], f["F"], surface_energy=wall_gamma, **contact_forms(ps)))
+    if extra:  # the funnel test's table as its own wall material: steel with its own surface energy
+        table.set("substrate", TABLE_MATERIAL, Interaction(f["D"], f["E"], f["F"], surface_energy=table_gamma,
+                                                           **contact_forms(ps)))
     return table
 
 

@@ -2,7 +2,7 @@
 docs/convergence.md).
 
     python scripts/repose_sensitivity.py NAME FIDELITY [A..G=value ...] [preset_field=value ...]
-        [rolling_model=... jkr_form=... rolling_load=...] [wall_surface_energy_J_m2=...] [--out DIR] [--seed K] [--threads T]
+        [rolling_model=... jkr_form=... rolling_load=...] [wall_surface_energy_J_m2=...] [table_surface_energy_J_m2=...] [--out DIR] [--seed K] [--threads T]
 
 Factors not given take the xia2025 values; preset fields are those of
 :class:`dem.experiments.fidelity.AorPreset` (e.g. ``drop_height_m=0.02``, ``n_particles=6000``);
@@ -38,7 +38,7 @@ def main(argv):
             factors[key] = float(value)
         elif key in NAMED_EXTRAS:
             forms[key] = value
-        elif key == "wall_surface_energy_J_m2":
+        elif key in ("wall_surface_energy_J_m2", "table_surface_energy_J_m2"):
             forms[key] = float(value)
         elif key in {f.name for f in dataclasses.fields(fid.aor)}:
             preset[key] = type(getattr(fid.aor, key))(value)

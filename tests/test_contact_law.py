@@ -146,3 +146,25 @@ def test_a_cohesive_wall_is_an_option_scaled_like_the_particles():
     assert math.isclose(interaction_table(sim).arrays()["gamma"][0, 1], 0.6)
     with pytest.raises(ParameterSetError, match=r"wall_surface_energy_J_m2 .* -0.1"):
         with_extras("xia2025", wall_surface_energy_J_m2=-0.1)
+
+
+def test_a_cohesive_table_alone_is_its_own_wall_material_of_the_funnel():
+    from dem.experiments.angle_of_repose import build_funnel
+    from dem.experiments.common import scaled_parameters
+    from dem.experiments.fidelity import get_fidelity
+    from dem.substrate import TABLE_MATERIAL, interaction_table
+    assert [m.name for m in interaction_table("xia2025").materials] == ["substrate", "steel"]
+    ps = with_extras("xia2025", table_surface_energy_J_m2=0.4)
+    tab = interaction_table(ps)
+    names = [m.name for m in tab.materials]
+    assert names == ["substrate", "steel", TABLE_MATERIAL]
+    g = tab.arrays()["gamma"]
+    assert g[0, 1] == 0.0 and g[0, 2] == 0.4                  # the funnel stays dry, the table sticks
+    assert tab.get("substrate", TABLE_MATERIAL).sliding_friction == ps.factors["D"]
+    _, sim_ps = scaled_parameters(ps, 1.5)
+    assert math.isclose(interaction_table(sim_ps).arrays()["gamma"][0, 2], 0.6)
+    sim, _ = build_funnel(sim_ps, get_fidelity("quick").aor)
+    walls = {w.name: w.material for w in sim.walls}
+    assert walls == {"table": TABLE_MATERIAL, "funnel": "steel"}
+    sim, _ = build_funnel("xia2025", get_fidelity("quick").aor)
+    assert {w.name: w.material for w in sim.walls}["table"] == "steel"

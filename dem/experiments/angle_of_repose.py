@@ -63,7 +63,9 @@ def build_funnel(sim_params, preset, seed: int = 0, threads: int = 1):
     H, hf, r0 = p.drop_height_m, p.funnel_height_m, p.outlet_radius_m
     t = math.tan(math.radians(p.funnel_half_angle_deg))
     r_top = r0 + hf * t
-    sim.add_wall(Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), name="table"))
+    table_material = substrate.TABLE_MATERIAL if any(m.name == substrate.TABLE_MATERIAL for m in table.materials) \
+        else "steel"
+    sim.add_wall(Plane(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), name="table", material=table_material))
     sim.add_wall(ConeFrustum(r0, H, r_top, H + hf, name="funnel"))
     z_lo = H + 0.45 * hf
     region = CylinderRegion((0.0, 0.0), r0 + 0.45 * hf * t, z_lo, H + hf)

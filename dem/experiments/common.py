@@ -37,8 +37,9 @@ def scaled_parameters(params, size_scale: float, cohesion_scaling: str = "linear
     d["factors"]["G"] = ps.factors["G"] * size_scale
     d.pop("defaulted_factors", None)
     d["description"] = f"surface energy x {size_scale:g} for coarse-graining"
-    if d.get("wall_surface_energy_J_m2") is not None:     # the same rule for a cohesive wall
-        d["wall_surface_energy_J_m2"] = ps.extras["wall_surface_energy_J_m2"] * size_scale
+    for key in ("wall_surface_energy_J_m2", "table_surface_energy_J_m2"):  # the same rule for a cohesive wall
+        if d.get(key) is not None:
+            d[key] = ps.extras[key] * size_scale
     if d.get("eepa_pull_off_force_N") is not None:
         # a force: scales as s^2 like the JKR pull-off 3 pi gamma R* with gamma x s, R* x s
         d["eepa_pull_off_force_N"] = ps.extras["eepa_pull_off_force_N"] * size_scale ** 2
