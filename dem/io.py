@@ -40,6 +40,8 @@ from typing import Any, Mapping
 import h5py
 import numpy as np
 
+from .atomic import PARTIAL_SUFFIX, atomic_path, write_text
+
 __all__ = [
     "ResultWriter",
     "write_xdmf",
@@ -62,7 +64,6 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
-PARTIAL_SUFFIX = ".partial"
 _JSON_KEYS_ATTR = "_json_attrs"
 _RESERVED_ROOT_ATTRS = {"complete", "dibble_format", _JSON_KEYS_ATTR}
 _RESERVED_GROUPS = {"snapshots", "series", "xdmf"}
@@ -421,7 +422,8 @@ class ResultWriter:
             del f["xdmf"]
         f.create_group("xdmf").create_dataset("vertex_ids", data=np.arange(max_n, dtype=np.int32))
         # sidecar first: if it cannot be written the result stays incomplete
-        _atomic_write_text(self.xdmf_path, _xdmf_text(f, self.path.name))
+        # (0666 less the umask, as h5py creates the .h5: Issue 32)
+        write_text(self.xdmf_path, _xdmf_text(f, self.path.name))
         f.attrs["complete"] = True
         f.flush()
         f.close()
@@ -509,7 +511,7 @@ def write_xdmf(h5_path: str | os.PathLike, xdmf_path: str | os.PathLike | None =
     xdmf_path = Path(xdmf_path) if xdmf_path is not None else xdmf_path_for(h5_path)
     with open_result(h5_path) as f:
         text = _xdmf_text(f, h5_name or h5_path.name)
-    _atomic_write_text(xdmf_path, text)
+    write_text(xdmf_path, text)
     return xdmf_path
 
 
@@ -547,30 +549,6 @@ def _xdmf_text(f: h5py.File, h5_name: str) -> str:
             _data_item(attr, h5_name, dset)
     ET.indent(root)
     return '<?xml version="1.0" ?>\n' + ET.tostring(root, encoding="unicode") + "\n"
-
-
-def _create_beside(path: Path) -> tuple[int, str]:
-    """A new temporary file beside ``path``, open for writing: ``(fd, name)``. Its mode is
-    0666 less the umask, as h5py creates the .h5 files (``mkstemp`` would make it 0600)."""
-    for _ in range(100):
-        tmp = str(path.with_name(f"{path.name}.{os.urandom(6).hex()}.tmp"))
-        try:
-            return os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666), tmp
-        except FileExistsError:
-            continue
-    raise FileExistsError(f"{path}: no free temporary name beside it")
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = _create_beside(path)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # --------------------------------------------------------------------------- readers
@@ -676,9 +654,8 @@ def write_checkpoint(path: str | os.PathLike, state: Mapping[str, np.ndarray],
             raise TypeError(f"checkpoint scalar {key!r}: unsupported type {type(value).__name__}")
         if isinstance(value, int) and not isinstance(value, bool) and not -2**63 <= value < 2**63:
             raise OverflowError(f"checkpoint scalar {key!r} does not fit in int64")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    os.close(fd)
-    try:
+    # 0600, as tempfile.mkstemp made it
+    with atomic_path(path, mode=0o600) as tmp:
         with h5py.File(tmp, "w", track_order=True) as f:
             f.attrs["kind"] = _CHECKPOINT_KIND
             f.attrs["dibble_format"] = FORMAT_VERSION
@@ -695,11 +672,6 @@ def write_checkpoint(path: str | os.PathLike, state: Mapping[str, np.ndarray],
                 types[key] = type(value).__name__ if type(value) in (bool, int, float, str) else "numpy"
             sc.attrs["_python_types"] = json.dumps(types)
             f.attrs["complete"] = True
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
