@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dem.atomic import atomic_path
 from dem.data import read_csv
 
 COLUMNS = ("depth_mm", "speed_mm_s", "ZE_mm")
@@ -184,8 +185,7 @@ def write_measured(data: MeasuredData | list, path) -> Path:
     cols = list(COLUMNS) + [k for k in PROFILE_COLUMNS if any(k in r for r in rows)]
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name("." + path.name + ".partial")
-    with open(tmp, "w", newline="", encoding="utf-8") as fh:
+    with atomic_path(path, unique=False) as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(cols)
         for r in rows:
@@ -201,5 +201,4 @@ def write_measured(data: MeasuredData | list, path) -> Path:
                 else:
                     out.append(f"{float(v):.4f}")
             w.writerow(out)
-    tmp.replace(path)
     return path

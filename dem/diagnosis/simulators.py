@@ -40,12 +40,12 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
-import os
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from ..atomic import write_text
 from ..parameter_sets import load_parameters
 from . import surrogate
 from .data import Condition
@@ -252,10 +252,7 @@ def remeasure_store(store, progress=None) -> dict:
 
 def _write_record(path: Path, record: dict) -> None:
     """Write a stored run's JSON atomically: a killed run never leaves a half-written record."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".", suffix=".partial")
-    with os.fdopen(fd, "w") as f:
-        json.dump(record, f)
-    os.replace(tmp, path)
+    write_text(path, json.dumps(record), mode=0o600)  # 0600, as tempfile.mkstemp made it
 
 
 def _digest(obj) -> str:

@@ -16,11 +16,12 @@ from __future__ import annotations
 import math
 import os
 import struct
-import tempfile
 from pathlib import Path
 
 import numba
 import numpy as np
+
+from ..atomic import write_bytes
 
 __all__ = [
     "STLError",
@@ -207,15 +208,7 @@ def write_stl(path: str | os.PathLike, triangles: np.ndarray, binary: bool = Tru
             out.append("  endfacet")
         out.append(f"endsolid {name}\n")
         payload = "\n".join(out).encode("ascii")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(payload)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_bytes(path, payload, mode=0o600)  # 0600, as tempfile.mkstemp made it
     return path
 
 
