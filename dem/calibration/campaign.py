@@ -46,6 +46,7 @@ from typing import Callable, Iterator, Mapping, Protocol
 
 import numpy as np
 
+from ..atomic import atomic_path, temporary_path
 from ..experiments.common import Stopped, to_jsonable
 from .designs import Design, bbd_edge_runs, box_behnken, derive_seed, plackett_burman, replicate_runs, \
     path_moved_away, select_next_range, steepest_ascent, STEEPEST_MODES
@@ -324,7 +325,9 @@ class CampaignStore:
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
-        self.tmp_path = self.path.with_name(self.path.name + ".tmp")
+        # One writer (the lock below): a fixed temporary name, so the copy a killed
+        # update left behind is replaced by the next one.
+        self.tmp_path = temporary_path(self.path, unique=False)
 
     def exists(self) -> bool:
         return self.path.exists()
@@ -341,55 +344,28 @@ class CampaignStore:
         """Open a copy for writing; on success it atomically replaces the file."""
         import h5py
 
-        if self.tmp_path.exists():
-            self.tmp_path.unlink()
-        if self.path.exists():
-            shutil.copyfile(self.path, self.tmp_path)
-        try:
+        with atomic_path(self.path, unique=False, durable=True) as tmp:
             # Persistent free-space tracking lets later updates reuse the space freed by
             # rewritten attributes, instead of growing the file on every run.
             if self.path.exists():
+                shutil.copyfile(self.path, tmp)
                 mode, options = "a", {}
             else:
                 mode, options = "w", {"fs_strategy": "fsm", "fs_persist": True}
-            with h5py.File(self.tmp_path, mode, **options) as handle:
+            with h5py.File(tmp, mode, **options) as handle:
                 yield handle
                 handle.flush()
-            with open(self.tmp_path, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(self.tmp_path, self.path)
-            try:
-                dir_fd = os.open(self.path.parent, os.O_RDONLY)
-                try:
-                    os.fsync(dir_fd)
-                finally:
-                    os.close(dir_fd)
-            except OSError:  # pragma: no cover - platforms without directory fsync
-                pass
-        except BaseException:
-            if self.tmp_path.exists():
-                self.tmp_path.unlink()
-            raise
 
     def compact(self) -> None:
         """Rewrite the file without the free space left by updated attributes (atomic)."""
         import h5py
 
-        if self.tmp_path.exists():
-            self.tmp_path.unlink()
-        try:
-            with h5py.File(self.path, "r") as src, h5py.File(self.tmp_path, "w") as dst:
+        with atomic_path(self.path, unique=False, durable=True) as tmp:
+            with h5py.File(self.path, "r") as src, h5py.File(tmp, "w") as dst:
                 for key, value in src.attrs.items():
                     dst.attrs[key] = value
                 for key in src:
                     src.copy(src[key], dst, name=key)
-            with open(self.tmp_path, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(self.tmp_path, self.path)
-        except BaseException:
-            if self.tmp_path.exists():
-                self.tmp_path.unlink()
-            raise
 
     @contextmanager
     def lock(self):
