@@ -13,6 +13,7 @@ Endpoints (interactive docs at ``/docs``):
 ``GET /jobs/{id}``                          state, progress, stage, ETA, timings, error
 ``POST /jobs/{id}/cancel``                  cancel a queued or running job
 ``GET /jobs/{id}/result``                   the JSON summary of a finished job
+``GET /jobs/{id}/log?tail=``                the last lines of the job's log (text)
 ``GET /jobs/{id}/files``                    the job's result files
 ``GET /jobs/{id}/files/{name}``             download one file
 ``GET /parameter-sets``                     the named parameter sets
@@ -59,6 +60,7 @@ from starlette.routing import Match
 from service import specs
 from service.auth import require_token, token_from_env
 from service.web import web_router
+from worker import joblog
 from worker.store import STATES, JobNotFound, JobStore
 
 log = logging.getLogger("dibble.service")
@@ -252,7 +254,10 @@ def _unprocessable(errors: list[dict]) -> JSONResponse:
         "message": "; ".join(e["msg"] for e in described), "detail": described})
 
 
-_QUERY_ALLOWED = {"state": "one of " + ", ".join(STATES), "limit": "an integer in [1, 1000]"}
+#: most lines GET /jobs/{id}/log returns
+MAX_LOG_TAIL = 10_000
+_QUERY_ALLOWED = {"state": "one of " + ", ".join(STATES), "limit": "an integer in [1, 1000]",
+                  "tail": f"an integer in [1, {MAX_LOG_TAIL}]"}
 
 
 # -- the app --------------------------------------------------------------------------
@@ -457,10 +462,35 @@ def _job_routes(api: APIRouter, config: ServiceConfig, store: JobStore) -> None:
                                             f"it has no result{why}")
         return job["result"]
 
+    @api.get("/jobs/{job_id}/log", tags=["jobs"], response_class=PlainTextResponse,
+             responses={**jobs_404,
+                        200: {"description": "the last lines of the log, oldest first, each "
+                                             "ending in a newline; empty when it has none",
+                              "content": {"text/plain": {"schema": {"type": "string"}}}},
+                        422: {"model": Invalid, "description": "tail out of range"}})
+    def job_log(job_id: str, tail: int = Query(
+            200, ge=1, le=MAX_LOG_TAIL,
+            description=f"how many of the last lines: an integer in [1, {MAX_LOG_TAIL}]")
+    ) -> PlainTextResponse:
+        """The last ``tail`` lines of the job's log: one timestamped line (UTC) per event:
+        queued, claimed by a worker (with the attempt), progress messages and stage changes
+        (about one line a second), cancel requests, re-queues after a lost worker (retries),
+        and the end: done, failed with its error, or cancelled.
+
+        The log grows while the job runs; it is ``log.txt`` in the job's folder, not one of
+        its result files (``/files`` does not list it). A job queued before the service kept
+        logs has an empty one.
+        """
+        _get_job(store, job_id)
+        path = joblog.log_path(store.job_dir(job_id))
+        lines = [] if path.is_symlink() else joblog.tail(path, tail)
+        return PlainTextResponse("".join(line + "\n" for line in lines),
+                                 headers={"Cache-Control": "no-cache"})
+
     @api.get("/jobs/{job_id}/files", response_model=FileList, tags=["files"],
              responses=jobs_404)
     def list_files(job_id: str) -> dict:
-        """The job's complete result files (HDF5, XDMF, PNG, ...)."""
+        """The job's complete result files (HDF5, XDMF, PNG, ...); not its log."""
         _get_job(store, job_id)
         folder = store.job_dir(job_id)
         files = []
@@ -483,6 +513,9 @@ def _job_routes(api: APIRouter, config: ServiceConfig, store: JobStore) -> None:
         _get_job(store, job_id)
         folder = store.job_dir(job_id).resolve()
         missing = HTTPException(404, detail=f"job {job_id} has no file {name!r}")
+        if name == joblog.LOG_NAME:
+            raise HTTPException(404, detail=f"{name} is the job's log, not a result file: "
+                                            f"GET /jobs/{job_id}/log")
         if not SAFE_NAME.match(name):
             raise missing
         path = folder / name
@@ -492,9 +525,10 @@ def _job_routes(api: APIRouter, config: ServiceConfig, store: JobStore) -> None:
 
 
 def _servable(path: Path) -> bool:
+    """A complete result file of a job: not hidden, not being written, not its log."""
     name = path.name
     return (path.is_file() and not path.is_symlink() and not name.startswith(".")
-            and not name.endswith((".partial", ".tmp")))
+            and not name.endswith((".partial", ".tmp")) and name != joblog.LOG_NAME)
 
 
 def _media_type(path: Path) -> str:

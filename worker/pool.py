@@ -10,6 +10,10 @@ process that dies is replaced and its lease ended, so its job is re-queued and
 resumes from its checkpoint folder. A runner that ignores a cancel for
 ``cancel_grace_s`` is stopped by ending its worker process.
 
+The worker writes the job's log (``log.txt`` in its folder, :mod:`worker.joblog`) while it
+holds the job: its claim and end come from the store, its progress messages from here, at
+most about one line a second (:class:`worker.joblog.ProgressLog`, flushed by the heartbeat).
+
 A job that ends cancelled or failed keeps no HDF5 result marked complete: files
 its runner wrote before the cancel came (or before it failed) are marked
 ``complete=False`` in place (:func:`unmark_results`).
@@ -34,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from worker.joblog import ProgressLog
 from worker.store import JobStore
 from worker.executors import make_executor
 from worker.tasks import Cancelled, RunnerUnavailable, call_runner, load_plugins, resolve_runner
@@ -82,8 +87,9 @@ class WorkerConfig:
 class _Run:
     """Shared state of the job being run (runner thread <-> heartbeat thread)."""
 
-    def __init__(self, progress: float, stage: str):
+    def __init__(self, progress: float, stage: str, log: ProgressLog | None = None):
         self.progress, self.stage = progress, stage
+        self.log = log or ProgressLog(lambda line: None)
         self.start_progress, self.started = progress, time.monotonic()
         self.cancel = self.lost = self.shutdown = False
         self.stop_since: float | None = None
@@ -156,7 +162,8 @@ class JobWorker:
         job_dir = store.job_dir(job_id)
         checkpoint_dir = job_dir / "checkpoint"
         checkpoint_dir.mkdir(parents=True, exist_ok=True)
-        run = _Run(job["progress"], job["stage"])
+        run = _Run(job["progress"], job["stage"],
+                   ProgressLog(lambda line: store.log(job_id, line)))
         self._current = run
         beat = threading.Thread(target=self._heartbeat, args=(job_id, run),
                                 name=f"heartbeat-{job_id}", daemon=True)
@@ -169,6 +176,7 @@ class JobWorker:
                 return
             if stage is not None:
                 run.stage = str(stage)
+                run.log.report(run.progress, run.stage)
 
         executor = None
         outcome, payload = "failed", "runner did not return"
@@ -196,6 +204,8 @@ class JobWorker:
         finally:
             run.ended.set()
             beat.join(timeout=max(1.0, self.config.heartbeat_s * 2))
+            if not (run.abandoned or run.lost):
+                run.log.flush(force=True)  # the last message, before the end's line
             if executor is not None:
                 executor.shutdown(cancel=True)
             self._current = None
@@ -248,6 +258,8 @@ class JobWorker:
                 run.lost = True
             elif beat["cancel"]:
                 run.cancel = True
+            if not run.lost:
+                run.log.flush()  # a held progress message that is due now
             if run.stop and run.stop_since is None:
                 run.stop_since = time.monotonic()
             if run.stop_since is not None and not run.shutdown \

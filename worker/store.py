@@ -3,7 +3,8 @@
 Layout of a data directory::
 
     DATA/dibble.sqlite3     the job table (plus -wal/-shm while open)
-    DATA/jobs/<id>/         the files of job <id>; checkpoint/ holds resume state
+    DATA/jobs/<id>/         the files of job <id>; checkpoint/ holds resume state,
+                            log.txt the job's log (:mod:`worker.joblog`)
 
 A job moves ``queued -> running -> done | failed | cancelled``. A worker claims a
 job with a lease (owner + expiry) and renews it with heartbeats; a lease that
@@ -11,6 +12,11 @@ expires (its worker died) puts the job back in the queue, up to ``max_attempts``
 claims. Every transition is one transaction, so claiming is atomic across
 threads and processes. Each call opens its own short-lived connection, which
 keeps the store safe to use from threads and from forked or spawned processes.
+
+Every transition also appends a line to the job's ``log.txt``, written after its
+transaction by the process that made it (:mod:`worker.joblog`): queued, claimed (with
+the attempt), cancel requested, re-queued or failed after a lost lease, done, failed
+(with the error), cancelled, given back.
 """
 from __future__ import annotations
 
@@ -23,6 +29,8 @@ import uuid
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
+
+from worker import joblog
 
 STATES = ("queued", "running", "done", "failed", "cancelled")
 FINAL_STATES = ("done", "failed", "cancelled")
@@ -132,6 +140,14 @@ class JobStore:
         """The folder of a job's files (not created)."""
         return self.jobs_dir / job_id
 
+    def log(self, job_id: str, text: str) -> bool:
+        """Append a line to the job's log (:func:`worker.joblog.append`); never raises."""
+        return joblog.append(self.job_dir(job_id), text)
+
+    def _log_all(self, lines: list[tuple[str, str]]) -> None:
+        for job_id, text in lines:
+            self.log(job_id, text)
+
     # -- client side ------------------------------------------------------------
     def submit(self, kind: str, spec: dict, max_queued: int | None = None) -> str | None:
         """Queue a job and return its id; None when ``max_queued`` jobs already wait."""
@@ -148,6 +164,7 @@ class JobStore:
                 "INSERT INTO jobs (id, kind, spec, created_at, updated_at) VALUES (?,?,?,?,?)",
                 (job_id, kind, dumps(spec), now, now),
             )
+        self.log(job_id, f"queued: a {kind} job")
         return job_id
 
     def get(self, job_id: str) -> dict:
@@ -187,54 +204,78 @@ class JobStore:
         Returns the job after the request; final jobs are returned unchanged.
         """
         now = time.time()
+        line = None
         with self._transaction() as db:
-            row = db.execute("SELECT state FROM jobs WHERE id=?", (job_id,)).fetchone()
+            row = db.execute("SELECT state, cancel_requested FROM jobs WHERE id=?",
+                             (job_id,)).fetchone()
             if row is None:
                 raise JobNotFound(job_id)
             if row["state"] == "queued":
                 db.execute(
                     "UPDATE jobs SET state='cancelled', cancel_requested=1, finished_at=?,"
                     " updated_at=?, stage='cancelled' WHERE id=?", (now, now, job_id))
+                line = "cancelled while queued"
             elif row["state"] == "running":
                 db.execute("UPDATE jobs SET cancel_requested=1, updated_at=? WHERE id=?",
                            (now, job_id))
+                line = None if row["cancel_requested"] else \
+                    "cancel requested; the worker stops the job at its next heartbeat"
+        if line:
+            self.log(job_id, line)
         return self.get(job_id)
 
     # -- worker side ------------------------------------------------------------
     def requeue_expired(self, db: sqlite3.Connection | None = None) -> int:
-        """Put jobs whose lease ran out back in the queue (or end them); returns count."""
+        """Put jobs whose lease ran out back in the queue (or end them); returns count.
+
+        Within a caller's transaction (``db``) the log lines are the caller's to write:
+        :meth:`_requeue_expired` returns them."""
         if db is None:
             with self._transaction() as db:
-                return self.requeue_expired(db)
+                lines = self._requeue_expired(db)
+            self._log_all(lines)
+            return len(lines)
+        return len(self._requeue_expired(db))
+
+    def _requeue_expired(self, db: sqlite3.Connection) -> list[tuple[str, str]]:
+        """:meth:`requeue_expired` in ``db``'s transaction; the log lines of what it did."""
         now = time.time()
+        lines = []
         rows = db.execute(
             "SELECT id, attempts, cancel_requested, lease_owner FROM jobs"
             " WHERE state='running' AND lease_expires < ?", (now,)).fetchall()
         for row in rows:
+            lost = f"the lease of worker {row['lease_owner']} expired"
             if row["cancel_requested"]:
                 db.execute(
                     "UPDATE jobs SET state='cancelled', lease_owner=NULL, lease_expires=NULL,"
                     " finished_at=?, updated_at=?, stage='cancelled', eta_s=NULL WHERE id=?",
                     (now, now, row["id"]))
+                lines.append((row["id"], f"cancelled: {lost} after the cancel request"))
             elif row["attempts"] >= self.max_attempts:
+                error = (f"its worker was lost {row['attempts']} times "
+                         f"(last: {row['lease_owner']}); giving up")
                 db.execute(
                     "UPDATE jobs SET state='failed', lease_owner=NULL, lease_expires=NULL,"
                     " finished_at=?, updated_at=?, eta_s=NULL, error=? WHERE id=?",
-                    (now, now, f"its worker was lost {row['attempts']} times "
-                     f"(last: {row['lease_owner']}); giving up", row["id"]))
+                    (now, now, error, row["id"]))
+                lines.append((row["id"], f"failed: {error}"))
             else:
                 db.execute(
                     "UPDATE jobs SET state='queued', lease_owner=NULL, lease_expires=NULL,"
                     " updated_at=?, eta_s=NULL, stage='re-queued: worker lost' WHERE id=?",
                     (now, row["id"]))
-        return len(rows)
+                lines.append((row["id"], f"re-queued: {lost} (attempt {row['attempts']} of "
+                                         f"{self.max_attempts}); it will be retried"))
+        return lines
 
     def expire_owner(self, owner: str) -> None:
         """End the leases of a worker known to be dead, so its job re-queues now."""
         with self._transaction() as db:
             db.execute("UPDATE jobs SET lease_expires=0 WHERE state='running' AND lease_owner=?",
                        (owner,))
-            self.requeue_expired(db)
+            lines = self._requeue_expired(db)
+        self._log_all(lines)
 
     def claim(self, owner: str, lease_s: float, kinds: list[str] | None = None) -> dict | None:
         """Atomically take the oldest queued job (re-queuing expired leases first)."""
@@ -244,20 +285,25 @@ class JobStore:
                           " lease_expires < ?) LIMIT 1", (now,)).fetchone() is None:
                 return None
         with self._transaction() as db:
-            self.requeue_expired(db)
+            lines = self._requeue_expired(db)
             sql, args = "SELECT id FROM jobs WHERE state='queued'", []
             if kinds is not None:
                 sql += f" AND kind IN ({','.join('?' * len(kinds))})"
                 args.extend(kinds)
             row = db.execute(sql + " ORDER BY created_at, rowid LIMIT 1", args).fetchone()
-            if row is None:
-                return None
-            db.execute(
-                "UPDATE jobs SET state='running', lease_owner=?, lease_expires=?, heartbeat_at=?,"
-                " attempts=attempts+1, started_at=COALESCE(started_at, ?), attempt_started=?,"
-                " updated_at=?, stage='starting', eta_s=NULL WHERE id=?",
-                (owner, now + lease_s, now, now, now, now, row["id"]))
-        return self.get(row["id"])
+            if row is not None:
+                db.execute(
+                    "UPDATE jobs SET state='running', lease_owner=?, lease_expires=?,"
+                    " heartbeat_at=?, attempts=attempts+1, started_at=COALESCE(started_at, ?),"
+                    " attempt_started=?, updated_at=?, stage='starting', eta_s=NULL WHERE id=?",
+                    (owner, now + lease_s, now, now, now, now, row["id"]))
+        self._log_all(lines)
+        if row is None:
+            return None
+        job = self.get(row["id"])
+        self.log(job["id"], f"running: claimed by worker {owner} (attempt {job['attempts']} "
+                            f"of {self.max_attempts})")
+        return job
 
     def heartbeat(self, job_id: str, owner: str, lease_s: float, progress: float | None = None,
                   stage: str | None = None, eta_s: float | None = None) -> dict:
@@ -304,16 +350,25 @@ class JobStore:
 
     def finish(self, job_id: str, owner: str, result: dict) -> bool:
         """Mark done with its summary; False if the lease was lost meanwhile."""
-        return self._end(job_id, owner, "done", result=dumps(result), progress=1.0,
-                         stage="done", error=None)
+        ok = self._end(job_id, owner, "done", result=dumps(result), progress=1.0,
+                       stage="done", error=None)
+        if ok:
+            self.log(job_id, "done")
+        return ok
 
     def fail(self, job_id: str, owner: str, error: str) -> bool:
         """Mark failed with an error message; False if the lease was lost."""
-        return self._end(job_id, owner, "failed", error=str(error)[:4000], stage="failed")
+        ok = self._end(job_id, owner, "failed", error=str(error)[:4000], stage="failed")
+        if ok:
+            self.log(job_id, f"failed: {error}")
+        return ok
 
     def mark_cancelled(self, job_id: str, owner: str | None = None) -> bool:
         """Mark a running job cancelled (the worker stopped or was stopped)."""
-        return self._end(job_id, owner, "cancelled", stage="cancelled")
+        ok = self._end(job_id, owner, "cancelled", stage="cancelled")
+        if ok:
+            self.log(job_id, "cancelled")
+        return ok
 
     def release(self, job_id: str, owner: str) -> bool:
         """Give a running job back to the queue (worker shutting down); keeps progress."""
@@ -327,11 +382,15 @@ class JobStore:
                 db.execute("UPDATE jobs SET state='cancelled', lease_owner=NULL,"
                            " lease_expires=NULL, finished_at=?, updated_at=?, stage='cancelled'"
                            " WHERE id=?", (now, now, job_id))
+                line = "cancelled (its worker stopped)"
             else:
                 db.execute("UPDATE jobs SET state='queued', lease_owner=NULL, lease_expires=NULL,"
                            " attempts=MAX(attempts-1, 0), updated_at=?, eta_s=NULL,"
                            " stage='re-queued: worker stopped' WHERE id=?", (now, job_id))
-            return True
+                line = (f"re-queued: worker {owner} stopped; the job resumes from its "
+                        "checkpoint on the next claim")
+        self.log(job_id, line)
+        return True
 
     # -- views ------------------------------------------------------------------
     @staticmethod
