@@ -38,10 +38,10 @@ from __future__ import annotations
 import importlib
 import inspect
 import os
-import tempfile
-from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, ContextManager
+
+from dem.atomic import atomic_path as _atomic_path
 
 Runner = Callable[..., dict]
 
@@ -151,20 +151,12 @@ def call_runner(runner: Runner, spec: dict, job_dir: Path, progress: Callable[[f
     return runner(spec, job_dir, progress, should_stop, **kwargs)
 
 
-@contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike) -> ContextManager[Path]:
     """Yield a temporary path next to ``path``; rename it to ``path`` on success.
+
+    :func:`dem.atomic.atomic_path` with mode 0600 (as ``tempfile.mkstemp`` made it here).
 
     >>> with atomic_path(job_dir / "run.h5") as tmp:   # doctest: +SKIP
     ...     write_hdf5(tmp)
     """
-    path = Path(path)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    return _atomic_path(path, mode=0o600)

@@ -39,6 +39,7 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from dem import atomic
 from dem.calibration.campaign import (FIDELITY_PRESETS, Campaign, CampaignConfig, CampaignRunError,
                                      InProcessExecutor, RunsGaveUp, estimated_runs, load_summary)
 from dem.experiments.common import to_jsonable
@@ -108,30 +109,6 @@ class JobProgress:
 
 def _in_process(executor) -> bool:
     return isinstance(executor, (InProcessExecutor, InlineExecutor))
-
-
-def _atomic_copy(src: Path, dst: Path) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{dst.name}.", suffix=".partial", dir=dst.parent)
-    os.close(fd)
-    try:
-        shutil.copyfile(src, tmp)
-        os.replace(tmp, dst)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def _atomic_write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _publish_runs(src: Path, dst: Path) -> None:
@@ -251,10 +228,11 @@ def run_calibration_job(spec: dict | CalibrationSpec, job_dir, progress, should_
     _publish_runs(work / RUNS_FOLDER, job_dir / RUNS_FOLDER)
     summary = load_summary(path)
     plots = _plots(summary, job_dir)
-    _atomic_copy(path, job_dir / CAMPAIGN_FILE)
+    atomic.copy(path, job_dir / CAMPAIGN_FILE, mode=0o600)  # 0600, as mkstemp made them
     result = job_summary(final, summary, response_name, time.perf_counter() - started)
     result["files"] = sorted([CAMPAIGN_FILE, SUMMARY_FILE, *plots])
     result["runs_folder"] = RUNS_FOLDER
-    _atomic_write_text(job_dir / SUMMARY_FILE, json.dumps(result, indent=2, sort_keys=True))
+    atomic.write_text(job_dir / SUMMARY_FILE, json.dumps(result, indent=2, sort_keys=True),
+                      mode=0o600, durable=True)
     progress(1.0, "done")
     return result
