@@ -13,10 +13,10 @@ left alone.  Nothing is re-simulated.
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
+from dem.atomic import write_text
 from dem.diagnosis.simulators import _digest
 
 OLD_LAW = {"rolling_model": "cdt", "jkr_form": "thornton_yin", "rolling_load": "repulsive"}
@@ -38,9 +38,7 @@ def migrate(folder: Path) -> tuple[int, int]:
         params.update(OLD_LAW)
         record["key"] = json.dumps(key, sort_keys=True)
         new = path.with_name(f"{_digest(record['key'])[:24]}.json")
-        tmp = path.with_suffix(".partial")
-        tmp.write_text(json.dumps(record))
-        os.replace(tmp, new)
+        write_text(new, json.dumps(record))
         if new != path:
             path.unlink()
         renamed += 1

@@ -21,6 +21,8 @@ from urllib.parse import quote
 
 import httpx
 
+from dem.atomic import atomic_path
+
 DEFAULT_URL = "http://127.0.0.1:8000"
 FINAL_STATES = ("done", "failed", "cancelled")
 #: What a job id looks like: the store's ``uuid.uuid4().hex[:12]`` (see JobStore.submit).
@@ -155,9 +157,9 @@ class DibbleClient:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         target = out / Path(name).name
-        partial = target.with_name(f".{target.name}.partial")
-        try:
-            with self.http.stream("GET", path) as response:
+        try:  # into .<name>.partial; on any error (a full disk, too) none is left behind
+            with atomic_path(target, unique=False) as partial, \
+                    self.http.stream("GET", path) as response:
                 if response.status_code >= 400:
                     response.read()
                     raise ServiceError(f"{_message(response)} (HTTP {response.status_code})",
@@ -166,12 +168,7 @@ class DibbleClient:
                     for chunk in response.iter_bytes():
                         fh.write(chunk)
         except httpx.TransportError as exc:
-            partial.unlink(missing_ok=True)
             raise ServiceError(f"download of {name} from {self.url} failed ({exc})") from None
-        except OSError:  # e.g. a full disk: no .partial left behind
-            partial.unlink(missing_ok=True)
-            raise
-        os.replace(partial, target)
         return target
 
     def fetch(self, job_id: str, out_dir: str | os.PathLike) -> list[Path]:
