@@ -124,7 +124,9 @@ def test_a_job_submitted_through_the_form_runs_to_done(live, page):
     files = page.locator("#file-list a")
     assert files.all_inner_texts() == ["count.json", "notes.txt"]
     assert files.first.get_attribute("href") == f"/jobs/{job_id}/files/count.json"
-    assert "done" in page.inner_text("#stage-history")
+    log = page.locator("#job-log .log-line").all_inner_texts()
+    assert log[0].endswith(" queued: a count job") and log[-1].endswith(" done")
+    assert any(line.endswith(" step 12/12") for line in log)
     spec = dict(r.split("\t") for r in page.locator("#job-spec tr").all_inner_texts())
     assert spec["steps"] == "12" and spec["kind"] == "count"
     page.click("text=submit again…")                      # the form, filled with this spec
@@ -173,6 +175,25 @@ def test_a_bad_value_shows_the_servers_message_next_to_its_field(live, page):
     page.click("#submit-job")
     expect(page.locator("[data-error-for='depth_mm']")).to_contain_text("Field required")
     assert page.locator(".field.invalid").count() == 1
+
+
+def test_the_job_page_shows_the_log_while_the_job_runs(live, page):
+    url, _ = live
+    job_id = submit(url, kind="count", steps=60, delay_s=0.1)
+    page.goto(f"{url}/job/{job_id}")
+    # while it runs: the claim and the progress lines, refreshed with every poll
+    expect(page.locator("#job-log")).to_contain_text(re.compile(r"\d+ % step \d+/60"), timeout=20000)
+    assert page.inner_text("#job-state") == "running"
+    lines = page.locator("#job-log .log-line").all_inner_texts()
+    assert re.fullmatch(r"\d\d:\d\d:\d\d queued: a count job", lines[0]), lines
+    assert "running: claimed by worker" in lines[1]
+    page.wait_for_selector("body[data-loaded]", timeout=30000)
+    served = httpx.get(f"{url}/jobs/{job_id}/log").text.splitlines()
+    shown = page.locator("#job-log .log-line").all_inner_texts()
+    assert len(shown) == len(served) and shown[-1].endswith(" done") and "step 60/60" in shown[-2]
+    assert "lines" in page.inner_text("#log-note")
+    page.select_option("#log-tail", "1000")               # another tail: the same short log
+    expect(page.locator("#job-log .log-line")).to_have_count(len(served))
 
 
 def test_a_service_with_a_token_asks_for_it(tmp_path, page):
@@ -235,6 +256,38 @@ def test_a_diagnosis_job_page_draws_measured_against_simulated(live, page):
     assert pngs.count() == 3
     expect(page.locator("figure.png img[data-loaded]")).to_have_count(pngs.count())
     assert page.evaluate("[...document.querySelectorAll('figure.png img')].every(i => i.naturalWidth > 0)")
+
+
+def test_a_diagnosis_job_page_draws_its_residual_map_and_gap_closure(live, page):
+    url, app = live
+    job_id = app.state.diagnosis
+    job = kit.wait_for(lambda: (j := httpx.get(f"{url}/jobs/{job_id}").json())["state"]
+                       in ("done", "failed") and j, timeout=120, what="the diagnosis")
+    assert job["state"] == "done", job["error"]
+    result = httpx.get(f"{url}/jobs/{job_id}/result").json()
+    effects = [r["effect"] for r in result["ranking"] if r["effect"] != "none"]
+    page.goto(f"{url}/job/{job_id}")
+    page.wait_for_selector("body[data-loaded]")
+    # the residual map: depths by where it was measured, simulated - measured
+    maps = page.locator("#residual-map .cellmap")
+    assert maps.count() == (1 if result["best_effect"] == "none" else 2)
+    first = maps.first
+    assert first.locator("canvas").count() == 1
+    assert first.get_attribute("data-rows") == "3" and first.get_attribute("data-cols") == "5"
+    assert page.evaluate("document.querySelector('#residual-map canvas').width") > 300
+    legend = first.locator(".map-legend").inner_text()
+    assert "mm" in legend and "simulated deeper" in legend
+    # the gap closure: one bar per candidate effect, named in its legend and its table
+    bars = page.locator("#gap-closure .bars")
+    assert bars.locator("canvas").count() == 1 and bars.get_attribute("data-bars") == str(len(effects))
+    named = bars.locator(".bar-legend li").evaluate_all("els => els.map(e => e.dataset.label)")
+    assert named == effects
+    closed = {r["effect"]: r["gap_closed_fraction"] for r in result["ranking"]}
+    top = bars.locator(".bar-legend li").first.inner_text()
+    assert top.startswith(f"{effects[0]}: {round(closed[effects[0]] * 100)} %"), top
+    rows = page.locator("#gap-table tbody tr").evaluate_all("els => els.map(e => e.dataset.effect)")
+    assert rows == effects
+    assert f"Best: {result['best_effect']}" in page.inner_text("#gap-closure")
 
 
 def test_the_campaign_page_goes_stage_by_stage(still, page):

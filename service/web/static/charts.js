@@ -148,3 +148,132 @@ export function observationCharts(parent, observations, best) {
                          xLabel, yLabel: "depth [mm]", lines, height: 280 });
   }
 }
+
+// -- charts drawn on a plain canvas (a map of cells, horizontal bars) ----------------------
+const painters = new Set();
+addEventListener("resize", () => {
+  for (const p of painters) if (Math.abs(p.box.clientWidth - p.width) > 8) p.paint();
+});
+
+/** A canvas as wide as its box, in device pixels; draw(ctx, width, height) in CSS pixels,
+ *  again whenever the box changes width. */
+function canvasIn(box, height, draw, label) {
+  const canvas = el("canvas", { role: "img", "aria-label": label });
+  box.append(canvas);
+  const p = { box, width: 0 };
+  p.paint = () => {
+    const w = Math.max(320, box.clientWidth || 640), dpr = window.devicePixelRatio || 1;
+    p.width = w;
+    canvas.width = Math.round(w * dpr);
+    canvas.height = Math.round(height * dpr);
+    canvas.style.width = w + "px";
+    canvas.style.height = height + "px";
+    const ctx = canvas.getContext("2d");
+    ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+    ctx.clearRect(0, 0, w, height);
+    ctx.font = "12px system-ui, -apple-system, 'Segoe UI', Roboto, sans-serif";
+    ctx.textBaseline = "middle";
+    draw(ctx, w, height);
+  };
+  p.paint();
+  painters.add(p);
+  return canvas;
+}
+
+/** Blue (t = -1) through white (0) to red (+1). */
+export function diverging(t) {
+  const lo = [33, 102, 172], mid = [247, 247, 247], hi = [178, 24, 43];
+  const s = Math.max(-1, Math.min(1, t || 0)), end = s < 0 ? lo : hi, a = Math.abs(s);
+  const c = mid.map((m, i) => Math.round(m + (end[i] - m) * a));
+  return `rgb(${c[0]},${c[1]},${c[2]})`;
+}
+
+/**
+ * A map of cells: rows × cols, each coloured by its value on a diverging scale [-scale, scale]
+ * and labelled with it; null cells stay grey. value(r, c) -> number | null.
+ * legend: [negative meaning, positive meaning] shown under the map with the colour scale.
+ */
+export function cellMap(container, { title, rows, cols, value, scale, unit = "", legend, id }) {
+  const box = el("div", { class: "chart cellmap", id, dataset: { rows: rows.length, cols: cols.length } },
+                 title ? el("h3", {}, title) : null);
+  container.append(box);
+  const cellH = 30, headH = 26;
+  canvasIn(box, headH + rows.length * cellH + 4, (ctx, w) => {
+    const labelW = Math.min(w * 0.4, 16 + Math.max(0, ...rows.map((r) => ctx.measureText(r).width)));
+    const cellW = (w - labelW) / Math.max(1, cols.length);
+    const every = Math.max(1, Math.ceil((Math.max(0, ...cols.map((c) => ctx.measureText(c).width)) + 8) / cellW));
+    ctx.fillStyle = "#44515c";
+    ctx.textAlign = "center";
+    cols.forEach((c, j) => { if (j % every === 0) ctx.fillText(c, labelW + (j + 0.5) * cellW, headH / 2); });
+    rows.forEach((r, i) => {
+      const y = headH + i * cellH;
+      ctx.textAlign = "right";
+      ctx.fillStyle = "#44515c";
+      ctx.fillText(r, labelW - 8, y + cellH / 2);
+      cols.forEach((c, j) => {
+        const v = value(i, j), x = labelW + j * cellW;
+        ctx.fillStyle = v === null || v === undefined ? "#eceff1" : diverging(v / (scale || 1));
+        ctx.fillRect(x + 1, y + 1, cellW - 2, cellH - 2);
+        if (v === null || v === undefined) return;
+        ctx.fillStyle = Math.abs(v / (scale || 1)) > 0.6 ? "#fff" : "#1d2329";
+        ctx.textAlign = "center";
+        if (ctx.measureText(num(v, 2)).width < cellW - 4) ctx.fillText(num(v, 2), x + cellW / 2, y + cellH / 2);
+      });
+    });
+  }, title || "map");
+  const bar = el("span", { class: "scale-bar", style: `background:linear-gradient(90deg, ${diverging(-1)}, ${diverging(0)}, ${diverging(1)})` });
+  box.append(el("div", { class: "map-legend small" }, el("span", {}, `−${num(scale, 2)} ${unit}`), bar,
+                el("span", {}, `+${num(scale, 2)} ${unit}`),
+                legend ? el("span", { class: "muted" }, `blue: ${legend[0]}; red: ${legend[1]}`) : null));
+  return box;
+}
+
+/**
+ * Horizontal bars from zero: items [{label, value, colour, note}] (value null: no bar, "not run").
+ * ticks: the value axis' grid values; format(v) the text at a bar's end.
+ */
+export function barsChart(container, { title, items, xLabel, ticks = [], format = (v) => num(v, 3), id }) {
+  const box = el("div", { class: "chart bars", id, dataset: { bars: items.length } }, title ? el("h3", {}, title) : null);
+  container.append(box);
+  const rowH = 28, axisH = 34;
+  const values = items.map((it) => it.value).filter((v) => v !== null && isFinite(v));
+  const lo = Math.min(0, ...values, ...ticks), hi = Math.max(0, ...values, ...ticks);
+  canvasIn(box, items.length * rowH + axisH + 6, (ctx, w) => {
+    const labelW = Math.min(w * 0.35, 16 + Math.max(0, ...items.map((it) => ctx.measureText(it.label).width)));
+    const noteW = Math.min(w * 0.3, 16 + Math.max(0, ...items.map((it) => ctx.measureText(`${format(it.value ?? 0)}  ${it.note || ""}`).width)));
+    const x0 = labelW, x1 = w - noteW, span = hi - lo || 1;
+    const X = (v) => x0 + ((v - lo) / span) * (x1 - x0);
+    const bottom = items.length * rowH;
+    ctx.strokeStyle = "#eceff1";
+    ctx.fillStyle = "#44515c";
+    ctx.textAlign = "center";
+    for (const t of ticks) {
+      ctx.beginPath(); ctx.moveTo(X(t), 0); ctx.lineTo(X(t), bottom); ctx.stroke();
+      ctx.fillText(format(t), X(t), bottom + 10);
+    }
+    if (xLabel) ctx.fillText(xLabel, (x0 + x1) / 2, bottom + 26);
+    items.forEach((it, i) => {
+      const y = i * rowH;
+      ctx.textAlign = "right";
+      ctx.fillStyle = "#1d2329";
+      ctx.fillText(it.label, labelW - 8, y + rowH / 2);
+      ctx.textAlign = "left";
+      if (it.value === null || it.value === undefined || !isFinite(it.value)) {
+        ctx.fillStyle = "#5f6b76";
+        ctx.fillText(it.note || "no value", X(0) + 6, y + rowH / 2);
+        return;
+      }
+      const a = X(Math.min(0, it.value)), b = X(Math.max(0, it.value));
+      ctx.fillStyle = it.colour || COLOURS[0];
+      ctx.fillRect(a, y + 5, Math.max(1, b - a), rowH - 10);
+      ctx.fillStyle = "#1d2329";
+      ctx.fillText(`${format(it.value)}  ${it.note || ""}`, Math.max(b, X(0)) + 6, y + rowH / 2);
+    });
+    ctx.strokeStyle = "#1d2329";
+    ctx.beginPath(); ctx.moveTo(X(0), 0); ctx.lineTo(X(0), bottom); ctx.stroke();
+  }, title || "bars");
+  box.append(el("ul", { class: "bar-legend small" }, items.map((it) => el("li", { dataset: { label: it.label } },
+    el("span", { class: "swatch", style: `background:${it.colour || COLOURS[0]}` }), it.label, ": ",
+    it.value === null || it.value === undefined ? "—" : format(it.value), it.note ? el("span", { class: "muted" }, " · " + it.note) : null))));
+  return box;
+}

@@ -47,6 +47,19 @@ export async function api(path, { method = "GET", body } = {}) {
   return data;
 }
 
+/** A text answer of the API (a job's log), with the token; throws ApiError with the server's message. */
+export async function apiText(path) {
+  const r = await fetch(path, { headers: { Accept: "text/plain", ...authHeaders() } });
+  const text = await r.text();
+  if (r.status === 401) showTokenBar(token() ? "The token was not accepted." : "This service needs a token.");
+  if (!r.ok) {
+    let data = text;
+    try { data = JSON.parse(text); } catch { /* not JSON: the text itself */ }
+    throw new ApiError(r.status, data, messageOf(data) || `${r.status} ${r.statusText}`);
+  }
+  return text;
+}
+
 /** A file of a job as a blob URL (PNG shown inline, downloads), with the token if one is set. */
 export async function blobUrl(path) {
   const r = await fetch(path, { headers: authHeaders() });
