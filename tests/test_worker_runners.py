@@ -69,6 +69,43 @@ def test_a_runner_takes_the_model_itself(calls, tmp_path):
     assert args[:3] == ("xia2025", "quick", 7)
 
 
+
+# -- cancellation: the library's Stopped is the worker's Cancelled, in one place ------------
+@pytest.mark.parametrize("runner, spec, library_call", [
+    (press.run_press_job, {"depth_mm": 5, "speed_mm_s": 6}, (press, "run_press")),
+    (press.run_press_grid_job, {}, (press, "run_press_grid")),
+    (aor.run_aor_job, {}, (aor, "run_aor")),
+    (settle.run_settle_job, {}, (settle, "run_settle")),
+    (diagnosis.run_diagnosis_job, {"simulator": "surrogate"}, (diagnosis, "_diagnose")),
+])
+def test_a_run_stopped_on_request_is_a_cancelled_job(monkeypatch, tmp_path, runner, spec,
+                                                      library_call):
+    from dem.stopping import Stopped
+    from worker.tasks import Cancelled
+
+    def stopped(*args, **kwargs):
+        raise Stopped("stopped on request at t = 0.1 s")
+
+    monkeypatch.setattr(*library_call, stopped)
+    with pytest.raises(Cancelled) as info:
+        run(runner, spec, tmp_path, threads=1, checkpoint_dir=None)
+    assert info.value.__suppress_context__ and info.value.__cause__ is None  # `from None`
+
+
+def test_every_built_in_runner_turns_stopped_into_cancelled():
+    """By rule: each built-in kind's runner is wrapped by worker.runners.cancellable, and keeps
+    its signature (call_runner passes the keywords it names)."""
+    import inspect
+
+    from worker.runners import cancellable
+    from worker.tasks import BUILTIN_RUNNERS, resolve_runner
+
+    for kind in BUILTIN_RUNNERS:
+        func = resolve_runner(kind)
+        assert func.__code__ is cancellable(len).__code__, kind
+        assert "threads" in inspect.signature(func).parameters, kind
+
+
 # -- threads: the worker's threads per job, never a spec field ------------------------------
 def test_threads_per_job_is_an_integer_up_to_the_cores():
     from worker.pool import WorkerConfig, max_threads_per_job

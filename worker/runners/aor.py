@@ -9,10 +9,10 @@ from dem.experiments.angle_of_repose import AOR_FIELDS, NoPile, run_aor
 from dem.experiments.common import to_jsonable
 from dem.io import read_group
 from dem.specs import AorSpec
-from dem.stopping import Stopped
-from worker.tasks import Cancelled
+from worker.runners import cancellable
 
 
+@cancellable
 def run_aor_job(spec: dict | AorSpec, job_dir: Path, progress, should_stop, *,
                 checkpoint_dir: Path = None, threads: int = 1) -> dict:
     """Service runner of the ``aor`` kind (:class:`dem.specs.AorSpec`: params, fidelity, seed).
@@ -23,8 +23,6 @@ def run_aor_job(spec: dict | AorSpec, job_dir: Path, progress, should_stop, *,
     try:
         return run_aor(s.params, s.fidelity, s.seed, out, progress=progress,
                        should_stop=should_stop, checkpoint_dir=checkpoint_dir, threads=threads)
-    except Stopped:
-        raise Cancelled() from None
     except NoPile as exc:
         summary = json.loads(read_group(out, "summary")["json"])
         return to_jsonable({**{k: summary.get(k) for k in AOR_FIELDS}, "no_pile": str(exc)})

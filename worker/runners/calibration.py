@@ -45,6 +45,7 @@ from dem.calibration.campaign import (FIDELITY_PRESETS, Campaign, CampaignConfig
 from dem.experiments.common import to_jsonable
 from dem.specs import CalibrationSpec
 from worker.executors import InlineExecutor
+from worker.runners import cancellable
 from worker.tasks import Cancelled
 
 CAMPAIGN_FILE = "campaign.h5"
@@ -164,6 +165,7 @@ def job_summary(final: dict, summary: dict, response_name: str, job_wall_s: floa
     })
 
 
+@cancellable
 def run_calibration_job(spec: dict | CalibrationSpec, job_dir, progress, should_stop, *,
                         checkpoint_dir=None, executor=None, threads: int = 1) -> dict:
     """Run or resume the calibration campaign of ``spec`` (module docstring); runs in this

@@ -10,10 +10,10 @@ from dem.diagnosis.diagnose import diagnose as _diagnose
 from dem.diagnosis.report import write_outputs
 from dem.diagnosis.simulators import CachedSimulator, SimulatorUnavailable, make_simulator, wrap_simulator
 from dem.specs import DiagnosisSpec
-from dem.stopping import Stopped
-from worker.tasks import Cancelled
+from worker.runners import cancellable
 
 
+@cancellable
 def run_diagnosis_job(spec: dict | DiagnosisSpec, job_dir, progress, should_stop, *,
                       checkpoint_dir=None, threads: int = 1) -> dict:
     """Service runner of the ``diagnosis`` kind (:class:`dem.specs.DiagnosisSpec`).
@@ -45,8 +45,6 @@ def run_diagnosis_job(spec: dict | DiagnosisSpec, job_dir, progress, should_stop
                            should_stop=should_stop, heldout_from=s.heldout_from,
                            null_beds=s.null_beds)
         result["skipped_effects"] = skipped
-    except Stopped:
-        raise Cancelled() from None
     except SimulatorUnavailable as exc:
         raise RuntimeError(str(exc)) from None
     pub = write_outputs(result, job_dir / "diagnosis.h5")
