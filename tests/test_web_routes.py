@@ -1,6 +1,6 @@
 """The routes of the browser UI (service/web) without a browser: the pages and their static
-files, and the two JSON routes it adds (/jobs/{id}/profiles, /jobs/{id}/campaign), checked
-against the OpenAPI description."""
+files, and the three JSON routes it adds (/jobs/{id}/profiles, /jobs/{id}/campaign,
+/jobs/{id}/repose), checked against the OpenAPI description."""
 import json
 import tomllib
 from pathlib import Path
@@ -90,7 +90,8 @@ def test_static_files_cannot_leave_their_folder(client):
 def test_the_pages_are_not_in_the_description_but_the_json_routes_are(client):
     paths = client.get("/openapi.json").json()["paths"]
     assert not [p for p in paths if p in PAGES or p.startswith(("/web", "/job/", "/campaign"))]
-    assert "/jobs/{job_id}/profiles" in paths and "/jobs/{job_id}/campaign" in paths
+    assert {"/jobs/{job_id}/profiles", "/jobs/{job_id}/campaign", "/jobs/{job_id}/repose",
+            "/jobs/{job_id}/log"} <= set(paths)
 
 
 def test_the_static_files_are_package_data():
@@ -186,11 +187,47 @@ def test_campaign_answers_for_other_jobs(app, client):
     assert call("/jobs/{job_id}/profiles", 404, job_id="0123456789ab")["detail"].startswith("no job")
 
 
+def test_repose_of_an_aor_job_comes_from_its_hdf5(app, client):
+    store = app.state.store
+    job_id = web_kit.aor_job(store, 35.0)
+    stored = json.loads(_measurement(store.job_dir(job_id) / "aor.h5"))
+    result = client.get(f"/jobs/{job_id}/result").json()
+    body = validated(app)("/jobs/{job_id}/repose", job_id=job_id)
+    assert body["kind"] == "aor" and body["unreadable"] == []
+    (pile,) = body["piles"]
+    assert pile["file"] == "aor.h5" and pile["complete"] is True and pile["no_pile"] is None
+    for key in ("angle_of_repose_deg", "front_view_deg", "left_deg", "right_deg", "views_sd_deg"):
+        assert pile[key] == pytest.approx(result[key]), key
+    assert 33 < pile["angle_of_repose_deg"] < 36                  # the cone's 35 deg
+    for key in ("pile_height_mm", "base_width_mm", "footprint_width_mm", "view_angles_deg"):
+        assert pile[key] == pytest.approx(stored[key]), key
+    assert len(pile["view_azimuths_deg"]) == 8 and pile["measured_deg"] == 32.86
+    left, right = pile["left_fit"], pile["right_fit"]
+    assert left["u_at_table_mm"] < 0 < right["u_at_table_mm"]
+    assert right["u_at_table_mm"] - left["u_at_table_mm"] == pytest.approx(pile["base_width_mm"])
+    assert left["angle_deg"] == pytest.approx(pile["left_deg"])
+
+
+def test_repose_answers_for_other_jobs_and_damaged_files(app, client):
+    store = app.state.store
+    call = validated(app)
+    press, aor = web_kit.press_job(store, 5.0, 4.0), web_kit.aor_job(store, 30.0)
+    assert call("/jobs/{job_id}/repose", job_id=press)["piles"] == []     # another kind: none
+    queued = store.submit("aor", {"kind": "aor"})
+    assert call("/jobs/{job_id}/repose", job_id=queued)["piles"] == []    # nothing written yet
+    assert call("/jobs/{job_id}/repose", 404, job_id="0123456789ab")["detail"].startswith("no job")
+    (store.job_dir(aor) / "broken.h5").write_bytes(b"not an HDF5 file")
+    body = call("/jobs/{job_id}/repose", job_id=aor)
+    assert [p["file"] for p in body["piles"]] == ["aor.h5"]
+    assert len(body["unreadable"]) == 1 and body["unreadable"][0].startswith("broken.h5: ")
+
+
 def test_json_routes_need_the_token(tmp_path):
     app = make_app(tmp_path, token=TOKEN)
     job_id = web_kit.press_job(app.state.store, 5.0, 6.0)
     with TestClient(app) as c:
-        for path in (f"/jobs/{job_id}/profiles", f"/jobs/{job_id}/campaign"):
+        for path in (f"/jobs/{job_id}/profiles", f"/jobs/{job_id}/campaign",
+                     f"/jobs/{job_id}/repose", f"/jobs/{job_id}/log"):
             r = c.get(path)
             assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
         assert validated(app, TOKEN)("/jobs/{job_id}/profiles", job_id=job_id)["holes"]

@@ -334,6 +334,60 @@ def test_compare_puts_press_results_side_by_side(still, page):
     assert f"{a}: simulated contour" in legend and f"{b}: simulated contour" in legend
 
 
+def test_compare_puts_repose_results_and_parameter_sets_side_by_side(still, page):
+    url, app = still
+    store = app.state.store
+    low, high = web_kit.aor_job(store, 30.0), web_kit.aor_job(store, 40.0, params="wang", base_m=12e-3)
+    page.goto(f"{url}/compare")
+    page.wait_for_selector(f"#pick-{high}")
+    for box in (f"#pick-{low}", f"#pick-{high}", "#pick-set-xia2025", "#pick-set-wang"):
+        page.check(box)
+    page.click("#compare-go")
+    page.wait_for_selector("#compare-out[data-ready]")
+    query = dict(part.split("=") for part in page.url.split("?")[1].split("&"))
+    ids = query["ids"].split(",")
+    assert sorted(ids) == sorted([low, high]) and query["sets"].split(",") == ["xia2025", "wang"]
+    assert page.locator("#compare-table").count() == 0          # no press job was chosen
+    # the piles: angle, front view, height and base, from /result and /jobs/{id}/repose
+    rows = {r.locator("th").inner_text(): r.locator("td").all_inner_texts()
+            for r in page.locator("#repose-table tr").all()}
+    assert rows["job"] == ids and rows["parameter set"] == ["xia2025" if i == low else "wang" for i in ids]
+    results = [httpx.get(f"{url}/jobs/{i}/result").json() for i in ids]
+    piles = [httpx.get(f"{url}/jobs/{i}/repose").json()["piles"][0] for i in ids]
+    assert [float(v) for v in rows["angle of repose [deg]"]] == pytest.approx(
+        [r["angle_of_repose_deg"] for r in results], rel=1e-3)
+    assert [float(v) for v in rows["front view [deg]"]] == pytest.approx(
+        [r["front_view_deg"] for r in results], rel=1e-3)
+    assert [float(v) for v in rows["pile height [mm]"]] == pytest.approx([p["pile_height_mm"] for p in piles])
+    assert [float(v) for v in rows["base width [mm]"]] == pytest.approx(
+        [p["base_width_mm"] for p in piles], rel=1e-3)
+    assert rows["measured [deg]"] == ["32.86", "32.86"]
+    angles = dict(zip(ids, (r["angle_of_repose_deg"] for r in results)))
+    assert 28 < angles[low] < 31 and 38 < angles[high] < 41          # the two cones
+    assert page.locator("#repose-table tr.differs th").all_inner_texts() == ["parameter set"]
+    front = page.locator("#repose-front")
+    assert front.locator("canvas").count() == 1
+    legend = front.locator(".u-legend").inner_text()
+    assert all(f"{i}: " in legend for i in ids) and "height" in legend and "base" in legend
+    views = page.locator("#repose-views .u-legend").inner_text()
+    assert "measured 32.86 deg" in views and all(f"{i}: mean" in views for i in ids)
+    # the parameter sets: factors A-G, the rows where they differ highlighted
+    factors = page.locator("#sets-table tr[data-factor]")
+    assert factors.evaluate_all("els => els.map(e => e.dataset.factor)") == list("ABCDEFG")
+    assert "particle-particle sliding friction [0, 2]" in factors.first.locator("th").inner_text()
+    differs = page.locator("#sets-table tr[data-factor].differs").evaluate_all(
+        "els => els.map(e => e.dataset.factor)")
+    sets = {s["name"]: s["factors"] for s in httpx.get(f"{url}/parameter-sets").json()}
+    assert differs == [k for k in "ABCDEFG" if sets["xia2025"][k] != sets["wang"][k]] == list("ABCG")
+    cells = page.locator("#sets-table tr[data-factor='G'] td")
+    assert cells.nth(0).get_attribute("class") == "num" and "differs" in cells.nth(1).get_attribute("class")
+    assert cells.nth(1).inner_text() == "2.325"
+    assert page.locator("#sets-table tr[data-factor='D'] td").nth(1).inner_text() == "0.25 *"  # from xia2025
+    page.click("#compare-their-sets")                      # the sets of the two aor jobs
+    page.wait_for_selector("#compare-out[data-ready]")
+    assert page.url.endswith("&sets=xia2025,wang") or page.url.endswith("&sets=wang,xia2025")
+
+
 def test_the_jobs_page_renders_1000_jobs(tmp_path, page):
     """Time from navigation to the first render of the table, in the browser."""
     app, server = serve(tmp_path)

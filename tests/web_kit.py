@@ -133,3 +133,59 @@ def many_jobs(store, n: int, seed: int = 0) -> None:
         db.execute("COMMIT")
     finally:
         db.close()
+
+
+def cone_pile(angle_deg: float, radius_m: float = 0.5e-3, base_m: float = 15e-3):
+    """Sphere centres on a cubic lattice inside a cone of ``angle_deg`` on the table (z = 0)
+    with base radius ``base_m``: a settled pile without a DEM run. Returns (positions, radii)."""
+    import math
+
+    step = 2 * radius_m
+    xs = np.arange(-base_m, base_m + 1e-12, step)
+    zs = np.arange(radius_m, base_m * math.tan(math.radians(angle_deg)), step)
+    x, y, z = np.meshgrid(xs, xs, zs, indexing="ij")
+    pos = np.stack([x.ravel(), y.ravel(), z.ravel()], axis=1)
+    rho = np.hypot(pos[:, 0], pos[:, 1])
+    pos = pos[pos[:, 2] + radius_m <= (base_m - rho) * math.tan(math.radians(angle_deg))]
+    return pos, np.full(len(pos), radius_m)
+
+
+def write_aor_result(job_dir: Path, angle_deg: float, params: str = "xia2025",
+                     base_m: float = 15e-3, name: str = "aor.h5") -> dict:
+    """A repose result file in ``job_dir`` as ``run_aor`` writes one (its ``geometry``,
+    ``measurement`` and ``summary`` groups), the pile a lattice cone measured by the library's
+    own ``measure_repose``; returns the summary ``run_aor`` would return."""
+    from dem.experiments.common import to_jsonable
+    from dem.experiments.repose_measure import measure_repose, simulated_angle
+    from dem.io import ResultWriter
+
+    pos, rad = cone_pile(angle_deg, base_m=base_m)
+    res = measure_repose(pos, rad, axis_xy=(0.0, 0.0), n_views=8)
+    summary = {"angle_of_repose_deg": simulated_angle(res), "front_view_deg": res.angle_deg,
+               "left_deg": res.left_deg, "right_deg": res.right_deg,
+               "views_sd_deg": res.angle_sd_over_views_deg, "particles": int(len(pos)),
+               "sim_time_s": 1.5, "wall_time_s": 0.0, "png": None}
+    details = {"at_rest": True, "rms_speed_m_s": 0.001, "pile_particles": res.n_particles,
+               "measured_paper_deg": 32.86, "held_in_funnel_fraction": 0.0, "no_pile": None}
+    geometry = {"table_z_m": 0.0, "axis_xy_m": [0.0, 0.0], "outlet_z_m": 0.05}
+    job_dir.mkdir(parents=True, exist_ok=True)
+    with ResultWriter(job_dir / name, {"kind": "aor", "spec": {"params": params, "seed": 0}}) as w:
+        w.add_snapshot(0.0, 0, {"position": pos, "radius": rad})
+        w.set_group("geometry", {"json": json.dumps(geometry)})
+        w.set_group("measurement", {"json": json.dumps(to_jsonable(res.to_dict())),
+                                    "angle_deg": summary["angle_of_repose_deg"],
+                                    "left_deg": res.left_deg, "right_deg": res.right_deg})
+        w.set_group("summary", {"json": json.dumps(to_jsonable(summary)),
+                                "details_json": json.dumps(to_jsonable(details))})
+    return to_jsonable(summary)
+
+
+def aor_job(store, angle_deg: float, params: str = "xia2025", base_m: float = 15e-3) -> str:
+    """A finished aor job whose pile is a lattice cone of ``angle_deg`` (the store must have
+    no workers)."""
+    spec = {"kind": "aor", "params": params, "fidelity": "quick", "seed": 0}
+    job_id = store.submit("aor", spec)
+    assert store.claim(OWNER, 30.0)["id"] == job_id, "the store had other queued jobs"
+    summary = write_aor_result(store.job_dir(job_id), angle_deg, params, base_m=base_m)
+    assert store.finish(job_id, OWNER, summary)
+    return job_id

@@ -7,17 +7,19 @@ with the token the page keeps in ``sessionStorage``)::
     GET /submit             a form per job kind, generated from /openapi.json
     GET /job/{id}           one job: spec, progress stages, result, files, profiles
     GET /campaign/{id}      a calibration job stage by stage
-    GET /compare?ids=a,b    press results side by side
+    GET /compare?ids=a,b    press or repose results side by side (&sets=x,y: parameter sets)
     GET /web/static/{name}  the pages' scripts, styles and the vendored uPlot
 
-None of these is in the OpenAPI description. Two read-only JSON routes are, behind the
+None of these is in the OpenAPI description. Three read-only JSON routes are, behind the
 token like the rest of the API:
 
     GET /jobs/{id}/profiles   hole profiles from the job's HDF5 files (press, press-grid,
                               diagnosis): the contour, the sampled depths, the measured data
     GET /jobs/{id}/campaign   a calibration campaign's stages, runs and fits (campaign.h5)
+    GET /jobs/{id}/repose     the measured pile of an aor job (aor.h5): angles, views,
+                              height, base, the fitted flanks
 
-Both only open ``*.h5`` files directly inside the job's folder (or its ``checkpoint/``
+They only open ``*.h5`` files directly inside the job's folder (or its ``checkpoint/``
 campaign file), read-only, never following a link.
 """
 from __future__ import annotations
@@ -95,6 +97,60 @@ class Profiles(BaseModel):
     unreadable: list[str] = Field([], description="HDF5 files that could not be read, and why")
 
 
+class FlankFit(BaseModel):
+    """The straight line fitted to one flank of the pile's front view: u = u_at_table + du_dh h
+    (u from the pile axis, h above the table)."""
+
+    angle_deg: float | None = Field(None, description="the flank's angle to the table [deg]")
+    u_at_table_mm: float | None = Field(None, description="where the line meets the table [mm]")
+    du_dh: float | None = Field(None, description="the line's du/dh")
+    slope: float | None = Field(None, description="dh/du (+-1e12 for a vertical flank)")
+    intercept_mm: float | None = Field(None, description="h at u = 0 [mm]")
+    r2: float | None = None
+    rms_residual_mm: float | None = None
+    n_points: int | None = None
+    u_min_mm: float | None = None
+    u_max_mm: float | None = None
+
+
+class Pile(BaseModel):
+    """The pile of one repose result file, as the test measured it."""
+
+    file: str = Field(..., description="the job's HDF5 file it was read from")
+    complete: bool = Field(..., description="false for the files of a cancelled or failed job")
+    angle_of_repose_deg: float | None = Field(None, description="the simulated angle: the mean "
+                                              "over the views [deg]; null without a pile")
+    front_view_deg: float | None = Field(None, description="the front view's angle [deg]")
+    left_deg: float | None = Field(None, description="the front view's left flank [deg]")
+    right_deg: float | None = Field(None, description="the front view's right flank [deg]")
+    views_sd_deg: float | None = Field(None, description="standard deviation over the views")
+    view_azimuths_deg: list[float] = []
+    view_angles_deg: list[float | None] = Field([], description="each view's angle [deg]")
+    pile_height_mm: float | None = Field(None, description="top of the front view's silhouette")
+    base_width_mm: float | None = Field(None, description="between the fitted flanks' feet")
+    footprint_width_mm: float | None = Field(None, description="the silhouette's full width")
+    apex_u_mm: float | None = Field(None, description="the apex from the pile axis [mm]")
+    left_fit: FlankFit | None = None
+    right_fit: FlankFit | None = None
+    pixel_size_mm: float | None = None
+    pile_particles: int | None = Field(None, description="particles measured in the pile")
+    particles: int | None = Field(None, description="particles in the run")
+    held_in_funnel_fraction: float | None = None
+    at_rest: bool | None = None
+    measured_deg: float | None = Field(None, description="the measured angle it is compared "
+                                       "with [deg] (the paper's 32.86)")
+    sim_time_s: float | None = None
+    wall_time_s: float | None = None
+    no_pile: str | None = Field(None, description="why there is no pile to measure, if so")
+
+
+class Repose(BaseModel):
+    job_id: str
+    kind: str
+    piles: list[Pile]
+    unreadable: list[str] = Field([], description="HDF5 files that could not be read, and why")
+
+
 class CampaignStage(BaseModel):
     name: str
     kind: str
@@ -166,9 +222,46 @@ def _read_profiles(path: Path) -> tuple[list[dict], list[dict], str | None]:
     return holes, observations, best
 
 
+def _read_pile(path: Path) -> dict | None:
+    """The pile of a repose result file (its ``measurement`` and ``summary`` groups); None for
+    files of other kinds."""
+    with open_result(path) as f:
+        if _text(f.attrs.get("kind", "")) != "aor" or "summary" not in f:
+            return None
+        complete = bool(f.attrs.get("complete", False))
+        summary = json.loads(_text(f["summary"].attrs["json"]))
+        details = json.loads(_text(f["summary"].attrs.get("details_json", "{}")))
+        measured = {}
+        if "measurement" in f and "json" in f["measurement"].attrs:
+            measured = json.loads(_text(f["measurement"].attrs["json"]))
+    pile = {k: summary.get(k) for k in ("angle_of_repose_deg", "front_view_deg", "left_deg",
+                                        "right_deg", "views_sd_deg", "particles", "sim_time_s",
+                                        "wall_time_s")}
+    pile.update({k: measured.get(k) for k in ("view_azimuths_deg", "view_angles_deg",
+                                              "pile_height_mm", "base_width_mm",
+                                              "footprint_width_mm", "apex_u_mm",
+                                              "pixel_size_mm")})
+    for side in ("left_fit", "right_fit"):
+        fit = measured.get(side)
+        pile[side] = {k: fit.get(k) for k in FlankFit.model_fields} if isinstance(fit, dict) \
+            else None
+    pile.update({k: details.get(k) for k in ("pile_particles", "held_in_funnel_fraction",
+                                             "at_rest")})
+    pile["measured_deg"] = details.get("measured_paper_deg")
+    pile["no_pile"] = details.get("no_pile") or measured.get("no_pile") or summary.get("no_pile")
+    pile["view_azimuths_deg"] = pile["view_azimuths_deg"] or []
+    pile["view_angles_deg"] = pile["view_angles_deg"] or []
+    return to_jsonable({**pile, "file": path.name, "complete": complete})
+
+
+def _h5_files(folder: Path) -> list[Path]:
+    files = sorted(folder.glob("*.h5")) if folder.is_dir() else []
+    return [p for p in files if _readable(p, folder)]
+
+
 # -- the router -------------------------------------------------------------------------
 def web_router(config, store) -> APIRouter:
-    """The pages, their static files and the two JSON routes they add to the API."""
+    """The pages, their static files and the three JSON routes they add to the API."""
     from service.app import Problem, _get_job  # service.app includes this router
 
     web = APIRouter()
@@ -218,10 +311,7 @@ def web_router(config, store) -> APIRouter:
         job = _get_job(store, job_id)
         folder = store.job_dir(job_id).resolve()
         holes, observations, best, unreadable = [], [], None, []
-        files = sorted(folder.glob("*.h5")) if folder.is_dir() else []
-        for path in files:
-            if not _readable(path, folder):
-                continue
+        for path in _h5_files(folder):
             try:
                 h, o, b = _read_profiles(path)
             except Exception as exc:  # a damaged or foreign file: say so, serve the rest
@@ -233,6 +323,29 @@ def web_router(config, store) -> APIRouter:
         holes.sort(key=lambda h: (h["pressing_depth_mm"], h.get("speed_mm_s") or 0, h["file"]))
         return {"job_id": job_id, "kind": job["kind"], "holes": holes,
                 "observations": observations, "best_effect": best, "unreadable": unreadable}
+
+    @data.get("/jobs/{job_id}/repose", response_model=Repose, tags=["results"],
+              responses={404: {"model": Problem, "description": "unknown job"}})
+    def job_repose(job_id: str) -> dict:
+        """The measured pile of an angle-of-repose (aor) job, read from its HDF5 file.
+
+        The simulated angle (the mean over the views) and the front view's, with its left and
+        right flanks, each view's angle, the pile's height, base and footprint widths, and the
+        straight lines fitted to the front view's flanks; a run without a pile says why in
+        ``no_pile``. An empty list while nothing is written yet, and for other kinds.
+        """
+        job = _get_job(store, job_id)
+        folder = store.job_dir(job_id).resolve()
+        piles, unreadable = [], []
+        for path in _h5_files(folder):
+            try:
+                pile = _read_pile(path)
+            except Exception as exc:  # a damaged or foreign file: say so, serve the rest
+                unreadable.append(f"{path.name}: {type(exc).__name__}: {exc}"[:500])
+                continue
+            if pile is not None:
+                piles.append(pile)
+        return {"job_id": job_id, "kind": job["kind"], "piles": piles, "unreadable": unreadable}
 
     @data.get("/jobs/{job_id}/campaign", response_model=CampaignView, tags=["results"],
               responses={404: {"model": Problem, "description": "unknown job, or not a "
