@@ -70,7 +70,7 @@ start("", async (main) => {
     const again = el("a", { href: "/submit?" + new URLSearchParams({ spec: JSON.stringify(job.spec) }) }, "submit again…");
     const extra = [];
     if (job.kind === "calibration") extra.push(el("a", { href: `/campaign/${id}`, id: "campaign-link" }, "campaign stage by stage"));
-    if (job.kind === "press" || job.kind === "press-grid") extra.push(el("a", { href: `/compare?ids=${id}` }, "compare with others…"));
+    if (["press", "press-grid", "aor"].includes(job.kind)) extra.push(el("a", { href: `/compare?ids=${id}` }, "compare with others…"));
     clear(head,
           el("div", { class: "row" }, el("h1", { style: "margin:0" }, `${job.kind} `, el("span", { class: "mono" }, id)),
              el("span", { id: "job-state" }, stateBadge(job.state)), el("span", { style: "flex:1" }), ...extra, again, cancel),
