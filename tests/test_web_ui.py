@@ -82,14 +82,14 @@ def row(page, job_id, state=None):
 
 def test_the_jobs_table_follows_a_job_live(live, page):
     url, _ = live
-    job_id = submit(url, kind="count", steps=80, delay_s=0.1)
+    job_id = submit(url, kind="count", steps=150, delay_s=0.1)
     page.goto(url + "/")
     page.wait_for_selector("#jobs[data-ready]")
-    row(page, job_id, "running").wait_for()           # the poll picks the state up
+    row(page, job_id, "running").wait_for(timeout=30000)  # the poll picks the state up
     # the first poll may see the job before its first step ("starting"); a later one has it
-    expect(row(page, job_id)).to_contain_text(re.compile(r"step \d+/80 · ETA"), timeout=15000)
+    expect(row(page, job_id)).to_contain_text(re.compile(r"step \d+/150 · ETA"), timeout=15000)
     assert "count" in row(page, job_id).inner_text()
-    row(page, job_id, "done").wait_for(timeout=30000)
+    row(page, job_id, "done").wait_for(timeout=45000)
     cells = row(page, job_id).locator("td").all_inner_texts()
     assert cells[0] == job_id and cells[1] == "count" and cells[2] == "done"
     assert "100 %" in cells[3] and re.match(r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d$", cells[4])
