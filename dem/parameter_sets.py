@@ -15,6 +15,10 @@ F     ps coefficient of restitution           (0, 1]
 G     JKR surface energy [J/m2]               [0, 50]
 ====  =====================================  ==============
 
+The ranges (here, ``FACTOR_INFO`` and ``EXTRA_KEYS``) are the material's: a coarse-grained run
+simulates G x s (:func:`dem.experiments.common.scaled_parameters`), which is not held to them
+again, so a set in range runs at every fidelity preset.
+
 The earlier sets (``wang``, ``cui``, ``hu``) give particle–particle values only; every factor they
 do not give takes the ``xia2025`` value and is listed in ``ParameterSet.defaulted_factors``.
 Sets whose contact model the engine lacks (``cui``: hertz_mindlin_bonding) can be listed and

@@ -26,25 +26,34 @@ __all__ = ["Stopped", "scaled_parameters", "Collector", "run_stage", "rms_speed"
 
 
 def scaled_parameters(params, size_scale: float, cohesion_scaling: str = "linear"):
-    """(original ParameterSet, ParameterSet to simulate) for coarse-graining factor s."""
+    """(original ParameterSet, ParameterSet to simulate) for coarse-graining factor s.
+
+    The ranges of a parameter set (:data:`dem.parameter_sets.FACTOR_INFO`, ``EXTRA_KEYS``) are
+    the material's: they are checked on the original set only.  The set to simulate is the
+    coarse-grained model of that material (G x s, a cohesive wall's surface energy x s, an EEPA
+    pull-off force x s^2), so it is not held to them again: a G of 30 J/m2 is 75 J/m2 at s = 2.5
+    and runs; what the contact law can run is checked where its pairs are built
+    (:class:`dem.materials.Interaction`, e.g. a surface energy up to 1000 J/m2)."""
+    import dataclasses
+
     ps = load_parameters(params).require_supported()
     if cohesion_scaling not in ("linear", "none"):
         raise ValueError(f"cohesion_scaling = {cohesion_scaling!r}; allowed: linear, none")
     if size_scale == 1.0 or cohesion_scaling == "none":
         return ps, ps
-    d = ps.to_dict()
-    d["factors"] = dict(d["factors"])
-    d["factors"]["G"] = ps.factors["G"] * size_scale
-    d.pop("defaulted_factors", None)
-    d["description"] = f"surface energy x {size_scale:g} for coarse-graining"
+    s = float(size_scale)
+    factors = {**ps.factors, "G": ps.factors["G"] * s}
+    extras = dict(ps.extras)
+    description = f"surface energy x {size_scale:g} for coarse-graining"
     for key in ("wall_surface_energy_J_m2", "table_surface_energy_J_m2"):  # the same rule for a cohesive wall
-        if d.get(key) is not None:
-            d[key] = ps.extras[key] * size_scale
-    if d.get("eepa_pull_off_force_N") is not None:
+        if extras.get(key) is not None:
+            extras[key] = extras[key] * s
+    if extras.get("eepa_pull_off_force_N") is not None:
         # a force: scales as s^2 like the JKR pull-off 3 pi gamma R* with gamma x s, R* x s
-        d["eepa_pull_off_force_N"] = ps.extras["eepa_pull_off_force_N"] * size_scale ** 2
-        d["description"] += f", EEPA pull-off force x {size_scale ** 2:g}"
-    return ps, load_parameters(d)
+        extras["eepa_pull_off_force_N"] = extras["eepa_pull_off_force_N"] * s ** 2
+        description += f", EEPA pull-off force x {size_scale ** 2:g}"
+    return ps, dataclasses.replace(ps, factors=factors, extras=extras, defaulted_factors=(),
+                                   source=f"{ps.source}; {description}")
 
 
 def rms_speed(sim) -> float:

@@ -1,0 +1,90 @@
+"""A spec the API accepts is one the worker can run: each body that used to pass ``POST /jobs``
+(202) and then fail in its runner is now a 422 naming the field and what is allowed, and its
+valid neighbour is still accepted and gets past the checks the runner makes before it runs
+(the library's own: parameter set, coarse-graining, pressing depths, the diagnosis' data)."""
+import pytest
+from fastapi.testclient import TestClient
+from pydantic import ValidationError
+
+import dibble_testkit as kit
+from dem.experiments.fidelity import PRESETS, get_fidelity
+from service import specs
+from service.app import ServiceConfig, create_app
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+@pytest.fixture(scope="module")
+def idle(tmp_path_factory):
+    """A service without workers: accepted jobs stay queued, nothing runs."""
+    config = ServiceConfig(data_dir=tmp_path_factory.mktemp("idle") / "data", workers=0,
+                           token=None, **kit.FAST)
+    with TestClient(create_app(config)) as c:
+        yield c
+
+
+def refused(client, body, field):
+    """The API's 422 for ``body``: its error at ``field`` (asserted to be there)."""
+    r = client.post("/jobs", json=body)
+    assert r.status_code == 422, r.text
+    hits = [d for d in r.json()["detail"] if d["field"] == field]
+    assert hits, r.json()["detail"]
+    assert hits[0]["msg"].startswith(field + ":")
+    return hits[0]
+
+
+def accepted(client, body):
+    r = client.post("/jobs", json=body)
+    assert r.status_code == 202, r.text
+    return r.json()["spec"]
+
+
+def runs_to_the_pair_table(params, size_scale):
+    """What a DEM run does with its parameter set before it steps: coarse-grain it for its
+    preset and build the contact pairs (each checked against the contact law's bounds)."""
+    from dem.experiments.common import scaled_parameters
+    from dem.substrate import interaction_table
+
+    _, sim_ps = scaled_parameters(params, size_scale)
+    return interaction_table(sim_ps)
+
+
+# -- the surface energy G: its range [0, 50] J/m2 is the material's, before coarse-graining --
+@pytest.mark.parametrize("kind, extra, scale", [
+    ("press", {"depth_mm": 5, "speed_mm_s": 6}, lambda f: f.press.size_scale),
+    ("aor", {}, lambda f: f.aor.size_scale),
+])
+@pytest.mark.parametrize("fidelity", list(PRESETS))
+def test_a_surface_energy_in_range_runs_at_every_preset(idle, kind, extra, scale, fidelity):
+    """G = 30 was accepted and then refused by the worker at standard pressing (30 x 2.5 = 75 >
+    50); the range is the unscaled G's, so every G the API accepts runs at every preset."""
+    for g in (30.0, 50.0):
+        params = {"factors": {"G": g}}
+        accepted(idle, {"kind": kind, **extra, "params": params, "fidelity": fidelity})
+        s = scale(get_fidelity(fidelity))
+        table = runs_to_the_pair_table(params, s)
+        assert table.get("substrate", "substrate").surface_energy == pytest.approx(g * s)
+
+
+@pytest.mark.parametrize("kind", ["press", "aor", "settle", "diagnosis"])
+def test_a_surface_energy_out_of_range_is_a_422_naming_g_and_its_range(idle, kind):
+    extra = {"depth_mm": 5, "speed_mm_s": 6} if kind == "press" else {}
+    error = refused(idle, {"kind": kind, **extra, "params": {"factors": {"G": 50.5}}}, "params")
+    assert "factors.G (JKR surface energy [J/m2]) = 50.5" in error["msg"]
+    assert "[0, 50]" in error["msg"]
+
+
+def test_coarse_graining_keeps_the_simulated_set_of_an_in_range_set():
+    """The simulated set of an in-range set is what it was (bed caches keep their keys)."""
+    from dem.experiments.common import scaled_parameters
+    from dem.parameter_sets import load_parameters, with_extras
+
+    ps = with_extras("hu", wall_surface_energy_J_m2=0.4)
+    orig, sim = scaled_parameters(ps, 2.5)
+    assert orig is load_parameters(ps)
+    assert sim.factors == {**ps.factors, "G": ps.factors["G"] * 2.5}
+    assert sim.extras["wall_surface_energy_J_m2"] == pytest.approx(1.0)
+    assert sim.extras["eepa_pull_off_force_N"] == pytest.approx(ps.extras["eepa_pull_off_force_N"] * 6.25)
+    assert sim.defaulted_factors == ()
+    assert sim.source == f"{ps.source}; surface energy x 2.5 for coarse-graining, EEPA pull-off force x 6.25"
+    assert scaled_parameters(ps, 1.0) == (ps, ps)
