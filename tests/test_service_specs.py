@@ -34,13 +34,13 @@ def test_every_kind_has_usable_defaults(kind):
 
 
 @pytest.mark.parametrize("body, field, allowed", [
-    ({"kind": "press", "depth_mm": 0, "speed_mm_s": 6}, "depth_mm", "(0, 20] mm"),
+    ({"kind": "press", "depth_mm": 0, "speed_mm_s": 6}, "depth_mm", "(0, 16] mm"),
     ({"kind": "press", "depth_mm": 40, "speed_mm_s": 6}, "depth_mm", "standard (0, 16]"),
-    ({"kind": "press", "depth_mm": "deep", "speed_mm_s": 6}, "depth_mm", "(0, 20] mm"),
-    ({"kind": "press", "depth_mm": float("nan"), "speed_mm_s": 6}, "depth_mm", "(0, 20] mm"),
+    ({"kind": "press", "depth_mm": "deep", "speed_mm_s": 6}, "depth_mm", "(0, 16] mm"),
+    ({"kind": "press", "depth_mm": float("nan"), "speed_mm_s": 6}, "depth_mm", "(0, 16] mm"),
     ({"kind": "press", "depth_mm": 5, "speed_mm_s": 0}, "speed_mm_s", "(0, 100] mm/s"),
     ({"kind": "press", "depth_mm": 5, "speed_mm_s": 101}, "speed_mm_s", "(0, 100] mm/s"),
-    ({"kind": "press", "speed_mm_s": 6}, "depth_mm", "(0, 20] mm"),
+    ({"kind": "press", "speed_mm_s": 6}, "depth_mm", "(0, 16] mm"),
     ({"kind": "aor", "fidelity": "fast"}, "fidelity", "quick, standard, paper"),
     ({"kind": "aor", "seed": -1}, "seed", "[0, 4294967295]"),
     ({"kind": "aor", "params": "nope"}, "params", "parameter-set"),
@@ -51,7 +51,7 @@ def test_every_kind_has_usable_defaults(kind):
     ({"kind": "settle", "n_particles": 300_000}, "n_particles", "[10, 200000]"),
     ({"kind": "settle", "sim_time_s": 0}, "sim_time_s", "(0, 2] s"),
     ({"kind": "settle", "sim_time_s": 2.5}, "sim_time_s", "(0, 2] s"),
-    ({"kind": "press-grid", "depths_mm": [5, 50]}, "depths_mm.1", "(0, 20] mm"),
+    ({"kind": "press-grid", "depths_mm": [5, 50]}, "depths_mm.1", "(0, 16] mm"),
     ({"kind": "calibration", "target": 95}, "target", "(0, 90) deg"),
     ({"kind": "calibration", "max_runs": 0}, "max_runs", "[1, 10000]"),
     ({"kind": "calibration", "max_refinements": 21}, "max_refinements", "[0, 20]"),
@@ -76,7 +76,7 @@ def test_invalid_field_is_named_with_its_range(body, field, allowed):
         assert allowed in hit[0]["msg"]
 
 
-@pytest.mark.parametrize("fidelity, deepest", [("quick", 5), ("standard", 16), ("paper", 20)])
+@pytest.mark.parametrize("fidelity, deepest", [("quick", 5), ("standard", 16), ("paper", 16)])
 def test_a_press_deeper_than_its_presets_cell_is_refused_with_the_librarys_message(fidelity, deepest):
     from dem.experiments.fidelity import PRESETS
     from dem.experiments.pressing import validate_press_input

@@ -88,3 +88,27 @@ def test_coarse_graining_keeps_the_simulated_set_of_an_in_range_set():
     assert sim.defaulted_factors == ()
     assert sim.source == f"{ps.source}; surface energy x 2.5 for coarse-graining, EEPA pull-off force x 6.25"
     assert scaled_parameters(ps, 1.0) == (ps, ps)
+
+
+# -- a pressing depth: within the preset's cell and no deeper than its head is tall ----------
+@pytest.mark.parametrize("fidelity", list(PRESETS))
+def test_every_presets_deepest_hole_is_one_its_head_can_press(fidelity):
+    """run_press refuses a hole deeper than the head is tall, after the bed has settled: the
+    preset's limit, which the spec checks, must not promise more (paper promised 20 mm with a
+    16.8 mm head)."""
+    from dem.experiments.hole_measure import DEFAULT_HEAD_ANGLE_DEG
+    from dem.experiments.pressing import cone_head_triangles
+
+    p = PRESETS[fidelity].press
+    z = cone_head_triangles(DEFAULT_HEAD_ANGLE_DEG, radius_m=p.head_radius_m, n_segments=48)[..., 2]
+    assert p.depth_limit_mm <= (z.max() - z.min()) * 1e3
+
+
+def test_a_paper_press_deeper_than_its_head_is_a_422_and_its_deepest_hole_is_accepted(idle):
+    error = refused(idle, {"kind": "press", "depth_mm": 18, "speed_mm_s": 6, "fidelity": "paper"},
+                    "depth_mm")
+    assert "paper (0, 16]" in error["msg"]
+    accepted(idle, {"kind": "press", "depth_mm": 16, "speed_mm_s": 6, "fidelity": "paper"})
+    error = refused(idle, {"kind": "press-grid", "depths_mm": [5, 18], "fidelity": "paper"},
+                    "depths_mm.1")
+    assert "paper (0, 16]" in error["msg"]

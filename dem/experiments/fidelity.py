@@ -70,7 +70,9 @@ class PressPreset:
     @property
     def depth_limit_mm(self) -> float:
         """The deepest hole this preset presses [mm]: ``max_depth_mm``, and never below the
-        cell's floor (the rule :func:`dem.experiments.pressing.validate_press_input` applies)."""
+        cell's floor (the rule :func:`dem.experiments.pressing.validate_press_input` applies).
+        ``max_depth_mm`` is also at most the height of the preset's default head (the 100 deg
+        cone of ``head_radius_m``), which :func:`dem.experiments.pressing.run_press` checks."""
         return min(self.max_depth_mm, self.cell_depth_m * 1e3)
 
 
@@ -132,8 +134,11 @@ PRESETS: dict[str, Fidelity] = {
         aor=AorPreset(size_scale=1.0, n_particles=90_000, drop_height_m=0.150, outlet_radius_m=PAPER_OUTLET_RADIUS_M,
                       funnel_height_m=80e-3, funnel_half_angle_deg=30.0, generation_s=2.5,
                       rest_speed_m_s=0.005, max_sim_s=6.0, pixel_size_m=0.1e-3),
+        # max_depth_mm 16 as standard's (the same cell and head): the 100 deg cone of 20 mm radius
+        # is 16.8 mm tall, and run_press refuses a hole deeper than the head (was 20: a 17-20 mm
+        # press passed the spec and failed after its bed had settled)
         press=PressPreset(size_scale=1.0, **_PAPER_CELL, fill_fraction=0.85, head_radius_m=20e-3,
-                          head_gap_m=1.0e-3, press_speedup=1.0, max_depth_mm=20.0,
+                          head_gap_m=1.0e-3, press_speedup=1.0, max_depth_mm=16.0,
                           rest_speed_m_s=0.005, settle_max_s=1.5, rest_max_s=0.5),
         cost=("repose ~4e11 and pressing ~5e11 particle-steps: at the 13 M particle-steps/s of the "
               "dense-bed benchmark on 2 threads about 8-11 h each on 2 cores; not run here"),
@@ -158,7 +163,7 @@ def costs_text(presets=None) -> str:
 
 
 def depth_limits_text() -> str:
-    """The deepest hole of each preset, e.g. ``quick (0, 5], standard (0, 16], paper (0, 20] mm``."""
+    """The deepest hole of each preset, e.g. ``quick (0, 5], standard (0, 16], paper (0, 16] mm``."""
     return ", ".join(f"{n} (0, {f.press.depth_limit_mm:g}]" for n, f in PRESETS.items()) + " mm"
 
 
