@@ -12,8 +12,9 @@ underscored (``--depth-mm`` -> ``depth_mm``)::
 Every field states its allowed range in :data:`ALLOWED` or its description; validation
 errors quote it, so a caller always learns which field is wrong and what would be right.
 Numbers are strict: a float field takes a JSON number (an integer too), an int field a JSON
-integer; ``true`` and numeric strings such as ``"5"`` are refused, and so are ``1``/``"true"``
-for a boolean field.  The ranges are the library's own: a parameter-set object is checked by
+integer (``5``, or ``5.0``, which the JSON schema's ``integer`` admits too; not ``5.5``);
+``true`` and numeric strings such as ``"5"`` are refused, and so are ``1``/``"true"`` for a
+boolean field.  The ranges are the library's own: a parameter-set object is checked by
 :func:`dem.parameter_sets.load_parameters` (its factor ranges are ``FACTOR_INFO``), a pressing
 depth against the chosen preset's cell (:func:`dem.experiments.pressing.validate_press_input`,
 :attr:`dem.experiments.fidelity.PressPreset.depth_limit_mm`), so a spec that validates is one
@@ -263,10 +264,28 @@ def _preset_depths_schema(field: str, items: bool):
     return extra
 
 
+def whole_floats_as_ints(model: type[BaseModel], data: Any) -> Any:
+    """``data`` with a whole float (``5.0``) at an int field of ``model`` as the int it spells:
+    JSON has one number type and the JSON schema's ``integer`` admits ``5.0``, so the server
+    takes what its description says.  A fraction, a boolean or a string is left to the strict
+    int check, which refuses it."""
+    if not isinstance(data, dict):
+        return data
+    ints = {name for name, info in model.model_fields.items() if field_kind(info.annotation)[0] == "int"}
+    return {k: int(v) if k in ints and isinstance(v, float) and v.is_integer() else v
+            for k, v in data.items()}
+
+
 class _Spec(BaseModel):
-    """Base of every job spec: unknown fields and non-finite numbers are errors."""
+    """Base of every job spec: unknown fields and non-finite numbers are errors; an int field
+    takes a whole float (:func:`whole_floats_as_ints`)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _whole_floats(cls, data: Any) -> Any:
+        return whole_floats_as_ints(cls, data)
 
 
 class AorSpec(_Spec):

@@ -14,8 +14,9 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from dem.specs import whole_floats_as_ints
 from service.specs import register_spec
 from worker.tasks import Cancelled, atomic_path, register_runner
 
@@ -32,6 +33,11 @@ class CountSpec(BaseModel):
     delay_s: float = Field(0.01, ge=0, le=5, description="a number in [0, 5] s")
     fail_at: int | None = Field(None, ge=0, description="step at which to raise")
     ignore_stop: bool = False
+
+    @model_validator(mode="before")
+    @classmethod
+    def _whole_floats(cls, data):
+        return whole_floats_as_ints(cls, data)  # 3.0 steps is 3, as the schema's integer says
 
 
 def _write_json(path: Path, data: dict) -> None:

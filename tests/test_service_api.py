@@ -352,7 +352,7 @@ def test_a_spec_of_ordinary_depth_is_still_accepted(idle):
     ({"kind": "press", "depth_mm": 5, "speed_mm_s": "6.0"}, "speed_mm_s"),
     ({"kind": "aor", "seed": "5"}, "seed"),
     ({"kind": "aor", "seed": True}, "seed"),
-    ({"kind": "aor", "seed": 5.0}, "seed"),
+    ({"kind": "aor", "seed": 5.5}, "seed"),
     ({"kind": "settle", "n_particles": "100"}, "n_particles"),
     ({"kind": "settle", "sim_time_s": False}, "sim_time_s"),
     ({"kind": "press-grid", "depths_mm": [5, "10"]}, "depths_mm.1"),
@@ -376,6 +376,15 @@ def test_integers_are_numbers_and_stay_accepted(idle):
     assert idle.get(f"/jobs/{job_id}").json()["spec"] == {
         "kind": "press", "depth_mm": 10.0, "speed_mm_s": 6.0, "params": "xia2025",
         "fidelity": "standard", "seed": 3}
+
+
+def test_a_whole_float_is_an_integer_as_the_schema_says(idle):
+    """JSON Schema's ``integer`` admits 3.0 (schemathesis sends it as valid data)."""
+    job_id = submit(idle, kind="calibration", seed=3.0, max_runs=80.0, max_attempts=2.0)
+    spec = idle.get(f"/jobs/{job_id}").json()["spec"]
+    assert (spec["seed"], spec["max_runs"], spec["max_attempts"]) == (3, 80, 2)
+    assert all(type(spec[k]) is int for k in ("seed", "max_runs", "max_attempts"))
+    submit(idle, kind="count", steps=3.0)
 
 
 @pytest.mark.parametrize("then, state", [("raise_cancelled", "cancelled"),
