@@ -123,14 +123,19 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
     "shear_stiffness_N_m3": ("bond shear stiffness per area", None, 0.0, math.inf, False, False),
     "critical_normal_stress_Pa": ("bond critical normal stress", None, 0.0, math.inf, False, False),
     "critical_shear_stress_Pa": ("bond critical shear stress", None, 0.0, math.inf, False, False),
-    # edinburgh_elasto_plastic_adhesion (hu)
-    "eepa_pull_off_force_N": ("EEPA constant pull-off force", None, -math.inf, 0.0, False, True),
-    "eepa_contact_plasticity_ratio": ("EEPA contact plasticity ratio", None, 0.0, 1.0, False, True),
-    "eepa_slope_exp": ("EEPA slope exponent", None, 0.0, math.inf, False, False),
-    "eepa_tensile_exp": ("EEPA tensile exponent", None, 0.0, math.inf, False, False),
+    # edinburgh_elasto_plastic_adhesion (hu): the ranges the EEPA law runs (dem.materials.Interaction;
+    # the pull-off force is x s^2 <= 9 on the coarse-grained pair, whose bound is -1000 N)
+    "eepa_pull_off_force_N": ("EEPA constant pull-off force", None, -100.0, 0.0, True, True),
+    "eepa_contact_plasticity_ratio": ("EEPA contact plasticity ratio", None, 0.0, 1.0, False, False),
+    "eepa_slope_exp": ("EEPA slope exponent", None, 1.0, 3.0, True, True),
+    "eepa_tensile_exp": ("EEPA tensile exponent", None, 0.0, 3.0, False, True),
     "eepa_tangential_stiff_multiplier": (
-        "EEPA tangential stiffness multiplier", None, 0.0, math.inf, False, False),
+        "EEPA tangential stiffness multiplier", None, 0.0, 10.0, False, True),
 }
+#: the contact model whose normal law is EEPA, and the extras a set of it must give (the others
+#: default: slope 1.5, tensile 1, Mindlin tangential stiffness)
+EEPA_MODEL = "edinburgh_elasto_plastic_adhesion"
+EEPA_REQUIRED = ("eepa_contact_plasticity_ratio", "eepa_pull_off_force_N")
 ROLLING_MODELS = ("standard", "cdt", "epsd", "none")
 #: the extras that name a sub-model, and the names each allows
 NAMED_EXTRAS = {"rolling_model": ROLLING_MODELS, "jkr_form": ("edem", "thornton_yin"),
@@ -293,6 +298,11 @@ def _from_mapping(data: Mapping[str, Any], where: str, default_name: str,
     if model not in CONTACT_MODELS:
         raise ParameterSetError(
             f"{where}: contact_model = {model!r} is unknown; known: {', '.join(CONTACT_MODELS)}")
+    missing = [k for k in EEPA_REQUIRED if data.get(k) is None] if model == EEPA_MODEL else []
+    if missing:
+        raise ParameterSetError(
+            f"{where}: contact_model = {model!r} needs {' and '.join(missing)} "
+            f"({'; '.join(f'{k} in {_fmt_range(*EXTRA_KEYS[k][2:])}' for k in missing)})")
     name = data.get("name", default_name)
     for key in ("name", "source", "description"):
         if key in data and not isinstance(data[key], str):

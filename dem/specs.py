@@ -184,7 +184,10 @@ def _params_object_schema() -> dict:
             properties[key] = _number_schema(lo, hi, lo_inclusive, hi_inclusive)
         properties[key]["description"] = meaning
     return {"type": "object", "required": ["factors"], "additionalProperties": False,
-            "properties": properties}
+            "properties": properties,
+            # a set of the EEPA contact model gives the values its law needs
+            "anyOf": [{"properties": {"contact_model": {"not": {"const": ps.EEPA_MODEL}}}},
+                      {"required": list(ps.EEPA_REQUIRED)}]}
 
 
 def params_json_schema() -> dict:

@@ -112,3 +112,47 @@ def test_a_paper_press_deeper_than_its_head_is_a_422_and_its_deepest_hole_is_acc
     error = refused(idle, {"kind": "press-grid", "depths_mm": [5, 18], "fidelity": "paper"},
                     "depths_mm.1")
     assert "paper (0, 16]" in error["msg"]
+
+
+# -- an EEPA set: the values its law needs, in the ranges the law runs -----------------------
+EEPA = {"factors": {}, "contact_model": "edinburgh_elasto_plastic_adhesion",
+        "eepa_contact_plasticity_ratio": 0.5, "eepa_pull_off_force_N": -0.002}
+
+
+@pytest.mark.parametrize("change, key, allowed", [
+    ({"eepa_contact_plasticity_ratio": None}, "eepa_contact_plasticity_ratio", "(0, 1)"),
+    ({"eepa_pull_off_force_N": None}, "eepa_pull_off_force_N", "[-100, 0]"),
+    ({"eepa_contact_plasticity_ratio": 1.0}, "eepa_contact_plasticity_ratio", "(0, 1)"),
+    ({"eepa_slope_exp": 5.0}, "eepa_slope_exp", "[1, 3]"),
+    ({"eepa_slope_exp": 0.5}, "eepa_slope_exp", "[1, 3]"),
+    ({"eepa_tensile_exp": 5.0}, "eepa_tensile_exp", "(0, 3]"),
+    ({"eepa_tangential_stiff_multiplier": 20.0}, "eepa_tangential_stiff_multiplier", "(0, 10]"),
+    ({"eepa_pull_off_force_N": -500.0}, "eepa_pull_off_force_N", "[-100, 0]"),
+])
+def test_an_eepa_set_the_law_cannot_run_is_a_422_naming_the_key_and_its_range(idle, change, key,
+                                                                              allowed):
+    """Each was accepted and then refused where the EEPA pair is built (the law's bounds, or
+    'the EEPA law needs ...')."""
+    params = {k: v for k, v in {**EEPA, **change}.items() if v is not None}
+    error = refused(idle, {"kind": "aor", "params": params}, "params")
+    assert key in error["msg"] and allowed in error["msg"], error["msg"]
+
+
+@pytest.mark.parametrize("change", [{}, {"eepa_contact_plasticity_ratio": 0.99},
+                                    {"eepa_slope_exp": 3.0, "eepa_tensile_exp": 3.0},
+                                    {"eepa_tangential_stiff_multiplier": 10.0},
+                                    {"eepa_pull_off_force_N": -100.0}])
+def test_an_eepa_set_at_the_edge_of_its_ranges_is_accepted_and_runs_at_every_preset(idle, change):
+    params = {**EEPA, **change}
+    accepted(idle, {"kind": "aor", "params": params})
+    for fid in PRESETS.values():
+        for s in (fid.aor.size_scale, fid.press.size_scale):
+            assert runs_to_the_pair_table(params, s).get("substrate", "substrate").normal_model == "eepa"
+    accepted(idle, {"kind": "aor", "params": "hu"})
+
+
+def test_the_eepa_keys_a_set_needs_are_the_ones_the_law_reads():
+    from dem import parameter_sets, substrate
+
+    assert parameter_sets.EEPA_REQUIRED == substrate.EEPA_REQUIRED
+    assert parameter_sets.EEPA_MODEL == substrate.EEPA_MODEL
