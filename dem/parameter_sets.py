@@ -104,7 +104,9 @@ EXTRA_KEYS: dict[str, tuple[str, Any, float, float, bool, bool]] = {
     "shear_modulus_Pa": ("particle shear modulus", 1.0e7, 0.0, 1.0e12, False, True),
     "poisson_ratio": ("particle Poisson's ratio", 0.4, 0.0, 0.5, True, False),
     "density_kg_m3": ("particle density", 632.0, 0.0, 25000.0, False, True),
-    "wall_youngs_modulus_Pa": ("steel wall Young's modulus", 1.93e11, 0.0, 1.0e13, False, True),
+    # at least 1 Pa: the pair takes the shear modulus E / (2 (1 + nu)), which underflows to 0 (a
+    # wall the contact law refuses) for an E in (0, 1e-323]
+    "wall_youngs_modulus_Pa": ("steel wall Young's modulus", 1.93e11, 1.0, 1.0e13, True, True),
     "wall_poisson_ratio": ("steel wall Poisson's ratio", 0.3, 0.0, 0.5, True, False),
     "wall_density_kg_m3": ("steel wall density", 7850.0, 0.0, 25000.0, False, True),
     "wall_surface_energy_J_m2": ("JKR surface energy of the particle-steel pair (none when not given)", None, 0.0,

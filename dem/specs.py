@@ -17,8 +17,10 @@ integer (``5``, or ``5.0``, which the JSON schema's ``integer`` admits too; not 
 boolean field.  The ranges are the library's own: a parameter-set object is checked by
 :func:`dem.parameter_sets.load_parameters` (its factor ranges are ``FACTOR_INFO``), a pressing
 depth against the chosen preset's cell (:func:`dem.experiments.pressing.validate_press_input`,
-:attr:`dem.experiments.fidelity.PressPreset.depth_limit_mm`), so a spec that validates is one
-the preset can run.
+:attr:`dem.experiments.fidelity.PressPreset.depth_limit_mm`), and a kind that runs the DEM takes
+only a parameter set whose contact model the engine implements (:func:`dem_refusal`), checked
+as its run builds the contact pairs (:func:`_raise_run_limits`), so a spec that validates is
+one the preset can run.
 
 :func:`add_spec_options` turns a model into argparse options and :func:`spec_from_args` the
 parsed options back into a validated model; both the direct commands and ``dibble submit``
@@ -59,6 +61,9 @@ DEEPEST_HOLE_MM = max(f.press.depth_limit_mm for f in PRESETS.values())
 MEASURED_DEPTH_MAX_MM = 40.0
 #: The error type of a value within its field's range that the chosen preset cannot run.
 PRESET_LIMIT = "preset_limit"
+#: The error type of a value within its field's range that the job's run cannot take (e.g. a
+#: parameter set of a contact model the DEM lacks); its message names what is allowed.
+RUN_LIMIT = "run_limit"
 
 _DEPTH = (f"a number in (0, {DEEPEST_HOLE_MM:g}] mm, at most the fidelity's deepest hole: "
           + depth_limits_text())
@@ -98,6 +103,21 @@ def known_parameter_set_names() -> set[str]:
     from dem.parameter_sets import list_parameter_sets
 
     return {item["name"] for item in list_parameter_sets()}
+
+
+def runnable_parameter_set_names() -> set[str]:
+    """Names of the known parameter sets the DEM runs (their contact model is one the engine
+    implements, :data:`dem.parameter_sets.SUPPORTED_CONTACT_MODELS`)."""
+    from dem.parameter_sets import list_parameter_sets
+
+    known = known_parameter_set_names()
+    return {item["name"] for item in list_parameter_sets() if item["supported"] and item["name"] in known}
+
+
+def _dem_models() -> list[str]:
+    from dem.parameter_sets import CONTACT_MODELS, SUPPORTED_CONTACT_MODELS
+
+    return [m for m in CONTACT_MODELS if m in SUPPORTED_CONTACT_MODELS]
 
 
 def _check_json_value(value: Any, depth: int = 0) -> None:
@@ -152,6 +172,55 @@ def validate_params(value: Any) -> str | dict:
     return value
 
 
+def dem_refusal(value: Any) -> str | None:
+    """Why a DEM run cannot take the parameter set ``value`` (one :func:`validate_params`
+    accepts), naming what it takes; None when it can.  The DEM runs refuse a set whose
+    contact model the engine lacks (``cui``, hertz_mindlin_bonding:
+    :meth:`dem.parameter_sets.ParameterSet.require_supported`) instead of simulating another."""
+    from dem.parameter_sets import load_parameters
+
+    try:
+        load_parameters(value).require_supported()
+    except ValueError as exc:
+        return (f"{exc}; a DEM run takes a set of contact model {' or '.join(_dem_models())}: "
+                f"{', '.join(sorted(runnable_parameter_set_names()))} or such a parameter-set object")
+    return None
+
+
+def validate_dem_params(value: Any) -> str | dict:
+    """Check the ``params`` of a kind that runs the DEM: :func:`validate_params`, and a set the
+    DEM runs (:func:`dem_refusal`, an error of type :data:`RUN_LIMIT`)."""
+    value = validate_params(value)
+    reason = dem_refusal(value)
+    if reason:
+        raise PydanticCustomError(RUN_LIMIT, "{reason}", {"reason": reason})
+    return value
+
+
+def _raise_run_limits(spec: BaseModel, size_scale: float, where: str) -> None:
+    """The check a DEM run makes of its parameter set before it steps: coarse-grained for its
+    preset (:func:`dem.experiments.common.scaled_parameters`) and its contact pairs built, each
+    within the contact law's bounds (:func:`dem.substrate.interaction_table`).  The parameter
+    tables keep every set the spec accepts within them; this says so at ``params`` should a
+    set ever get past them."""
+    from dem.experiments.common import scaled_parameters
+    from dem.substrate import interaction_table  # imports the engine: on use
+
+    try:
+        interaction_table(scaled_parameters(spec.params, size_scale)[1])
+    except ValueError as exc:
+        _raise_run_limit(spec, [(("params",), spec.params,
+                                 f"{exc} ({where}, particles coarse-grained {size_scale:g}x)")])
+
+
+def _raise_run_limit(spec: BaseModel, errors: list[tuple[tuple, Any, str]]) -> None:
+    """``errors`` (location, input, message) as one validation error of type :data:`RUN_LIMIT`."""
+    if errors:
+        raise ValidationError.from_exception_data(type(spec).__name__, [InitErrorDetails(
+            type=PydanticCustomError(RUN_LIMIT, "{reason}", {"reason": reason}), loc=loc, input=value)
+            for loc, value, reason in errors])
+
+
 def _number_schema(lo: float, hi: float, lo_inclusive: bool, hi_inclusive: bool) -> dict:
     schema: dict[str, Any] = {"type": "number"}
     if math.isfinite(lo):
@@ -161,9 +230,10 @@ def _number_schema(lo: float, hi: float, lo_inclusive: bool, hi_inclusive: bool)
     return schema
 
 
-def _params_object_schema() -> dict:
+def _params_object_schema(dem: bool = False) -> dict:
     """The JSON schema of a parameter-set object, from the tables its check uses
-    (:data:`dem.parameter_sets.FACTOR_INFO`, ``EXTRA_KEYS``, ``META_KEYS``)."""
+    (:data:`dem.parameter_sets.FACTOR_INFO`, ``EXTRA_KEYS``, ``META_KEYS``); with ``dem``, of
+    one a DEM run takes (its contact model one the engine implements)."""
     from dem import parameter_sets as ps
 
     text = {"type": "string", "maxLength": 256}
@@ -172,7 +242,7 @@ def _params_object_schema() -> dict:
             name: {**_number_schema(lo, hi, lo_inclusive, True), "description": meaning}
             for name, (meaning, lo, hi, lo_inclusive) in ps.FACTOR_INFO.items()}},
         "name": text, "source": text, "description": text,
-        "contact_model": {"type": "string", "enum": list(ps.CONTACT_MODELS)},
+        "contact_model": {"type": "string", "enum": _dem_models() if dem else list(ps.CONTACT_MODELS)},
         "defaulted_factors": {"type": "array", "maxItems": 256,
                               "items": {"type": "string", "enum": list(ps.FACTORS)}},
     }
@@ -190,20 +260,27 @@ def _params_object_schema() -> dict:
                       {"required": list(ps.EEPA_REQUIRED)}]}
 
 
-def params_json_schema() -> dict:
-    """The JSON schema of ``params``: exactly what :func:`validate_params` accepts."""
-    names = known_parameter_set_names()
+def params_json_schema(dem: bool = False) -> dict:
+    """The JSON schema of ``params``: exactly what :func:`validate_params` accepts; with
+    ``dem``, what :func:`validate_dem_params` accepts."""
+    names = runnable_parameter_set_names() if dem else known_parameter_set_names()
     name = {"type": "string", "enum": sorted(names)}
-    return {"anyOf": [name, _params_object_schema()]}
+    return {"anyOf": [name, _params_object_schema(dem)]}
 
 
 class _ParamsSchema:
     """Describes ``params`` in JSON schemas with :func:`params_json_schema`."""
 
+    dem = False
+
     @classmethod
     def __get_pydantic_json_schema__(cls, core_schema: CoreSchema,
                                      handler: GetJsonSchemaHandler) -> dict:
-        return params_json_schema()
+        return params_json_schema(cls.dem)
+
+
+class _DemParamsSchema(_ParamsSchema):
+    dem = True
 
 
 Params = Annotated[
@@ -211,6 +288,15 @@ Params = Annotated[
     BeforeValidator(validate_params),
     _ParamsSchema,
     Field(description="parameter-set name or object: " + ALLOWED["params"]),
+]
+#: ``params`` of a kind that runs the DEM: a set whose contact model the engine implements.
+DemParams = Annotated[
+    Union[str, dict[str, Any]],
+    BeforeValidator(validate_dem_params),
+    _DemParamsSchema,
+    Field(description="parameter-set name or object: " + ALLOWED["params"] + ", of a contact "
+          "model the DEM implements (hertz_mindlin_jkr or edinburgh_elasto_plastic_adhesion; "
+          "cui's hertz_mindlin_bonding is refused, not simulated by another)"),
 ]
 Fidelity = Annotated[
     Literal["quick", "standard", "paper"],
@@ -295,9 +381,15 @@ class AorSpec(_Spec):
     """Angle of repose by the funnel method."""
 
     kind: Literal["aor"] = "aor"
-    params: Params = "xia2025"
+    params: DemParams = "xia2025"
     fidelity: Fidelity = "standard"
     seed: Seed = 0
+
+    @model_validator(mode="after")
+    def _runnable(self) -> "AorSpec":
+        fid = get_fidelity(self.fidelity)
+        _raise_run_limits(self, fid.aor.size_scale, f"fidelity {fid.name}'s repose test")
+        return self
 
 
 class PressSpec(_Spec):
@@ -313,13 +405,15 @@ class PressSpec(_Spec):
     speed_mm_s: float = Field(
         ..., strict=True, gt=0, le=100, description="head speed, " + ALLOWED["speed_mm_s"]
     )
-    params: Params = "xia2025"
+    params: DemParams = "xia2025"
     fidelity: Fidelity = "standard"
     seed: Seed = 0
 
     @model_validator(mode="after")
     def _within_the_presets_cell(self) -> "PressSpec":
         _raise_preset_limits(self, [(("depth_mm",), self.depth_mm)], self.speed_mm_s)
+        fid = get_fidelity(self.fidelity)
+        _raise_run_limits(self, fid.press.size_scale, f"fidelity {fid.name}'s pressing")
         return self
 
 
@@ -338,7 +432,7 @@ class PressGridSpec(_Spec):
         [4.0, 6.0, 8.0], min_length=1, max_length=10,
         description="head speeds (the default is the paper's), " + ALLOWED["speeds_mm_s"]
     )
-    params: Params = "xia2025"
+    params: DemParams = "xia2025"
     fidelity: Fidelity = "standard"
     seed: Seed = 0
 
@@ -346,6 +440,8 @@ class PressGridSpec(_Spec):
     def _within_the_presets_cell(self) -> "PressGridSpec":
         _raise_preset_limits(self, [(("depths_mm", i), d) for i, d in enumerate(self.depths_mm)],
                              self.speeds_mm_s[0])
+        fid = get_fidelity(self.fidelity)
+        _raise_run_limits(self, fid.press.size_scale, f"fidelity {fid.name}'s pressing")
         return self
 
 
@@ -405,8 +501,19 @@ class _RowsSchema:
         return {**handler(core_schema), "minItems": 1, "maxItems": 1000}
 
 
+def _diagnosis_schema(schema: dict, model: type[BaseModel]) -> None:
+    """``json_schema_extra`` of :class:`DiagnosisSpec`: on the DEM (the default simulator) the
+    parameter set is one the DEM runs; the surrogate takes any."""
+    schema["anyOf"] = [
+        {"properties": {"simulator": {"const": "surrogate"}}, "required": ["simulator"]},
+        {"properties": {"simulator": {"const": "dem"}, "params": params_json_schema(dem=True)}},
+    ]
+
+
 class DiagnosisSpec(_Spec):
     """Sim-to-real gap diagnosis against measured pressing data."""
+
+    model_config = ConfigDict(json_schema_extra=_diagnosis_schema)
 
     kind: Literal["diagnosis"] = "diagnosis"
     measured: Union[Literal["reference"], Annotated[list[MeasuredPoint], _RowsSchema]] = Field(
@@ -450,6 +557,17 @@ class DiagnosisSpec(_Spec):
             raise ValueError("must hold 1 to 1000 rows")
         return value
 
+    @model_validator(mode="after")
+    def _runnable(self) -> "DiagnosisSpec":
+        if self.simulator == "dem":
+            reason = dem_refusal(self.params)
+            if reason:
+                _raise_run_limit(self, [(("params",), self.params,
+                                         reason + " (or simulator surrogate, which takes any)")])
+            fid = get_fidelity(self.fidelity)
+            _raise_run_limits(self, fid.press.size_scale, f"fidelity {fid.name}'s pressing")
+        return self
+
 
 class SettleSpec(_Spec):
     """Particles poured into a box and left to settle (the demo job)."""
@@ -461,8 +579,13 @@ class SettleSpec(_Spec):
     sim_time_s: float = Field(
         0.3, strict=True, gt=0, le=2, description="simulated time, " + ALLOWED["sim_time_s"]
     )
-    params: Params = "xia2025"
+    params: DemParams = "xia2025"
     seed: Seed = 0
+
+    @model_validator(mode="after")
+    def _runnable(self) -> "SettleSpec":
+        _raise_run_limits(self, 1.0, "the settling box")
+        return self
 
 
 #: The built-in kinds. Their union, discriminated by ``kind``, is the POST /jobs body.
@@ -523,7 +646,7 @@ def describe_errors(exc: ValidationError | list[dict], extra_allowed: dict[str, 
             msg = "is not a field of this job kind"
         allowed = (extra_allowed or {}).get(top) or allowed_text(top, models)
         text = f"{field}: {msg}"
-        if allowed and etype != PRESET_LIMIT:
+        if allowed and etype not in (PRESET_LIMIT, RUN_LIMIT):
             text += f"; allowed: {allowed}"
         out.append({"field": field, "loc": prefix + loc, "msg": text,
                     "allowed": allowed, "type": etype})

@@ -11,8 +11,9 @@ body::
 
 Every field states its allowed range (:data:`dem.specs.ALLOWED`); validation errors
 quote it, so a client always learns which field is wrong and what would be right.
-A spec the chosen preset cannot run (a hole deeper than its cell allows) is refused here,
-at submission, with the library's message. The store keeps the validated spec as a plain
+A spec the chosen preset cannot run (a hole deeper than its cell allows) or the run cannot take
+(a parameter set of a contact model the DEM lacks) is refused here, at submission, with the
+library's message. The store keeps the validated spec as a plain
 ``dict`` (``spec.model_dump(mode="json")``); each runner validates it again with its model.
 
 Server-side code may add kinds with :func:`register_spec` (tests do); clients
@@ -31,6 +32,7 @@ from dem.specs import (  # the contract, re-exported for the service and its cli
     FIDELITIES,
     NAME_PATTERN,
     PRESET_LIMIT,
+    RUN_LIMIT,
     AorSpec,
     CalibrationSpec,
     DiagnosisSpec,
@@ -44,7 +46,7 @@ from dem.specs import (  # the contract, re-exported for the service and its cli
 )
 
 __all__ = [
-    "ALLOWED", "BUILTIN_SPECS", "FIDELITIES", "NAME_PATTERN", "PRESET_LIMIT", "AorSpec",
+    "ALLOWED", "BUILTIN_SPECS", "FIDELITIES", "NAME_PATTERN", "PRESET_LIMIT", "RUN_LIMIT", "AorSpec",
     "CalibrationSpec", "DiagnosisSpec", "MeasuredPoint", "PressGridSpec", "PressSpec",
     "SettleSpec", "known_parameter_set_names", "params_json_schema", "validate_params",
     "JobSpec", "SPEC_MODELS", "register_spec", "unregister_spec", "job_spec_json_schema",

@@ -156,3 +156,79 @@ def test_the_eepa_keys_a_set_needs_are_the_ones_the_law_reads():
 
     assert parameter_sets.EEPA_REQUIRED == substrate.EEPA_REQUIRED
     assert parameter_sets.EEPA_MODEL == substrate.EEPA_MODEL
+
+
+# -- a parameter set of a contact model the DEM lacks (cui: hertz_mindlin_bonding) ----------
+BONDED = {"factors": {}, "contact_model": "hertz_mindlin_bonding"}
+DEM_KINDS = [("aor", {}), ("press", {"depth_mm": 5, "speed_mm_s": 6}), ("press-grid", {}),
+             ("settle", {}), ("diagnosis", {}), ("diagnosis", {"simulator": "dem"})]
+
+
+@pytest.mark.parametrize("kind, extra", DEM_KINDS)
+@pytest.mark.parametrize("params", ["cui", BONDED], ids=["cui", "bonding-object"])
+def test_a_set_the_dem_cannot_run_is_a_422_at_params_for_every_dem_kind(idle, kind, extra, params):
+    """The runners refuse it (require_supported, 'refusing to run a substitute'); the API
+    accepted it."""
+    from dem.parameter_sets import UnsupportedContactModelError, load_parameters
+
+    with pytest.raises(UnsupportedContactModelError):
+        load_parameters(params).require_supported()
+    error = refused(idle, {"kind": kind, **extra, "params": params}, "params")
+    assert error["type"] == "run_limit"
+    assert "'hertz_mindlin_bonding', which the engine does not implement" in error["msg"]
+    assert "hertz_mindlin_jkr or edinburgh_elasto_plastic_adhesion: hu, wang, xia2025" in error["msg"]
+    for neighbour in ("wang", "hu", {**BONDED, "contact_model": "hertz_mindlin_jkr"}):
+        accepted(idle, {"kind": kind, **extra, "params": neighbour})
+
+
+def test_the_surrogate_diagnosis_takes_a_set_the_dem_cannot_run(idle):
+    assert accepted(idle, {"kind": "diagnosis", "simulator": "surrogate", "params": "cui"})["params"] == "cui"
+
+
+def test_the_schema_of_a_dem_kinds_params_lists_only_what_the_dem_runs():
+    from dem.parameter_sets import SUPPORTED_CONTACT_MODELS
+
+    for model in (specs.AorSpec, specs.PressSpec, specs.PressGridSpec, specs.SettleSpec):
+        name, obj = model.model_json_schema()["properties"]["params"]["anyOf"]
+        assert set(name["enum"]) == {"xia2025", "wang", "hu"}
+        assert set(obj["properties"]["contact_model"]["enum"]) == SUPPORTED_CONTACT_MODELS
+    schema = specs.DiagnosisSpec.model_json_schema()
+    name, _ = schema["properties"]["params"]["anyOf"]   # the surrogate takes every set
+    assert "cui" in name["enum"]
+    surrogate, dem = schema["anyOf"]
+    assert surrogate == {"properties": {"simulator": {"const": "surrogate"}}, "required": ["simulator"]}
+    assert "cui" not in dem["properties"]["params"]["anyOf"][0]["enum"]
+
+
+def test_every_extreme_of_the_parameter_tables_builds_its_pairs_at_every_preset():
+    """The ranges of a parameter set (FACTOR_INFO, EXTRA_KEYS) are ones the run's pairs take,
+    at both ends and at every coarse-graining a preset applies: the table the spec checks
+    sets with is the one the worker's run builds (a wall Young's modulus of 5e-324 Pa was
+    accepted, and its wall's shear modulus underflowed to 0)."""
+    import math
+
+    from dem.parameter_sets import EXTRA_KEYS, FACTOR_INFO, NAMED_EXTRAS
+
+    def ends(lo, hi, lo_inclusive, hi_inclusive):
+        low = lo if lo_inclusive else (5e-324 if lo == 0 else -1.7e308 if lo == -math.inf
+                                       else math.nextafter(lo, math.inf))
+        high = hi if hi_inclusive else 1.7e308 if hi == math.inf else math.nextafter(hi, -math.inf)
+        return low, high
+
+    scales = sorted({1.0} | {f.aor.size_scale for f in PRESETS.values()}
+                    | {f.press.size_scale for f in PRESETS.values()})
+    sets = [{"factors": {k: v}} for k, (_, lo, hi, inc) in FACTOR_INFO.items()
+            for v in ends(lo, hi, inc, True)]
+    sets += [{**base, key: v} for key, (_, _, lo, hi, li, hi_i) in EXTRA_KEYS.items()
+             if key not in NAMED_EXTRAS for v in ends(lo, hi, li, hi_i)
+             for base in ({"factors": {}}, EEPA)]
+    for params in sets:
+        for s in scales:
+            runs_to_the_pair_table(params, s)
+
+
+def test_a_wall_too_soft_to_have_a_shear_modulus_is_a_422_and_one_pascal_is_accepted(idle):
+    error = refused(idle, {"kind": "settle", "params": {"factors": {}, "wall_youngs_modulus_Pa": 5e-324}},
+                    "params")
+    assert "wall_youngs_modulus_Pa" in error["msg"] and "[1, 1e+13]" in error["msg"]
+    accepted(idle, {"kind": "settle", "params": {"factors": {}, "wall_youngs_modulus_Pa": 1.0}})
