@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Annotated, Any, Iterable, Literal, Union
 
 from pydantic import (
+    AfterValidator,
     BaseModel,
     BeforeValidator,
     ConfigDict,
@@ -82,9 +83,12 @@ ALLOWED: dict[str, str] = {
     "target": "an angle of repose in (0, 90) deg",
     "n_particles": "an integer in [10, 200000]",
     "sim_time_s": "a number in (0, 2] s",
-    "measured": '"reference" or 1 to 1000 rows {"depth_mm", "speed_mm_s", "ZE_mm"}',
-    "effects": "up to 20 effect names (letters, digits, _ . -)",
-    "holdout_depth_mm": f"null or a number in (0, {MEASURED_DEPTH_MAX_MM:g}] mm",
+    "measured": '"reference" or 3 to 1000 rows {"depth_mm", "speed_mm_s", "ZE_mm"} at two or '
+                "more depths; on the DEM each depth within the fidelity's deepest hole",
+    "effects": "null (every candidate) or up to 20 names of candidate effects "
+               "(dem.diagnosis.effects)",
+    "holdout_depth_mm": f"null or one of the measured depths, a number in (0, {MEASURED_DEPTH_MAX_MM:g}] mm "
+                        "(the reference's: 5, 10, 15)",
     "simulator": "dem or surrogate",
     "beds": "an integer 1 to 16",
     "null_beds": "an integer 0 to 32",
@@ -489,24 +493,97 @@ class MeasuredPoint(BaseModel):
     ZE_mm: float = Field(..., strict=True, ge=0, le=MEASURED_DEPTH_MAX_MM)
 
 
-EffectName = Annotated[str, Field(pattern=NAME_PATTERN.pattern)]
+#: The rows a diagnosis fits: at least three observations (one per row), at most 1000.
+MEASURED_ROWS = (3, 1000)
 
 
-class _RowsSchema:
-    """Puts the 1 to 1000 rows that ``DiagnosisSpec._rows`` checks into the JSON schema."""
+def effect_names() -> list[str]:
+    """The candidate effects of the diagnosis (:func:`dem.diagnosis.effects.effect_names`)."""
+    from dem.diagnosis.effects import effect_names as names  # imports the effect modules: on use
+
+    return names()
+
+
+def _check_effect(name: str) -> str:
+    """A known effect name, or the library's error (``unknown effect ...; known: ...``)."""
+    from dem.diagnosis.effects import get_effect
+
+    get_effect(name)
+    return name
+
+
+class _EffectSchema:
+    """Describes an effect name by the names the diagnosis knows."""
 
     @classmethod
     def __get_pydantic_json_schema__(cls, core_schema: CoreSchema,
                                      handler: GetJsonSchemaHandler) -> dict:
-        return {**handler(core_schema), "minItems": 1, "maxItems": 1000}
+        return {"type": "string", "enum": effect_names()}
+
+
+EffectName = Annotated[str, Field(pattern=NAME_PATTERN.pattern), AfterValidator(_check_effect),
+                       _EffectSchema]
+
+
+class _RowsSchema:
+    """Puts the 3 to 1000 rows that ``DiagnosisSpec._rows`` checks into the JSON schema."""
+
+    @classmethod
+    def __get_pydantic_json_schema__(cls, core_schema: CoreSchema,
+                                     handler: GetJsonSchemaHandler) -> dict:
+        return {**handler(core_schema), "minItems": MEASURED_ROWS[0], "maxItems": MEASURED_ROWS[1]}
+
+
+def reference_depths_mm() -> list[float]:
+    """The pressing depths of the reference data (``measured = "reference"``)."""
+    from dem.diagnosis.data import reference_measured
+
+    return reference_measured().depths()
+
+
+#: The diagnosis' rules that compare one value of a body with another, which a JSON schema cannot
+#: state (field -> rule); ``DiagnosisSpec._runnable`` refuses a body that breaks one (type
+#: :data:`RUN_LIMIT`), as the diagnosis would once it ran.
+CROSS_FIELD_RULES = {
+    "measured": "rows at two or more different depths (a depth is held out to test each candidate)",
+    "holdout_depth_mm": "with rows, one of their depths (math.isclose)",
+}
 
 
 def _diagnosis_schema(schema: dict, model: type[BaseModel]) -> None:
-    """``json_schema_extra`` of :class:`DiagnosisSpec`: on the DEM (the default simulator) the
-    parameter set is one the DEM runs; the surrogate takes any."""
-    schema["anyOf"] = [
-        {"properties": {"simulator": {"const": "surrogate"}}, "required": ["simulator"]},
-        {"properties": {"simulator": {"const": "dem"}, "params": params_json_schema(dem=True)}},
+    """``json_schema_extra`` of :class:`DiagnosisSpec`, what its ``_runnable`` checks as far as
+    a JSON schema can say it: on the DEM (the default simulator) the parameter set is one the
+    DEM runs and every measured depth one the fidelity presses (the reference's 10 and 15 mm
+    are not at quick, so a quick diagnosis on the DEM names its rows); the surrogate takes any.
+    With the reference data a held-out depth is one of its depths.  That rows hold two or more
+    depths and a held-out depth is one of theirs, no JSON schema can say (it cannot compare one
+    value with another): the descriptions say it, and so does ``x-cross-field-rules``
+    (:data:`CROSS_FIELD_RULES`)."""
+    default = model.model_fields["fidelity"].default
+    reference = reference_depths_mm()
+    by_fidelity = []
+    for name, fid in PRESETS.items():
+        limit = fid.press.depth_limit_mm
+        rows = {"type": "array", "items": {"properties": {"depth_mm": {"maximum": limit}}}}
+        fits = max(reference) <= limit
+        branch = {"properties": {"fidelity": {"const": name},
+                                 "measured": {"anyOf": [{"const": "reference"}, rows]} if fits else rows}}
+        required = ([] if name == default else ["fidelity"]) + ([] if fits else ["measured"])
+        if required:
+            branch["required"] = required
+        by_fidelity.append(branch)
+    schema["x-cross-field-rules"] = dict(CROSS_FIELD_RULES)
+    schema["allOf"] = [
+        {"anyOf": [
+            {"properties": {"simulator": {"const": "surrogate"}}, "required": ["simulator"]},
+            {"properties": {"simulator": {"const": "dem"}, "params": params_json_schema(dem=True)},
+             "anyOf": by_fidelity},
+        ]},
+        {"anyOf": [
+            {"properties": {"measured": {"type": "array"}}, "required": ["measured"]},
+            {"properties": {"measured": {"const": "reference"},
+                            "holdout_depth_mm": {"anyOf": [{"type": "null"}, {"enum": reference}]}}},
+        ]},
     ]
 
 
@@ -553,20 +630,67 @@ class DiagnosisSpec(_Spec):
     @field_validator("measured")
     @classmethod
     def _rows(cls, value: Any) -> Any:
-        if isinstance(value, list) and not 1 <= len(value) <= 1000:
-            raise ValueError("must hold 1 to 1000 rows")
+        lo, hi = MEASURED_ROWS
+        if isinstance(value, list) and not lo <= len(value) <= hi:
+            raise ValueError(f"must hold {lo} to {hi} rows (the diagnosis fits at least three "
+                             f"observations, one per row)")
         return value
 
     @model_validator(mode="after")
     def _runnable(self) -> "DiagnosisSpec":
+        """What the diagnosis refuses once it runs (:func:`dem.diagnosis.diagnose.diagnose`,
+        the DEM simulator's ``check_conditions``), refused here: data of one depth, a held-out
+        depth that is not measured, a set or a depth the DEM cannot press."""
+        rows = self.measured != "reference"
+        depths = sorted({r.depth_mm for r in self.measured}) if rows else reference_depths_mm()
+        shown = ", ".join(f"{d:g}" for d in depths)
+        errors: list[tuple[tuple, Any, str]] = []
+        if len(depths) < 2:
+            errors.append((("measured",), "rows", f"the rows are all at {shown} mm; allowed: rows at "
+                           "two or more depths (the diagnosis holds a depth out to test each "
+                           "candidate's prediction)"))
+        elif self.holdout_depth_mm is not None and not any(
+                math.isclose(self.holdout_depth_mm, d) for d in depths):
+            errors.append((("holdout_depth_mm",), self.holdout_depth_mm,
+                           f"holdout_depth_mm = {self.holdout_depth_mm:g} mm is no measured depth; "
+                           f"allowed: null (each depth in turn) or one of {shown} mm"))
         if self.simulator == "dem":
             reason = dem_refusal(self.params)
             if reason:
-                _raise_run_limit(self, [(("params",), self.params,
-                                         reason + " (or simulator surrogate, which takes any)")])
+                errors.insert(0, (("params",), self.params,
+                                  reason + " (or simulator surrogate, which takes any)"))
+            errors += self._unpressable(depths if not rows else None)
+        _raise_run_limit(self, errors)
+        if self.simulator == "dem":
             fid = get_fidelity(self.fidelity)
             _raise_run_limits(self, fid.press.size_scale, f"fidelity {fid.name}'s pressing")
         return self
+
+    def _unpressable(self, reference: list[float] | None) -> list[tuple[tuple, Any, str]]:
+        """The measured depths this fidelity's cell cannot press, with the library's message
+        (:func:`dem.experiments.pressing.validate_press_input`, as the DEM simulator checks
+        them): each row at its index, the reference data as a whole."""
+        from dem.experiments.pressing import validate_press_input  # imports the engine: on use
+
+        fid = get_fidelity(self.fidelity)
+        speed = self.pool_speeds_mm_s
+        if reference is not None:
+            for depth in reference:
+                try:
+                    validate_press_input(depth, speed or 6.0, fid)
+                except ValueError as exc:
+                    return [(("measured",), "reference",
+                             f"the reference data press to {', '.join(f'{d:g}' for d in reference)} mm: "
+                             f"{exc}; allowed at {fid.name}: rows within its cell, or another fidelity "
+                             f"or simulator surrogate")]
+            return []
+        errors = []
+        for i, row in enumerate(self.measured):
+            try:
+                validate_press_input(row.depth_mm, speed or row.speed_mm_s, fid)
+            except ValueError as exc:
+                errors.append((("measured", i, "depth_mm"), row.depth_mm, str(exc)))
+        return errors
 
 
 class SettleSpec(_Spec):

@@ -342,7 +342,9 @@ def test_deeply_nested_json_is_4xx_not_500(tmp_path, token):
 
 def test_a_spec_of_ordinary_depth_is_still_accepted(idle):
     submit(idle, kind="diagnosis", simulator="surrogate",
-           measured=[{"depth_mm": 5, "speed_mm_s": 4, "ZE_mm": 2.4}],
+           measured=[{"depth_mm": 5, "speed_mm_s": 4, "ZE_mm": 2.4},
+                     {"depth_mm": 5, "speed_mm_s": 8, "ZE_mm": 2.6},
+                     {"depth_mm": 10, "speed_mm_s": 4, "ZE_mm": 6.1}],
            params={"factors": {"A": 0.5, "G": 0.4}})
 
 

@@ -1,5 +1,6 @@
 """The OpenAPI description is the server (schemathesis against the live ASGI app), and
 /docs and /redoc work offline."""
+import math
 import re
 import tempfile
 from pathlib import Path
@@ -10,6 +11,8 @@ from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, settings
 
 import dibble_testkit as kit
+from schemathesis.openapi.checks import RejectedPositiveData
+from schemathesis.specs.openapi.checks import positive_data_acceptance
 from service import specs
 from service.app import ServiceConfig, create_app
 
@@ -44,11 +47,65 @@ def fuzzed(token):
     return load(app, token)
 
 
+def _breaks_a_cross_field_rule(field, body) -> bool:
+    """Whether ``body`` breaks the rule that the description's ``x-cross-field-rules`` states
+    for ``field`` (checked here, not taken from the server's answer)."""
+    rows = body.get("measured", "reference")
+    if not isinstance(rows, list):
+        return False
+    depths = {row["depth_mm"] for row in rows}
+    if field == "measured":
+        return len(depths) < 2
+    holdout = body.get("holdout_depth_mm")
+    return field == "holdout_depth_mm" and holdout is not None and \
+        not any(math.isclose(holdout, d) for d in depths)
+
+
+def positive_data_accepted_but_for_cross_field_rules(ctx, response, case):
+    """schemathesis' positive_data_acceptance, except a 422 whose every error is a rule the
+    description states outside the JSON schema (``x-cross-field-rules`` of the body's kind:
+    a JSON schema cannot compare one value with another) and that the body breaks."""
+    try:
+        return positive_data_acceptance(ctx, response, case)
+    except RejectedPositiveData:
+        body = case.body if isinstance(case.body, dict) else {}
+        schema = case.operation.schema.raw_schema["components"]["schemas"]
+        model = specs.SPEC_MODELS.get(body.get("kind"))
+        rules = schema.get(model.__name__, {}).get("x-cross-field-rules", {}) if model else {}
+        detail = response.json().get("detail", []) if response.status_code == 422 else []
+        if not detail or not all(d["type"] == specs.RUN_LIMIT and d["field"] in rules
+                                 and _breaks_a_cross_field_rule(d["field"], body) for d in detail):
+            raise
+
+
 @schemathesis.pytest.parametrize(open=fuzzed(None), token=fuzzed(TOKEN))
 @settings(max_examples=6, deadline=None, database=None, suppress_health_check=list(HealthCheck))
 def test_the_server_matches_its_description(case):
-    """Examples, coverage and fuzzing phases, positive and negative data, all checks."""
-    case.call_and_validate()
+    """Examples, coverage and fuzzing phases, positive and negative data, all checks (valid
+    data is accepted but where it breaks a rule the description states beside its schema)."""
+    case.call_and_validate(excluded_checks=[positive_data_acceptance],
+                           additional_checks=[positive_data_accepted_but_for_cross_field_rules])
+
+
+def test_the_rules_beside_the_schema_are_the_diagnosis_two_and_refused_as_stated(tmp_path):
+    with TestClient(make_app(tmp_path / "data", None)) as c:
+        parts = c.get("/openapi.json").json()["components"]["schemas"]
+        assert {name for name, part in parts.items() if "x-cross-field-rules" in part} == {"DiagnosisSpec"}
+        rules = parts["DiagnosisSpec"]["x-cross-field-rules"]
+        assert set(rules) == {"measured", "holdout_depth_mm"}
+        row = {"depth_mm": 5, "speed_mm_s": 4, "ZE_mm": 2.4}
+        one_depth = [row, {**row, "speed_mm_s": 6}, {**row, "speed_mm_s": 8}]
+        two = one_depth[:2] + [{**row, "depth_mm": 10}]
+        for body, field in [({"measured": one_depth}, "measured"),
+                            ({"measured": two, "holdout_depth_mm": 7.5}, "holdout_depth_mm")]:
+            body = {"kind": "diagnosis", "simulator": "surrogate", **body}
+            assert _breaks_a_cross_field_rule(field, body)
+            r = c.post("/jobs", json=body)
+            assert r.status_code == 422
+            assert [(d["field"], d["type"]) for d in r.json()["detail"]] == [(field, "run_limit")]
+        body = {"kind": "diagnosis", "simulator": "surrogate", "measured": two, "holdout_depth_mm": 10}
+        assert not _breaks_a_cross_field_rule("holdout_depth_mm", body)
+        assert c.post("/jobs", json=body).status_code == 202
 
 
 @pytest.mark.parametrize("token", [None, TOKEN])
@@ -133,7 +190,7 @@ def test_the_description_lists_the_checked_values(tmp_path):
     assert obj["required"] == ["factors"] and obj["additionalProperties"] is False
     assert obj["properties"]["factors"]["properties"]["C"]["exclusiveMinimum"] == 0
     rows = diagnosis["properties"]["measured"]["anyOf"][1]
-    assert (rows["minItems"], rows["maxItems"]) == (1, 1000)
+    assert (rows["minItems"], rows["maxItems"]) == (3, 1000)
     settle = parts["SettleSpec"]["properties"]
     assert settle["n_particles"]["maximum"] == 5000 and settle["sim_time_s"]["maximum"] == 0.5
     errors = schema["paths"]["/reference-data/{name}"]["get"]["responses"]

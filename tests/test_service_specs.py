@@ -190,9 +190,11 @@ def test_numeric_fields_refuse_booleans_and_numeric_strings(model, name, value):
 
 def test_measured_rows_are_strict_too():
     row = {"depth_mm": 5, "speed_mm_s": 4, "ZE_mm": 2.4}
-    assert specs.parse_spec({"kind": "diagnosis", "measured": [row]}).measured[0].ZE_mm == 2.4
+    others = [{**row, "speed_mm_s": 8}, {**row, "depth_mm": 10}]
+    assert specs.parse_spec({"kind": "diagnosis", "measured": [row, *others]}).measured[0].ZE_mm == 2.4
     for bad in (True, "2.4"):
-        fields = [e["field"] for e in errors_of({"kind": "diagnosis", "measured": [{**row, "ZE_mm": bad}]})]
+        fields = [e["field"] for e in errors_of({"kind": "diagnosis",
+                                                 "measured": [{**row, "ZE_mm": bad}, *others]})]
         assert "measured.0.ZE_mm" in fields, fields
 
 

@@ -195,7 +195,7 @@ def test_the_schema_of_a_dem_kinds_params_lists_only_what_the_dem_runs():
     schema = specs.DiagnosisSpec.model_json_schema()
     name, _ = schema["properties"]["params"]["anyOf"]   # the surrogate takes every set
     assert "cui" in name["enum"]
-    surrogate, dem = schema["anyOf"]
+    surrogate, dem = schema["allOf"][0]["anyOf"]
     assert surrogate == {"properties": {"simulator": {"const": "surrogate"}}, "required": ["simulator"]}
     assert "cui" not in dem["properties"]["params"]["anyOf"][0]["enum"]
 
@@ -232,3 +232,125 @@ def test_a_wall_too_soft_to_have_a_shear_modulus_is_a_422_and_one_pascal_is_acce
                     "params")
     assert "wall_youngs_modulus_Pa" in error["msg"] and "[1, 1e+13]" in error["msg"]
     accepted(idle, {"kind": "settle", "params": {"factors": {}, "wall_youngs_modulus_Pa": 1.0}})
+
+
+# -- the diagnosis: data it can fit, depths its DEM preset presses, effects it knows ----------
+ROWS = [{"depth_mm": d, "speed_mm_s": v, "ZE_mm": 0.8 * d} for d in (3.0, 5.0) for v in (4.0, 8.0)]
+
+
+def diagnosis_checks(body, tmp_path):
+    """What the diagnosis runner checks before its first run, the library's own calls, of the
+    validated spec: the data's folds and observations, the DEM's conditions, effects and
+    parameter set."""
+    from dem.diagnosis.commands import _check_dem
+    from dem.diagnosis.data import from_rows, reference_measured
+    from dem.diagnosis.diagnose import _folds, build_observations
+    from dem.diagnosis.simulators import make_simulator, wrap_simulator
+
+    s = specs.parse_spec(body)
+    data = reference_measured() if s.measured == "reference" else \
+        from_rows([row.model_dump() for row in s.measured])
+    holdout = None if s.holdout_depth_mm is None else [("depth", s.holdout_depth_mm)]
+    assert _folds(data, holdout) and len(build_observations(data)) >= 3
+    kw = {"work_dir": tmp_path} if s.simulator == "dem" else {}
+    sim = wrap_simulator(make_simulator(s.simulator, s.fidelity, **kw), s.pool_speeds_mm_s, s.beds)
+    _check_dem(sim, s.effects, s.params, data.keys())
+    if s.simulator == "dem":
+        runs_to_the_pair_table(s.params, get_fidelity(s.fidelity).press.size_scale)
+
+
+class NoDemRun(Exception):
+    """A DEM pressing run got past its checks and was about to rain its bed (the test stops it)."""
+
+
+def runner_refusal(body, tmp_path, monkeypatch):
+    """The error the diagnosis runner raises for ``body`` taken as it is, unvalidated, as the
+    API used to queue it; a DEM run that gets past its checks is stopped (``NoDemRun``)."""
+    import types
+
+    from dem.experiments import pressing
+    from dem.specs import DiagnosisSpec, MeasuredPoint
+    from worker.runners import diagnosis
+
+    def no_dem_run(*args, **kwargs):
+        raise NoDemRun()
+
+    # a DEM press runs its checks (depth, parameter set, options), then rains its bed: stopped
+    monkeypatch.setattr(pressing, "settled_bed", no_dem_run)
+    # the runner reads the spec as it is, not through the model that now refuses it
+    monkeypatch.setattr(diagnosis, "DiagnosisSpec", types.SimpleNamespace(model_validate=lambda s: s))
+    fields = {**DiagnosisSpec().model_dump(), **body}
+    if fields["measured"] != "reference":
+        fields["measured"] = [MeasuredPoint(**row) for row in fields["measured"]]
+    with pytest.raises(Exception) as info:
+        diagnosis.run_diagnosis_job(DiagnosisSpec.model_construct(**fields), tmp_path,
+                                    lambda *a: None, lambda: False)
+    assert not isinstance(info.value, ValidationError)
+    assert not isinstance(info.value, NoDemRun)
+    return info.value
+
+
+# the data cases on the surrogate (whose runs take seconds): the diagnosis refuses them on any
+# simulator, the DEM's only after its baseline runs
+@pytest.mark.parametrize("body, field, allowed, library", [
+    ({"fidelity": "quick"}, "measured", "the reference data press to 5, 10, 15 mm: depth_mm = 10.0 "
+     "is outside the allowed range (0, 5] mm for fidelity quick", "depth_mm = 10.0 is outside"),
+    ({"fidelity": "quick", "measured": ROWS[:3] + [{**ROWS[0], "depth_mm": 7.5}]}, "measured.3.depth_mm",
+     "depth_mm = 7.5 is outside the allowed range (0, 5] mm for fidelity quick", "depth_mm = 7.5"),
+    ({"measured": ROWS[:3] + [{**ROWS[0], "depth_mm": 18.0}]}, "measured.3.depth_mm",
+     "(0, 16] mm for fidelity standard", "depth_mm = 18.0"),
+    ({"simulator": "surrogate", "measured": [ROWS[0], ROWS[2]]}, "measured", "3 to 1000 rows",
+     "fewer than three observations"),
+    ({"simulator": "surrogate", "measured": ROWS[:2] + [{**ROWS[0], "speed_mm_s": 6.0}]}, "measured",
+     "rows at two or more depths", "needs at least two pressing depths"),
+    ({"simulator": "surrogate", "holdout_depth_mm": 7.0}, "holdout_depth_mm", "one of 5, 10, 15 mm",
+     "holdout depth=7: no measured condition"),
+    ({"simulator": "surrogate", "measured": ROWS, "holdout_depth_mm": 10.0}, "holdout_depth_mm",
+     "one of 3, 5 mm", "holdout depth=10: no measured condition"),
+    ({"effects": ["wall_friction", "gravity_waves"]}, "effects.1",
+     "unknown effect 'gravity_waves'; known: ", "unknown effect 'gravity_waves'"),
+    ({"params": "cui"}, "params", "'hertz_mindlin_bonding', which the engine does not implement",
+     "'hertz_mindlin_bonding', which the engine does not implement"),
+])
+def test_a_diagnosis_the_runner_refuses_is_a_422_naming_the_field(idle, tmp_path, monkeypatch, body,
+                                                                  field, allowed, library):
+    body = {"kind": "diagnosis", **body}
+    assert library in str(runner_refusal(body, tmp_path, monkeypatch))
+    error = refused(idle, body, field)
+    assert allowed in error["msg"], error["msg"]
+
+
+@pytest.mark.parametrize("body", [
+    {}, {"simulator": "surrogate", "fidelity": "quick"}, {"fidelity": "paper", "holdout_depth_mm": 15.0},
+    {"fidelity": "quick", "measured": ROWS}, {"fidelity": "quick", "measured": ROWS, "holdout_depth_mm": 5.0},
+    {"measured": ROWS[:2] + [{**ROWS[0], "depth_mm": 16.0}]},
+    {"measured": ROWS[:3], "pool_speeds_mm_s": 6.0, "beds": 2},
+    {"effects": ["wall_friction", "none"], "holdout_depth_mm": 10.0},
+    {"simulator": "surrogate", "measured": [{**r, "depth_mm": 4 * r["depth_mm"]} for r in ROWS]},
+])
+def test_a_diagnosis_next_to_a_refused_one_is_accepted_and_passes_the_runners_checks(idle, tmp_path,
+                                                                                       body):
+    body = {"kind": "diagnosis", **body}
+    accepted(idle, body)
+    diagnosis_checks(body, tmp_path)
+
+
+def test_the_diagnosis_schema_states_the_depths_each_preset_presses_and_the_effects():
+    from dem.diagnosis.effects import effect_names
+
+    schema = specs.DiagnosisSpec.model_json_schema()
+    props = schema["properties"]
+    rows = props["measured"]["anyOf"][1]
+    assert (rows["minItems"], rows["maxItems"]) == (3, 1000)
+    assert props["effects"]["anyOf"][0]["items"]["enum"] == effect_names()
+    by_simulator, by_data = schema["allOf"]
+    _, dem = by_simulator["anyOf"]
+    branches = {b["properties"]["fidelity"]["const"]: b for b in dem["anyOf"]}
+    for name, fid in PRESETS.items():
+        measured = branches[name]["properties"]["measured"]
+        row_schema = measured["anyOf"][1] if "anyOf" in measured else measured
+        assert row_schema["items"]["properties"]["depth_mm"]["maximum"] == fid.press.depth_limit_mm
+    assert branches["quick"]["required"] == ["fidelity", "measured"]   # the reference is 15 mm deep
+    assert "required" not in branches["standard"]
+    reference = by_data["anyOf"][1]["properties"]
+    assert reference["holdout_depth_mm"]["anyOf"][1]["enum"] == [5.0, 10.0, 15.0]

@@ -54,12 +54,33 @@ def test_a_settle_job_takes_the_models_defaults(calls, tmp_path):
     (aor.run_aor_job, {"fidelity": "fast"}, "fidelity"),
     (settle.run_settle_job, {"n_particles": 5}, "n_particles"),
     (diagnosis.run_diagnosis_job, {"simulator": "fem"}, "simulator"),
+    (diagnosis.run_diagnosis_job, {"fidelity": "quick"}, "measured"),   # the reference's 10, 15 mm
+    (aor.run_aor_job, {"params": "cui"}, "params"),
 ])
 def test_a_spec_the_model_refuses_runs_nothing(calls, tmp_path, runner, spec, field):
     with pytest.raises(ValidationError) as info:
         run(runner, spec, tmp_path)
     assert field in {str(e["loc"][0]) for e in info.value.errors()}
     assert calls == [] and not any(tmp_path.iterdir())
+
+
+def test_the_diagnosis_runner_checks_the_conditions_before_any_run(monkeypatch, tmp_path):
+    """As ``dibble diagnose`` does: a depth the DEM preset cannot press fails before any run,
+    even in a spec that got past its model (the model refuses it too)."""
+    import types
+
+    from dem.specs import DiagnosisSpec, MeasuredPoint
+
+    ran = []
+    monkeypatch.setattr(diagnosis, "_diagnose", lambda *a, **k: ran.append(a))
+    monkeypatch.setattr(diagnosis, "DiagnosisSpec", types.SimpleNamespace(model_validate=lambda s: s))
+    rows = [MeasuredPoint(depth_mm=d, speed_mm_s=6.0, ZE_mm=1.0) for d in (3.0, 4.0, 10.0)]
+    spec = DiagnosisSpec.model_construct(**{**DiagnosisSpec().model_dump(), "measured": rows,
+                                            "fidelity": "quick", "effects": ["none"]})
+    with pytest.raises(ValueError, match=r"depth_mm = 10.0 is outside the allowed range \(0, 5\] mm "
+                                         r"for fidelity quick"):
+        run(diagnosis.run_diagnosis_job, spec, tmp_path)
+    assert ran == []
 
 
 def test_a_runner_takes_the_model_itself(calls, tmp_path):

@@ -40,7 +40,9 @@ def run_diagnosis_job(spec: dict | DiagnosisSpec, job_dir, progress, should_stop
                          s.pool_speeds_mm_s, s.beds)
     holdout = None if s.holdout_depth_mm is None else [("depth", s.holdout_depth_mm)]
     try:
-        effects, skipped = _check_dem(sim, s.effects, s.params)
+        # the conditions too, as dibble diagnose checks them: a depth the preset cannot press
+        # fails here, before any run (the spec refuses it already)
+        effects, skipped = _check_dem(sim, s.effects, s.params, data.keys())
         result = _diagnose(data, sim, s.params, effects, holdout, s.seed, progress=progress,
                            should_stop=should_stop, heldout_from=s.heldout_from,
                            null_beds=s.null_beds)
