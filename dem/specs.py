@@ -95,7 +95,8 @@ ALLOWED: dict[str, str] = {
     "pool_speeds_mm_s": "null or a number in (0, 100] mm/s",
     "heldout_from": "runs or grid",
     "response": "one of aor (the DEM funnel angle of repose), synthetic (an analytic test response)",
-    "max_runs": "null or an integer in [1, 10000]",
+    "max_runs": "null or an integer in [1, 10000], at least the runs a campaign at the fidelity "
+                "cannot go without (quick 34, standard and paper 74)",
     "max_refinements": "null or an integer in [0, 20]",
     "max_attempts": "an integer in [1, 10]",
     "steepest_patience": "an integer in [0, 20]",
@@ -449,8 +450,42 @@ class PressGridSpec(_Spec):
         return self
 
 
+def _campaign_config(fidelity: str):
+    """The campaign configuration of a calibration at ``fidelity`` as its runner builds it
+    (:func:`worker.runners.calibration.job_config`: the fidelity's budget preset, the standard
+    one where the campaign has none)."""
+    from dem.calibration.campaign_config import FIDELITY_PRESETS, CampaignConfig
+
+    return CampaignConfig(fidelity=fidelity,
+                          **FIDELITY_PRESETS.get(fidelity, FIDELITY_PRESETS["standard"]))
+
+
+def fewest_campaign_runs(fidelity: str) -> int:
+    """The runs a calibration campaign at ``fidelity`` cannot go without
+    (:func:`dem.calibration.campaign_config.required_runs`): a smaller ``max_runs`` fails it."""
+    from dem.calibration.campaign_config import required_runs
+
+    return sum(required_runs(_campaign_config(fidelity)).values())
+
+
+def _calibration_schema(schema: dict, model: type[BaseModel]) -> None:
+    """``json_schema_extra`` of :class:`CalibrationSpec`: per fidelity, the fewest runs a
+    ``max_runs`` must allow (a body without ``fidelity`` is the default's)."""
+    default = model.model_fields["fidelity"].default
+    branches = []
+    for name in PRESETS:
+        least = {"anyOf": [{"type": "null"}, {"type": "integer", "minimum": fewest_campaign_runs(name)}]}
+        branch = {"properties": {"fidelity": {"const": name}, "max_runs": least}}
+        if name != default:
+            branch["required"] = ["fidelity"]
+        branches.append(branch)
+    schema["anyOf"] = branches
+
+
 class CalibrationSpec(_Spec):
     """A calibration campaign towards a target angle of repose."""
+
+    model_config = ConfigDict(json_schema_extra=_calibration_schema)
 
     kind: Literal["calibration"] = "calibration"
     target: float = Field(
@@ -481,6 +516,29 @@ class CalibrationSpec(_Spec):
         description="end the steepest-ascent path once this many levels in a row "
         "after the one nearest the target moved farther from it (0: every level), " + ALLOWED["steepest_patience"]
     )
+
+    @model_validator(mode="after")
+    def _a_budget_the_campaign_can_finish(self) -> "CalibrationSpec":
+        """A ``max_runs`` below the runs of the stages a campaign cannot go without fails the
+        job once it reaches the first stage it has no room for (``BudgetExceeded``), after
+        the runs before it: refused here, with the stages' runs."""
+        if self.max_runs is None:
+            return self
+        from dem.calibration.campaign_config import required_runs
+
+        config = _campaign_config(self.fidelity)
+        need = required_runs(config)
+        least = sum(need.values())
+        if self.max_runs < least:
+            most = sum(required_runs(config, len(config.space)).values())
+            _raise_run_limit(self, [(("max_runs",), self.max_runs, (
+                f"max_runs = {self.max_runs} is fewer than a campaign at fidelity {self.fidelity} "
+                f"cannot go without: {least} runs (screening {need['pb']}, steepest ascent "
+                f"{need['steepest']}, Box-Behnken on {config.min_factors} factors {need['bbd']}, "
+                f"verification {need['verify']}; a screening that keeps more factors needs more, "
+                f"{most} with all {len(config.space)}); allowed: null or an integer in "
+                f"[{least}, 10000]"))])
+        return self
 
 
 class MeasuredPoint(BaseModel):

@@ -354,3 +354,40 @@ def test_the_diagnosis_schema_states_the_depths_each_preset_presses_and_the_effe
     assert "required" not in branches["standard"]
     reference = by_data["anyOf"][1]["properties"]
     assert reference["holdout_depth_mm"]["anyOf"][1]["enum"] == [5.0, 10.0, 15.0]
+
+
+# -- a calibration budget: at least the runs of the stages a campaign cannot go without -------
+@pytest.mark.parametrize("fidelity, least", [("quick", 34), ("standard", 74), ("paper", 74)])
+def test_a_run_budget_below_what_the_campaign_needs_is_a_422_naming_max_runs(idle, fidelity, least):
+    from dem.specs import ALLOWED, fewest_campaign_runs
+
+    assert fewest_campaign_runs(fidelity) == least
+    assert "(quick 34, standard and paper 74)" in ALLOWED["max_runs"]
+    body = {"kind": "calibration", "fidelity": fidelity, "response": "synthetic"}
+    error = refused(idle, {**body, "max_runs": least - 1}, "max_runs")
+    assert error["type"] == "run_limit"
+    assert f"allowed: null or an integer in [{least}, 10000]" in error["msg"], error["msg"]
+    assert accepted(idle, {**body, "max_runs": least})["max_runs"] == least
+
+
+def test_the_budget_the_spec_checks_is_the_runners_campaign_and_one_run_short_fails_it(tmp_path,
+                                                                                       monkeypatch):
+    """The bound is the worker's: its campaign configuration, and its campaign stops one run
+    short of it (the synthetic response: no DEM)."""
+    import types
+
+    from dem.calibration.campaign_config import required_runs
+    from dem.calibration.campaign_stages import BudgetExceeded
+    from dem.specs import CalibrationSpec, _campaign_config
+    from worker.runners import calibration
+
+    for fidelity in PRESETS:
+        spec = {"kind": "calibration", "fidelity": fidelity, "response": "synthetic"}
+        config = calibration.job_config(spec, "synthetic")
+        assert required_runs(config) == required_runs(_campaign_config(fidelity))
+    # the runner reads the spec as it is, not through the model that now refuses it
+    monkeypatch.setattr(calibration, "CalibrationSpec", types.SimpleNamespace(model_validate=lambda s: s))
+    short = CalibrationSpec.model_construct(**{**CalibrationSpec().model_dump(), "fidelity": "quick",
+                                               "response": "synthetic", "max_runs": 33})
+    with pytest.raises(BudgetExceeded, match="max_runs=33"):
+        calibration.run_calibration_job(short, tmp_path / "job", lambda *a: None, lambda: False)

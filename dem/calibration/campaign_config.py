@@ -9,7 +9,8 @@ from dataclasses import asdict, dataclass, field, fields
 from .designs import STEEPEST_MODES, bbd_edge_runs
 from .factors import FactorSpace, reference_factors
 
-__all__ = ["CampaignConfig", "FIDELITY_PRESETS", "config_for_fidelity", "estimated_runs"]
+__all__ = ["CampaignConfig", "FIDELITY_PRESETS", "config_for_fidelity", "estimated_runs",
+           "required_runs"]
 
 
 @dataclass
@@ -137,3 +138,15 @@ def estimated_runs(config: CampaignConfig) -> dict[str, int]:
             "steepest": config.steepest_levels * config.steepest_replicates,
             "bbd": (bbd_edge_runs(k) + config.bbd_center) * config.bbd_replicates,
             "verify": config.verify_replicates}
+
+
+def required_runs(config: CampaignConfig, factors: int | None = None) -> dict[str, int]:
+    """Runs of the stages a campaign cannot go without (screening, steepest ascent, the
+    Box-Behnken design on ``factors`` factors, the first verification), each of which fails the
+    campaign with :class:`dem.calibration.campaign_stages.BudgetExceeded` when ``max_runs`` does
+    not leave room for it.  ``factors`` None: ``min_factors``, the fewest a screening carries on,
+    so a ``max_runs`` below the sum cannot finish; a screening that keeps more factors needs more
+    (with every factor of the space: ``factors = len(config.space)``)."""
+    k = int(config.min_factors) if factors is None else int(factors)
+    return {**estimated_runs(config),
+            "bbd": (bbd_edge_runs(k) + config.bbd_center) * config.bbd_replicates}
