@@ -87,10 +87,10 @@ def interaction_table(params) -> InteractionTable:
     # the paper gives one surface energy (G) and does not say whether its walls were cohesive:
     # by default they are not; ``wall_surface_energy_J_m2`` makes the particle-steel pair JKR
     wall_gamma = ps.extras.get("wall_surface_energy_J_m2") or 0.0
-    table.set("substrate", "steel", Interaction(f["D"], f["E"], f["F"], surface_energy=wall_gamma, **contact_forms(ps)))
+    wall = Interaction(f["D"], f["E"], f["F"], surface_energy=wall_gamma, **contact_forms(ps))
+    table.set("substrate", "steel", wall)
     if extra:  # the funnel test's table as its own wall material: steel with its own surface energy
-        table.set("substrate", TABLE_MATERIAL, Interaction(f["D"], f["E"], f["F"], surface_energy=table_gamma,
-                                                           **contact_forms(ps)))
+        table.set("substrate", TABLE_MATERIAL, wall.with_(surface_energy=table_gamma))
     return table
 
 

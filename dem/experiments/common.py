@@ -9,6 +9,7 @@
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -34,8 +35,6 @@ def scaled_parameters(params, size_scale: float, cohesion_scaling: str = "linear
     pull-off force x s^2), so it is not held to them again: a G of 30 J/m2 is 75 J/m2 at s = 2.5
     and runs; what the contact law can run is checked where its pairs are built
     (:class:`dem.materials.Interaction`, e.g. a surface energy up to 1000 J/m2)."""
-    import dataclasses
-
     ps = load_parameters(params).require_supported()
     if cohesion_scaling not in ("linear", "none"):
         raise ValueError(f"cohesion_scaling = {cohesion_scaling!r}; allowed: linear, none")
@@ -85,8 +84,7 @@ def particle_count(sim) -> int:
 
 def to_jsonable(v):
     if hasattr(v, "__dataclass_fields__"):
-        from dataclasses import asdict
-        v = asdict(v)
+        v = dataclasses.asdict(v)
     if isinstance(v, dict):
         return {str(k): to_jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
